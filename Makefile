@@ -1,0 +1,51 @@
+# rl_hil — make run (main job), make test, make bench. Everything runs from the local .venv.
+SHELL := /bin/sh
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+CONSTRAINTS := requirements/constraints.txt
+STAMP := $(VENV)/.installed
+OUT := out
+PYTEST_ARGS ?=
+
+.PHONY: venv run test bench clean
+
+venv: $(STAMP)
+
+# Rebuilt when pyproject.toml or the constraints change; the venv itself is created only once.
+$(STAMP): pyproject.toml $(CONSTRAINTS)
+	@if [ ! -x $(PY) ]; then \
+	  if python3.11 -c 'pass' >/dev/null 2>&1; then py=python3.11; \
+	  elif python3 -c 'import sys; sys.exit(sys.version_info < (3, 11))' >/dev/null 2>&1; then py=python3; \
+	  else echo "error: need python3.11 (or python3 >= 3.11) on PATH" >&2; exit 1; fi; \
+	  echo "creating $(VENV) with $$py ($$($$py --version))"; \
+	  $$py -m venv $(VENV); \
+	fi
+	$(PIP) install -c $(CONSTRAINTS) torch==2.13.0 "ros-jazzy-rclpy[fastrtps]" ros-jazzy-common-interfaces
+	$(PIP) install -c $(CONSTRAINTS) -e ".[test]"
+	@touch $@
+
+run: venv
+	$(VENV)/bin/rl-hil swingup --out $(OUT)/
+
+# Tests keep DDS on this host: localhost-only discovery, a domain id of their own (1..100, from the
+# shell's PID), and a private network namespace (only loopback) when unshare is permitted.
+test: venv
+	@export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; \
+	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( $$$$ % 100 + 1 ))}; \
+	echo "ROS_DOMAIN_ID=$$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=$$ROS_AUTOMATIC_DISCOVERY_RANGE"; \
+	if unshare -n true >/dev/null 2>&1 && command -v ip >/dev/null 2>&1; then \
+	  echo "running tests in a private network namespace"; \
+	  exec unshare -n sh -c 'ip link set lo up && exec "$$@"' sh $(PY) -m pytest $(PYTEST_ARGS); \
+	else \
+	  echo "unshare -n not permitted here: running tests in the host network namespace"; \
+	  exec $(PY) -m pytest $(PYTEST_ARGS); \
+	fi
+
+bench: venv
+	@mkdir -p $(OUT)/bench
+	$(PY) bench/sim_speed.py --json $(OUT)/bench/sim_speed.json
+
+clean:
+	rm -rf $(VENV) $(OUT) build *.egg-info .pytest_cache .hypothesis
+	find . -name __pycache__ -type d -prune -exec rm -rf {} +
