@@ -1,0 +1,47 @@
+"""Gymnasium environments of the tutorial's three tasks, registered on import.
+
+| id                           | class               | task                                    |
+| ---------------------------- | ------------------- | --------------------------------------- |
+| ``rl_hil/DCMotorDQN-v0``      | DCMotorDQNEnv       | motor speed step, 1201 discrete voltages |
+| ``rl_hil/DCMotorTracking-v0`` | DCMotorTrackingEnv  | motor speed tracking, continuous action  |
+| ``rl_hil/QubeSwingUp-v0``     | QubeSwingUpEnv      | QUBE pendulum swing-up and balance       |
+
+``gymnasium.make("rl_hil/QubeSwingUp-v0", config={...})`` after ``import rl_hil.envs`` (or
+``gymnasium.make("rl_hil.envs:rl_hil/QubeSwingUp-v0")``, which imports it). ``config`` takes the
+env's config dataclass or a mapping of its fields. The envs truncate their own episodes
+(``episode_steps``), so no TimeLimit wrapper is registered.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from rl_hil.envs.motor import DCMotorDQNEnv, DCMotorTrackingEnv, MotorEnvConfig
+from rl_hil.envs.qube import QubeEnvConfig, QubeSwingUpEnv, QubeSwingUpVectorEnv
+
+ENV_IDS = {
+    "rl_hil/DCMotorDQN-v0": "rl_hil.envs.motor:DCMotorDQNEnv",
+    "rl_hil/DCMotorTracking-v0": "rl_hil.envs.motor:DCMotorTrackingEnv",
+    "rl_hil/QubeSwingUp-v0": "rl_hil.envs.qube:QubeSwingUpEnv",
+}
+
+
+def register_envs() -> None:
+    """Register every rl_hil env id with gymnasium (idempotent)."""
+    for env_id, entry_point in ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point)
+
+
+register_envs()
+
+__all__ = [
+    "ENV_IDS",
+    "DCMotorDQNEnv",
+    "DCMotorTrackingEnv",
+    "MotorEnvConfig",
+    "QubeEnvConfig",
+    "QubeSwingUpEnv",
+    "QubeSwingUpVectorEnv",
+    "register_envs",
+]

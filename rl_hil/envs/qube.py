@@ -1,0 +1,302 @@
+"""QUBE-Servo 2 swing-up and balance: the tutorial's DDPG task on the nonlinear pendulum.
+
+``rl_hil/QubeSwingUp-v0`` steps :mod:`rl_hil.plants.qube` (sign conventions there: α = 0 upright)
+at Ts = 0.01 s with 10 RK4 sub-steps, the voltage held over the period. ``QubeSwingUpVectorEnv``
+steps a batch of them together with numpy arrays, same code.
+
+Observation (6 signals, float32, every entry in [−1, 1])
+| obs | signal           | why                                                                  |
+| --- | ---------------- | -------------------------------------------------------------------- |
+| 0   | sin θ            | the tutorial feeds sin and cos of the angles instead of the angles:  |
+| 1   | cos θ            | continuous across ±π and already bounded, nothing left to learn      |
+| 2   | sin α            | (θ is unambiguous through sin/cos since the arm travel is ±150°)     |
+| 3   | cos α            | cos α = 1 upright, −1 hanging                                        |
+| 4   | θ̇ / θ̇_max        | min–max normalized with θ̇_max = 30 rad/s (free-running arm at 12 V: ~22 rad/s tutorial set, ~30 courseware), clipped |
+| 5   | α̇ / α̇_max        | α̇_max = 40 rad/s (a full swing through upright peaks near 25 rad/s), clipped |
+
+(The tutorial's text says six signals while its code declares eight; the two extra entries of its
+``obsInfo`` are not described, so rl_hil uses the six it names.)
+
+Action: Box([−1, 1]) ↦ V = 12·a volts (min–max, symmetric). The voltage applied over the step,
+after optional actuator white noise, is saturated to ±12 V.
+
+Reward (tutorial: weighted quadratic cost of both angles, both rates and the previous action, plus
+a +100 flag upright)
+
+    r_{k+1} = −(q_θ θ² + q_α α² + q_θ̇ θ̇² + q_α̇ α̇² + r_V V_k²) + flag·[|α| < upright_band]
+
+with α wrapped to [−π, π) and V_k the voltage applied over the last period (the tutorial's unit
+delay). Weights are our choice (the tutorial's were lost): q_θ 0.1, q_α 1, q_θ̇ 1e-3, q_α̇ 1e-3,
+r_V 1e-3 V⁻², flag 100, band 10°.
+
+Episodes: 2000 steps (20 s), truncated; no termination in simulation (the tutorial's isDone is 0
+for training). With ``terminate_on_safety_limits`` (the real rig's isDone): |θ| beyond the arm
+limit (±150°) or a requested action outside [−1, 1] terminates.
+
+Reset: hanging at rest plus uniform noise of ±``initial_noise`` on every state entry (rad, rad/s);
+``initial_alpha_rad`` moves the nominal start (0 gives a balance task).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from rl_hil._validation import ConfigError, from_mapping, require_finite, require_int, require_non_negative, require_positive
+from rl_hil.envs.normalization import MinMax
+from rl_hil.plants.qube import QubeParameters, integrate, integrate_batch, profile, wrap_angle
+
+
+@dataclass(frozen=True)
+class QubeRewardWeights:
+    theta: float = 0.1
+    """q_θ per rad²."""
+    alpha: float = 1.0
+    """q_α per rad² (α wrapped to [−π, π))."""
+    theta_dot: float = 1e-3
+    """q_θ̇ per (rad/s)²."""
+    alpha_dot: float = 1e-3
+    """q_α̇ per (rad/s)²."""
+    voltage: float = 1e-3
+    """r_V per V², on the voltage applied over the last period."""
+    upright_band_rad: float = math.radians(10.0)
+    """|α| below this earns the flag."""
+    flag: float = 100.0
+
+    def __post_init__(self) -> None:
+        require_non_negative(self, "theta", "alpha", "theta_dot", "alpha_dot", "voltage", "upright_band_rad", "flag")
+
+
+def qube_cost(theta: Any, alpha: Any, theta_dot: Any, alpha_dot: Any, voltage: Any, weights: QubeRewardWeights) -> Any:
+    """Quadratic cost q_θ θ² + q_α α² + q_θ̇ θ̇² + q_α̇ α̇² + r_V V² with α wrapped (scalars or arrays)."""
+    a = wrap_angle(alpha)
+    return (
+        weights.theta * theta * theta
+        + weights.alpha * a * a
+        + weights.theta_dot * theta_dot * theta_dot
+        + weights.alpha_dot * alpha_dot * alpha_dot
+        + weights.voltage * voltage * voltage
+    )
+
+
+def qube_reward(theta: Any, alpha: Any, theta_dot: Any, alpha_dot: Any, voltage: Any, weights: QubeRewardWeights) -> Any:
+    """r = −cost + flag·[|wrap(α)| < band]."""
+    upright = np.abs(wrap_angle(alpha)) < weights.upright_band_rad
+    return -qube_cost(theta, alpha, theta_dot, alpha_dot, voltage, weights) + weights.flag * upright
+
+
+@dataclass(frozen=True)
+class QubeObservationScales:
+    theta_dot_max_rad_s: float = 30.0
+    alpha_dot_max_rad_s: float = 40.0
+
+    def __post_init__(self) -> None:
+        require_positive(self, "theta_dot_max_rad_s", "alpha_dot_max_rad_s")
+
+
+def qube_observation(theta: Any, alpha: Any, theta_dot: Any, alpha_dot: Any, scales: QubeObservationScales) -> np.ndarray:
+    """[sin θ, cos θ, sin α, cos α, θ̇/θ̇_max, α̇/α̇_max], rates clipped to [−1, 1]; last axis, float32."""
+    obs = np.stack(
+        [
+            np.sin(theta),
+            np.cos(theta),
+            np.sin(alpha),
+            np.cos(alpha),
+            np.clip(np.divide(theta_dot, scales.theta_dot_max_rad_s), -1.0, 1.0),
+            np.clip(np.divide(alpha_dot, scales.alpha_dot_max_rad_s), -1.0, 1.0),
+        ],
+        axis=-1,
+    )
+    return obs.astype(np.float32)
+
+
+def qube_state_from_observation(obs: np.ndarray, scales: QubeObservationScales) -> np.ndarray:
+    """[θ, α, θ̇, α̇] back from an observation (angles in (−π, π]; exact inside the clip range)."""
+    obs = np.asarray(obs, dtype=float)
+    return np.stack(
+        [
+            np.arctan2(obs[..., 0], obs[..., 1]),
+            np.arctan2(obs[..., 2], obs[..., 3]),
+            obs[..., 4] * scales.theta_dot_max_rad_s,
+            obs[..., 5] * scales.alpha_dot_max_rad_s,
+        ],
+        axis=-1,
+    )
+
+
+@dataclass(frozen=True)
+class QubeEnvConfig:
+    """Configuration of the swing-up task; defaults are the tutorial's."""
+
+    plant: QubeParameters | str = "tutorial"
+    """A profile name (``tutorial`` or ``courseware``) or a full parameter set."""
+    sample_time_s: float = 0.01
+    substeps: int = 10
+    """RK4 steps per control period (10 → 1 ms)."""
+    episode_steps: int = 2000
+    initial_alpha_rad: float = math.pi
+    initial_noise: float = 0.05
+    """Half-width of the uniform noise added to each state entry at reset (rad and rad/s)."""
+    actuator_noise_std_v: float = 0.0
+    reward: QubeRewardWeights = field(default_factory=QubeRewardWeights)
+    observation: QubeObservationScales = field(default_factory=QubeObservationScales)
+    terminate_on_safety_limits: bool = False
+
+    def __post_init__(self) -> None:
+        if isinstance(self.plant, str):
+            try:
+                profile(self.plant)
+            except ConfigError as error:
+                raise ConfigError(f"QubeEnvConfig.plant: {error}") from None
+        elif not isinstance(self.plant, QubeParameters):
+            raise ConfigError("QubeEnvConfig.plant must be a profile name or QubeParameters")
+        require_positive(self, "sample_time_s")
+        require_int(self, "substeps", minimum=1)
+        require_int(self, "episode_steps", minimum=1)
+        require_finite(self, "initial_alpha_rad")
+        require_non_negative(self, "initial_noise", "actuator_noise_std_v")
+        if not isinstance(self.terminate_on_safety_limits, bool):
+            raise ConfigError("QubeEnvConfig.terminate_on_safety_limits must be true or false")
+        for name, cls in (("reward", QubeRewardWeights), ("observation", QubeObservationScales)):
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(f"QubeEnvConfig.{name} must be a {cls.__name__}")
+
+    @property
+    def parameters(self) -> QubeParameters:
+        return profile(self.plant) if isinstance(self.plant, str) else self.plant
+
+
+def _action_spaces() -> tuple[gym.spaces.Box, gym.spaces.Box]:
+    return (
+        gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32),
+        gym.spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32),
+    )
+
+
+class QubeSwingUpEnv(gym.Env):
+    """One QUBE, scalar fast path (Python floats inside the integrator)."""
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(self, config: QubeEnvConfig | dict[str, Any] | None = None, render_mode: str | None = None):
+        if render_mode is not None:
+            raise ValueError("QubeSwingUpEnv does not render; plot with rl_hil.validate instead")
+        self.config = from_mapping(QubeEnvConfig, config)
+        self.params = self.config.parameters
+        self.action_space, self.observation_space = _action_spaces()
+        self.action_map = MinMax.symmetric(self.params.voltage_limit_v)
+        self._k = self.params.constants()
+        self.state: tuple[float, float, float, float] = (0.0, math.pi, 0.0, 0.0)
+        self._step = 0
+
+    def action_from_voltage(self, voltage: float) -> np.ndarray:
+        return np.array([np.clip(self.action_map.normalize(voltage), -1.0, 1.0)], dtype=np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        cfg = self.config
+        if options and "state" in options:
+            state = tuple(float(x) for x in options["state"])
+            if len(state) != 4 or not all(math.isfinite(x) for x in state):
+                raise ValueError(f"options['state'] must be 4 finite numbers, got {options['state']!r}")
+        else:
+            noise = self.np_random.uniform(-cfg.initial_noise, cfg.initial_noise, size=4)
+            state = (float(noise[0]), cfg.initial_alpha_rad + float(noise[1]), float(noise[2]), float(noise[3]))
+        self.state = state  # type: ignore[assignment]
+        self._step = 0
+        return qube_observation(*state, cfg.observation), {"state": np.array(state)}
+
+    def step(self, action: Any):
+        cfg = self.config
+        a = float(np.asarray(action, dtype=float).reshape(-1)[0])
+        if not math.isfinite(a):
+            raise ValueError(f"action must be finite, got {action!r}")
+        out_of_band = abs(a) > 1.0
+        voltage = float(self.action_map.denormalize(min(max(a, -1.0), 1.0)))
+        if cfg.actuator_noise_std_v > 0.0:
+            voltage += float(self.np_random.normal(0.0, cfg.actuator_noise_std_v))
+        limit = self.params.voltage_limit_v
+        voltage = min(max(voltage, -limit), limit)
+        self.state = th, al, td, ad = integrate(self.state, voltage, cfg.sample_time_s, cfg.substeps, self._k)
+        self._step += 1
+        reward = float(qube_reward(th, al, td, ad, voltage, cfg.reward))
+        terminated = bool(cfg.terminate_on_safety_limits and (out_of_band or abs(th) > self.params.arm_limit_rad))
+        truncated = self._step >= cfg.episode_steps
+        info = {"voltage_v": voltage, "state": np.array(self.state), "action_out_of_band": out_of_band}
+        return qube_observation(th, al, td, ad, cfg.observation), reward, terminated, truncated, info
+
+
+class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` QUBEs stepped together with numpy arrays (same equations, same reward).
+
+    Sub-envs that end are reset in the same step (``autoreset_mode`` SAME_STEP): the returned
+    observation is the new episode's first, and ``info["final_obs"]`` holds the last one.
+    """
+
+    metadata: dict[str, Any] = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(self, num_envs: int, config: QubeEnvConfig | dict[str, Any] | None = None):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        self.num_envs = num_envs
+        self.config = from_mapping(QubeEnvConfig, config)
+        self.params = self.config.parameters
+        self.single_action_space, self.single_observation_space = _action_spaces()
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_map = MinMax.symmetric(self.params.voltage_limit_v)
+        self._k = self.params.constants()
+        self.state = np.zeros((4, num_envs))
+        self.steps = np.zeros(num_envs, dtype=np.int64)
+        self._rng = np.random.default_rng()
+
+    def _initial_states(self, count: int) -> np.ndarray:
+        cfg = self.config
+        states = self._rng.uniform(-cfg.initial_noise, cfg.initial_noise, size=(4, count))
+        states[1] += cfg.initial_alpha_rad
+        return states
+
+    def _observe(self, state: np.ndarray) -> np.ndarray:
+        return qube_observation(state[0], state[1], state[2], state[3], self.config.observation)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self.state = self._initial_states(self.num_envs)
+        self.steps[:] = 0
+        return self._observe(self.state), {}
+
+    def step(self, actions: np.ndarray):
+        cfg = self.config
+        a = np.asarray(actions, dtype=float).reshape(self.num_envs)
+        if not np.all(np.isfinite(a)):
+            raise ValueError("actions must be finite")
+        out_of_band = np.abs(a) > 1.0
+        voltage = self.action_map.denormalize(np.clip(a, -1.0, 1.0))
+        if cfg.actuator_noise_std_v > 0.0:
+            voltage = voltage + self._rng.normal(0.0, cfg.actuator_noise_std_v, size=self.num_envs)
+        limit = self.params.voltage_limit_v
+        voltage = np.clip(voltage, -limit, limit)
+        self.state = integrate_batch(self.state, voltage, cfg.sample_time_s, cfg.substeps, self._k)
+        self.steps += 1
+        th, al, td, ad = self.state
+        reward = qube_reward(th, al, td, ad, voltage, cfg.reward)
+        if cfg.terminate_on_safety_limits:
+            terminated = out_of_band | (np.abs(th) > self.params.arm_limit_rad)
+        else:
+            terminated = np.zeros(self.num_envs, dtype=bool)
+        truncated = self.steps >= cfg.episode_steps
+        obs = self._observe(self.state)
+        info: dict[str, Any] = {}
+        done = terminated | truncated
+        if np.any(done):
+            info["final_obs"] = obs.copy()
+            info["_final_obs"] = done.copy()
+            self.state[:, done] = self._initial_states(int(done.sum()))
+            self.steps[done] = 0
+            obs[done] = self._observe(self.state[:, done])
+        return obs, reward, terminated, truncated, info
