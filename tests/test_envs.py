@@ -1,0 +1,576 @@
+"""Gymnasium envs: API conformance, seeding, config errors, observations, rewards, episode ends, vector env."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rl_hil._validation import ConfigError
+from rl_hil.envs import ENV_IDS, DCMotorDQNEnv, DCMotorTrackingEnv, QubeSwingUpEnv, QubeSwingUpVectorEnv
+from rl_hil.envs.motor import (
+    MotorObservationScales,
+    MotorRewardWeights,
+    decode_tracking_observation,
+    motor_cost,
+    motor_reward,
+    tracking_observation,
+)
+from rl_hil.envs.qube import (
+    QubeObservationScales,
+    QubeRewardWeights,
+    qube_cost,
+    qube_observation,
+    qube_reward,
+    qube_state_from_observation,
+)
+from rl_hil.plants.qube import TUTORIAL, wrap_angle
+
+QUBE_ID = "rl_hil/QubeSwingUp-v0"
+DQN_ID = "rl_hil/DCMotorDQN-v0"
+TRACKING_ID = "rl_hil/DCMotorTracking-v0"
+HANGING = (0.0, math.pi, 0.0, 0.0)
+
+
+# --- API conformance and seeding -------------------------------------------------------------------
+
+
+def test_env_ids_are_the_three_tasks() -> None:
+    assert set(ENV_IDS) == {QUBE_ID, DQN_ID, TRACKING_ID}
+    for env_id in ENV_IDS:
+        assert env_id in gym.registry
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_check_env_passes_without_warnings(env_id: str) -> None:
+    env = gym.make(env_id)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)
+    env.close()
+
+
+def _rollout(env_id: str, seed: int, steps: int = 300) -> tuple[np.ndarray, list, list, list]:
+    env = gym.make(env_id)
+    env.action_space.seed(seed)
+    obs, _ = env.reset(seed=seed)
+    observations, rewards, terminations, truncations = [obs], [], [], []
+    for _ in range(steps):
+        obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+        observations.append(obs)
+        rewards.append(reward)
+        terminations.append(terminated)
+        truncations.append(truncated)
+        if terminated or truncated:
+            obs, _ = env.reset()
+            observations.append(obs)
+    env.close()
+    return np.array(observations), rewards, terminations, truncations
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_same_seed_reproduces_trajectory_bit_for_bit(env_id: str) -> None:
+    first, second = _rollout(env_id, seed=42), _rollout(env_id, seed=42)
+    assert first[0].tobytes() == second[0].tobytes()
+    assert first[1:] == second[1:]
+    other = _rollout(env_id, seed=43)
+    assert first[0].tobytes() != other[0].tobytes()
+    assert first[1] != other[1]
+
+
+def test_vector_env_seed_reproduces_reset() -> None:
+    a, b, c = (QubeSwingUpVectorEnv(4) for _ in range(3))
+    obs_a, _ = a.reset(seed=5)
+    obs_b, _ = b.reset(seed=5)
+    obs_c, _ = c.reset(seed=6)
+    np.testing.assert_array_equal(obs_a, obs_b)
+    assert not np.array_equal(obs_a, obs_c)
+
+
+# --- config errors ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("env_id", "config", "field"),
+    [
+        (QUBE_ID, {"episode_steps": 0}, "QubeEnvConfig.episode_steps"),
+        (QUBE_ID, {"episode_steps": 2.5}, "QubeEnvConfig.episode_steps"),
+        (QUBE_ID, {"substeps": 0}, "QubeEnvConfig.substeps"),
+        (QUBE_ID, {"sample_time_s": 0.0}, "QubeEnvConfig.sample_time_s"),
+        (QUBE_ID, {"plant": "nope"}, "QubeEnvConfig.plant"),
+        (QUBE_ID, {"plant": 5}, "QubeEnvConfig.plant"),
+        (QUBE_ID, {"reward": {"alpha": -1}}, "QubeRewardWeights.alpha"),
+        (QUBE_ID, {"reward": 3}, "QubeEnvConfig.reward"),
+        (QUBE_ID, {"episod_steps": 5}, "episod_steps"),
+        (QUBE_ID, {"reward": {"alpah": 1.0}}, "alpah"),
+        (QUBE_ID, {"initial_noise": -0.1}, "QubeEnvConfig.initial_noise"),
+        (QUBE_ID, {"initial_alpha_rad": math.nan}, "QubeEnvConfig.initial_alpha_rad"),
+        (QUBE_ID, {"terminate_on_safety_limits": "yes"}, "QubeEnvConfig.terminate_on_safety_limits"),
+        (QUBE_ID, {"observation": {"alpha_dot_max_rad_s": 0}}, "QubeObservationScales.alpha_dot_max_rad_s"),
+        (TRACKING_ID, {"sample_time_s": -0.01}, "MotorEnvConfig.sample_time_s"),
+        (DQN_ID, {"sample_time_s": -0.01}, "MotorEnvConfig.sample_time_s"),
+        (TRACKING_ID, {"reference": {"kind": "square"}}, "ReferenceConfig.kind"),
+        (DQN_ID, {"reference": {"kind": "square"}}, "ReferenceConfig.kind"),
+        (DQN_ID, {"episode_steps": 0}, "MotorEnvConfig.episode_steps"),
+        (DQN_ID, {"motor": {"rotor_inertia_kgm2": 0.0}}, "DCMotorParameters.rotor_inertia_kgm2"),
+        (TRACKING_ID, {"reward": {"band": -0.02}}, "MotorRewardWeights.band"),
+        (TRACKING_ID, {"episod_steps": 5}, "episod_steps"),
+        (TRACKING_ID, {"actuator_noise_std_v": math.inf}, "MotorEnvConfig.actuator_noise_std_v"),
+    ],
+)
+def test_invalid_config_raises_naming_the_field(env_id: str, config: dict, field: str) -> None:
+    with pytest.raises(ConfigError) as excinfo:
+        gym.make(env_id, config=config)
+    assert field in str(excinfo.value)
+
+
+def test_config_mapping_overrides_only_the_named_fields() -> None:
+    env = gym.make(QUBE_ID, config={"episode_steps": 7, "reward": {"alpha": 2.0}, "plant": "courseware"}).unwrapped
+    assert env.config.episode_steps == 7
+    assert env.config.reward.alpha == 2.0
+    assert env.config.reward.theta == QubeRewardWeights().theta
+    assert env.params.name == "courseware"
+    dqn = gym.make(DQN_ID, config={"episode_steps": 9}).unwrapped
+    assert dqn.config.reward.error_rate == 0.0  # the DQN task's own default survives a partial mapping
+    assert dqn.config.reference.kind == "step"
+
+
+@pytest.mark.parametrize("cls", [DCMotorDQNEnv, DCMotorTrackingEnv, QubeSwingUpEnv])
+def test_render_mode_is_refused(cls: type) -> None:
+    with pytest.raises(ValueError, match="render"):
+        cls(render_mode="human")
+
+
+# --- observations and actions ----------------------------------------------------------------------
+
+QUBE_SCALES = QubeObservationScales()
+MOTOR_SCALES = MotorObservationScales()
+_ANGLE = st.floats(-math.pi + 1e-6, math.pi - 1e-6)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    theta=_ANGLE,
+    alpha=_ANGLE,
+    theta_dot=st.floats(-QUBE_SCALES.theta_dot_max_rad_s, QUBE_SCALES.theta_dot_max_rad_s),
+    alpha_dot=st.floats(-QUBE_SCALES.alpha_dot_max_rad_s, QUBE_SCALES.alpha_dot_max_rad_s),
+)
+def test_qube_observation_round_trip(theta: float, alpha: float, theta_dot: float, alpha_dot: float) -> None:
+    obs = qube_observation(theta, alpha, theta_dot, alpha_dot, QUBE_SCALES)
+    assert obs.dtype == np.float32 and obs.shape == (6,)
+    assert np.all(np.abs(obs) <= 1.0)
+    back = qube_state_from_observation(obs, QUBE_SCALES)
+    assert abs(wrap_angle(back[0] - theta)) < 1e-6
+    assert abs(wrap_angle(back[1] - alpha)) < 1e-6
+    assert back[2] == pytest.approx(theta_dot, abs=1e-7 * QUBE_SCALES.theta_dot_max_rad_s * 10)
+    assert back[3] == pytest.approx(alpha_dot, abs=1e-7 * QUBE_SCALES.alpha_dot_max_rad_s * 10)
+
+
+@settings(max_examples=50, deadline=None)
+@given(state=st.lists(st.floats(-1e6, 1e6), min_size=4, max_size=4))
+def test_qube_observation_stays_in_unit_box(state: list[float]) -> None:
+    obs = qube_observation(*state, QUBE_SCALES)
+    assert np.all(np.abs(obs) <= 1.0)
+    assert obs in gym.spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
+
+
+def test_qube_observation_batches_on_the_last_axis() -> None:
+    states = np.random.default_rng(0).uniform(-3, 3, size=(4, 5))
+    batch = qube_observation(*states, QUBE_SCALES)
+    assert batch.shape == (5, 6)
+    for j in range(5):
+        np.testing.assert_array_equal(batch[j], qube_observation(*states[:, j], QUBE_SCALES))
+    np.testing.assert_allclose(qube_state_from_observation(batch, QUBE_SCALES).T, states, atol=1e-5)
+
+
+def test_qube_observation_upright_and_hanging() -> None:
+    np.testing.assert_array_equal(qube_observation(0.0, 0.0, 0.0, 0.0, QUBE_SCALES), [0, 1, 0, 1, 0, 0])
+    hanging = qube_observation(*HANGING, QUBE_SCALES)
+    assert hanging[3] == -1.0
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    speed=st.floats(0.0, MOTOR_SCALES.speed_max_rad_s),
+    reference=st.floats(0.0, MOTOR_SCALES.speed_max_rad_s),
+    speed_rate=st.floats(-MOTOR_SCALES.rate_max_rad_s2, MOTOR_SCALES.rate_max_rad_s2),
+    reference_rate=st.floats(-MOTOR_SCALES.rate_max_rad_s2, MOTOR_SCALES.rate_max_rad_s2),
+)
+def test_tracking_observation_round_trip_within_range(
+    speed: float, reference: float, speed_rate: float, reference_rate: float
+) -> None:
+    obs = tracking_observation(speed, reference, speed_rate, reference_rate, MOTOR_SCALES)
+    assert obs.dtype == np.float32 and obs.shape == (4,)
+    assert np.all(np.abs(obs) <= 1.0)
+    back = decode_tracking_observation(obs, MOTOR_SCALES)
+    assert back["speed"] == pytest.approx(speed, abs=1e-6)
+    assert back["reference"] == pytest.approx(reference, abs=1e-6)
+    assert back["speed_rate"] == pytest.approx(speed_rate, abs=1e-6)
+    assert back["reference_rate"] == pytest.approx(reference_rate, abs=1e-6)
+
+
+@settings(max_examples=50, deadline=None)
+@given(values=st.lists(st.floats(-1e6, 1e6), min_size=4, max_size=4))
+def test_tracking_observation_is_clipped_to_unit_box(values: list[float]) -> None:
+    obs = tracking_observation(*values, MOTOR_SCALES)
+    assert np.all(np.abs(obs) <= 1.0)
+
+
+def test_tracking_observation_end_points() -> None:
+    obs = tracking_observation(0.0, MOTOR_SCALES.speed_max_rad_s, -MOTOR_SCALES.rate_max_rad_s2, 0.0, MOTOR_SCALES)
+    np.testing.assert_array_equal(obs, [-1.0, 1.0, -1.0, 0.0])
+
+
+def test_dqn_env_has_1201_voltages_from_0_to_12_in_10_mv_steps() -> None:
+    env = gym.make(DQN_ID).unwrapped
+    assert isinstance(env, DCMotorDQNEnv)
+    assert env.action_space == gym.spaces.Discrete(1201)
+    assert env.voltages[0] == 0.0 and env.voltages[1] == 0.01 and env.voltages[-1] == 12.0
+    np.testing.assert_allclose(env.voltages, 0.01 * np.arange(1201), rtol=0, atol=1e-12)
+    for j in range(1201):
+        assert env.action_from_voltage(env.voltages[j]) == j
+    assert env.action_from_voltage(-3.0) == 0
+    assert env.action_from_voltage(50.0) == 1200
+    assert env.action_from_voltage(5.004) == 500
+
+
+def test_dqn_action_index_applies_its_voltage() -> None:
+    env = gym.make(DQN_ID).unwrapped
+    env.reset(seed=0)
+    for j in (0, 1, 600, 1200):
+        _, _, _, _, info = env.step(j)
+        assert info["voltage_v"] == pytest.approx(0.01 * j, abs=1e-12)
+    with pytest.raises(ValueError, match="index"):
+        env.step(1201)
+
+
+@pytest.mark.parametrize("volts", [0.0, 3.3, 6.0, 12.0])
+def test_tracking_action_from_voltage_inverts(volts: float) -> None:
+    env = gym.make(TRACKING_ID).unwrapped
+    assert isinstance(env, DCMotorTrackingEnv)
+    env.reset(seed=0)
+    action = env.action_from_voltage(volts)
+    assert action in env.action_space
+    _, _, _, _, info = env.step(action)
+    assert info["voltage_v"] == pytest.approx(volts, abs=1e-5)
+
+
+@pytest.mark.parametrize("volts", [-12.0, -4.5, 0.0, 7.25, 12.0])
+def test_qube_action_from_voltage_inverts(volts: float) -> None:
+    env = gym.make(QUBE_ID).unwrapped
+    env.reset(seed=0)
+    action = env.action_from_voltage(volts)
+    assert action in env.action_space
+    _, _, _, _, info = env.step(action)
+    assert info["voltage_v"] == pytest.approx(volts, abs=1e-5)
+
+
+# --- rewards ---------------------------------------------------------------------------------------
+
+MOTOR_WEIGHTS = MotorRewardWeights()
+QUBE_WEIGHTS = QubeRewardWeights()
+
+
+@pytest.mark.parametrize(
+    ("error", "flagged"),
+    [
+        (0.0, True),
+        (0.02, True),
+        (np.nextafter(0.02, 1.0), False),
+        (-0.02, False),
+        (np.nextafter(-0.02, 0.0), True),
+        (0.5, False),
+        (-0.5, False),
+    ],
+)
+def test_motor_flag_band_is_half_open(error: float, flagged: bool) -> None:
+    reward = motor_reward(error, 0.0, 0.0, MOTOR_WEIGHTS)
+    assert reward == pytest.approx(-MOTOR_WEIGHTS.error * error * error + (100.0 if flagged else 0.0), abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("alpha", "flagged"),
+    [
+        (0.0, True),
+        (math.radians(9.99), True),
+        (math.radians(-9.99), True),
+        (math.radians(10.0) - 1e-12, True),
+        (-math.radians(10.0) + 1e-12, True),
+        (math.radians(10.0) + 1e-12, False),
+        (-math.radians(10.0) - 1e-12, False),
+        (math.radians(10.01), False),
+        (2 * math.pi + 0.01, True),  # wrapped
+        (-2 * math.pi - 0.01, True),
+        (math.pi, False),
+    ],
+)
+def test_qube_flag_inside_10_degrees(alpha: float, flagged: bool) -> None:
+    reward = qube_reward(0.0, alpha, 0.0, 0.0, 0.0, QUBE_WEIGHTS)
+    wrapped = float(wrap_angle(alpha))
+    assert reward == pytest.approx(-QUBE_WEIGHTS.alpha * wrapped**2 + (100.0 if flagged else 0.0), abs=1e-12)
+
+
+@settings(max_examples=50, deadline=None)
+@given(x=st.floats(-50.0, 50.0).filter(lambda v: abs(v) > 1e-3))
+def test_motor_cost_terms_are_quadratic(x: float) -> None:
+    weights = MotorRewardWeights(error=1.3, error_rate=0.7, voltage=0.2)
+    for position in range(3):
+        args = [0.0, 0.0, 0.0]
+        args[position] = x
+        single = motor_cost(*args, weights)
+        args[position] = 2 * x
+        assert motor_cost(*args, weights) == pytest.approx(4 * single, rel=1e-12)
+        assert single > 0
+
+
+@settings(max_examples=50, deadline=None)
+@given(x=st.floats(-1.5, 1.5).filter(lambda v: abs(v) > 1e-3))
+def test_qube_cost_terms_are_quadratic(x: float) -> None:
+    weights = QubeRewardWeights(theta=0.3, alpha=1.1, theta_dot=0.05, alpha_dot=0.02, voltage=0.01)
+    for position in range(5):
+        args = [0.0] * 5
+        args[position] = x
+        single = qube_cost(*args, weights)
+        args[position] = 2 * x  # |2x| < π, so wrapping α changes nothing
+        assert qube_cost(*args, weights) == pytest.approx(4 * single, rel=1e-12)
+        assert single > 0
+
+
+def test_rewards_vectorize() -> None:
+    errors = np.array([-0.5, -0.02, 0.0, 0.02, 0.5])
+    batch = motor_reward(errors, 0.0, 1.0, MOTOR_WEIGHTS)
+    np.testing.assert_array_equal(batch, [motor_reward(float(e), 0.0, 1.0, MOTOR_WEIGHTS) for e in errors])
+
+
+def _motor_voltage_term(env, speed0: float, action) -> tuple[float, float]:
+    """(reward minus its state terms, applied voltage) for one step from a fixed start."""
+    _, info0 = env.reset(seed=1, options={"speed_rad_s": speed0})
+    _, reward, _, _, info = env.step(action)
+    ts = env.config.sample_time_s
+    weights = env.config.reward
+    error = info["reference_rad_s"] - info["speed_rad_s"]
+    error_rate = (info["reference_rad_s"] - info0["reference_rad_s"]) / ts - (info["speed_rad_s"] - speed0) / ts
+    state_terms = -motor_cost(error, error_rate, 0.0, weights) + weights.flag * (-weights.band < error <= weights.band)
+    return reward - state_terms, info["voltage_v"]
+
+
+@pytest.mark.parametrize("env_id", [DQN_ID, TRACKING_ID])
+def test_motor_reward_charges_the_voltage_applied_over_the_last_step(env_id: str) -> None:
+    env = gym.make(env_id).unwrapped
+    low, high = (0, 1200) if env_id == DQN_ID else (np.array([-1.0], np.float32), np.array([1.0], np.float32))
+    residual_low, v_low = _motor_voltage_term(env, 0.5, low)
+    residual_high, v_high = _motor_voltage_term(env, 0.5, high)
+    assert (v_low, v_high) == (0.0, 12.0)
+    weights = env.config.reward
+    assert residual_low == pytest.approx(-weights.voltage * v_low**2, abs=1e-9)
+    assert residual_high == pytest.approx(-weights.voltage * v_high**2, abs=1e-9)
+    assert residual_low - residual_high == pytest.approx(weights.voltage * 144.0, rel=1e-9)
+
+
+def test_qube_reward_charges_the_voltage_applied_over_the_last_step() -> None:
+    env = gym.make(QUBE_ID).unwrapped
+    start = (0.1, 0.05, 0.2, -0.3)
+    weights = env.config.reward
+    residuals = {}
+    for volts in (-12.0, 3.0, 12.0):
+        env.reset(options={"state": start})
+        _, reward, _, _, info = env.step(env.action_from_voltage(volts))
+        th, al, td, ad = info["state"]
+        assert info["voltage_v"] == pytest.approx(volts, abs=1e-5)
+        upright = abs(wrap_angle(al)) < weights.upright_band_rad
+        state_terms = -qube_cost(th, al, td, ad, 0.0, weights) + weights.flag * upright
+        residuals[volts] = (reward - state_terms, info["voltage_v"])
+    for residual, applied in residuals.values():
+        assert residual == pytest.approx(-weights.voltage * applied**2, rel=1e-9)
+    difference = residuals[3.0][0] - residuals[12.0][0]
+    assert difference == pytest.approx(weights.voltage * (residuals[12.0][1] ** 2 - residuals[3.0][1] ** 2), rel=1e-9)
+
+
+def test_qube_reward_near_upright_includes_flag() -> None:
+    env = gym.make(QUBE_ID, config={"initial_alpha_rad": 0.0, "initial_noise": 0.0}).unwrapped
+    env.reset(seed=0)
+    _, reward, _, _, _ = env.step(np.zeros(1, np.float32))
+    assert 99.0 < reward <= 100.0
+
+
+# --- episode ends ----------------------------------------------------------------------------------
+
+
+def test_qube_truncates_at_2000_steps_and_never_terminates_in_sim() -> None:
+    env = gym.make(QUBE_ID)
+    env.reset(seed=0)
+    action = np.ones(1, np.float32)  # full voltage: the arm runs far past its ±150° hardware limit
+    beyond_limit = False
+    for k in range(1, 2001):
+        _, _, terminated, truncated, info = env.step(action)
+        beyond_limit |= abs(info["state"][0]) > TUTORIAL.arm_limit_rad
+        assert not terminated
+        assert truncated == (k == 2000)
+    assert beyond_limit
+
+
+def test_qube_safety_limits_terminate_beyond_the_arm_limit() -> None:
+    env = QubeSwingUpEnv({"terminate_on_safety_limits": True})
+    limit = TUTORIAL.arm_limit_rad
+    env.reset(options={"state": (limit - math.radians(5.0), math.pi, 0.0, 0.0)})
+    for step in range(1, 200):
+        _, _, terminated, truncated, info = env.step(np.ones(1, np.float32))
+        assert terminated == (abs(info["state"][0]) > limit)
+        assert not truncated
+        if terminated:
+            break
+    assert terminated and step > 1  # it took driving to get there
+    env.reset(options={"state": (-limit + math.radians(5.0), math.pi, 0.0, 0.0)})
+    for _ in range(200):
+        _, _, terminated, _, info = env.step(-np.ones(1, np.float32))
+        if terminated:
+            break
+    assert terminated and info["state"][0] < -limit
+
+
+@pytest.mark.parametrize("action", [1.5, -1.5])
+def test_qube_safety_limits_terminate_on_out_of_band_action(action: float) -> None:
+    env = QubeSwingUpEnv({"terminate_on_safety_limits": True})
+    env.reset(options={"state": HANGING})
+    _, _, terminated, _, info = env.step(np.array([action], np.float32))
+    assert terminated and info["action_out_of_band"]
+    assert abs(info["voltage_v"]) == 12.0  # still saturated
+    env.reset(options={"state": HANGING})
+    _, _, terminated, _, _ = env.step(np.array([1.0], np.float32))
+    assert not terminated
+
+
+def test_qube_out_of_band_action_does_not_terminate_in_sim() -> None:
+    env = QubeSwingUpEnv()
+    env.reset(options={"state": HANGING})
+    _, _, terminated, _, info = env.step(np.array([1.5], np.float32))
+    assert not terminated and info["action_out_of_band"]
+
+
+@pytest.mark.parametrize(("env_id", "steps"), [(DQN_ID, 1000), (TRACKING_ID, 600)])
+def test_motor_episodes_truncate_at_their_default_length(env_id: str, steps: int) -> None:
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    for k in range(1, steps + 1):
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        assert not terminated
+        assert truncated == (k == steps)
+
+
+def test_motor_tracking_safety_limit_terminates_on_out_of_band_action() -> None:
+    env = DCMotorTrackingEnv({"terminate_on_safety_limits": True})
+    env.reset(seed=0)
+    _, _, terminated, _, info = env.step(np.array([1.5], np.float32))
+    assert terminated and info["voltage_v"] == 12.0
+    _, _, terminated, _, _ = env.step(np.array([1.0], np.float32))
+    assert not terminated
+
+
+def test_qube_reset_state_option() -> None:
+    env = QubeSwingUpEnv()
+    obs, info = env.reset(options={"state": (0.2, -0.1, 0.5, 1.0)})
+    np.testing.assert_array_equal(info["state"], [0.2, -0.1, 0.5, 1.0])
+    np.testing.assert_array_equal(obs, qube_observation(0.2, -0.1, 0.5, 1.0, env.config.observation))
+    with pytest.raises(ValueError, match="4 finite numbers"):
+        env.reset(options={"state": (0.0, math.nan, 0.0, 0.0)})
+
+
+def test_qube_default_reset_is_near_hanging() -> None:
+    env = QubeSwingUpEnv()
+    for seed in range(20):
+        _, info = env.reset(seed=seed)
+        deviation = np.array(info["state"]) - np.array(HANGING)
+        assert np.all(np.abs(deviation) <= env.config.initial_noise)
+
+
+# --- vector env ------------------------------------------------------------------------------------
+
+
+def _scalar_envs(states: np.ndarray, config: dict | None = None) -> list[QubeSwingUpEnv]:
+    envs = [QubeSwingUpEnv(config) for _ in range(states.shape[1])]
+    for j, env in enumerate(envs):
+        env.reset(options={"state": states[:, j]})
+    return envs
+
+
+def test_vector_env_matches_scalar_envs() -> None:
+    n = 8
+    vec = QubeSwingUpVectorEnv(num_envs=n)
+    vec.reset(seed=0)
+    rng = np.random.default_rng(1)
+    states = rng.uniform(-1.0, 1.0, size=(4, n))
+    states[1] += np.linspace(0.0, math.pi, n)  # from upright to hanging
+    vec.state = states.copy()
+    envs = _scalar_envs(states)
+    for _ in range(300):
+        actions = rng.uniform(-1.0, 1.0, size=(n, 1)).astype(np.float32)
+        obs, reward, terminated, truncated, info = vec.step(actions)
+        assert obs.shape == (n, 6) and obs in vec.observation_space
+        assert "final_obs" not in info
+        for j, env in enumerate(envs):
+            s_obs, s_reward, s_terminated, s_truncated, _ = env.step(actions[j])
+            np.testing.assert_allclose(vec.state[:, j], env.state, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(obs[j], s_obs, atol=1e-6)
+            assert reward[j] == pytest.approx(s_reward, rel=1e-9, abs=1e-9)
+            assert (terminated[j], truncated[j]) == (s_terminated, s_truncated)
+
+
+def test_vector_env_same_step_autoreset_returns_final_obs_on_truncation() -> None:
+    n, episode = 8, 5
+    config = {"episode_steps": episode}
+    vec = QubeSwingUpVectorEnv(num_envs=n, config=config)
+    assert vec.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+    vec.reset(seed=0)
+    states = vec.state.copy()
+    envs = _scalar_envs(states, config)
+    actions = np.full((n, 1), 0.5, np.float32)
+    for k in range(1, episode + 1):
+        obs, reward, terminated, truncated, info = vec.step(actions)
+        scalar = [env.step(actions[j]) for j, env in enumerate(envs)]
+        assert not np.any(terminated)
+        if k < episode:
+            assert not np.any(truncated) and "final_obs" not in info
+    assert np.all(truncated)
+    assert np.all(info["_final_obs"])
+    for j in range(n):
+        np.testing.assert_allclose(info["final_obs"][j], scalar[j][0], atol=1e-6)
+        assert reward[j] == pytest.approx(scalar[j][1], rel=1e-9)
+        assert scalar[j][3]  # the scalar env truncated on the same step
+    # The returned observation opens the next episode: back near hanging, at rest within the noise.
+    assert not np.allclose(obs, info["final_obs"])
+    assert np.all(obs[:, 3] < -0.99)
+    np.testing.assert_array_equal(vec.steps, 0)
+    for k in range(1, episode + 1):
+        _, _, _, truncated, _ = vec.step(actions)
+        assert np.all(truncated) == (k == episode)
+
+
+def test_vector_env_autoresets_only_the_ended_sub_envs() -> None:
+    n = 4
+    vec = QubeSwingUpVectorEnv(num_envs=n, config={"terminate_on_safety_limits": True})
+    vec.reset(seed=0)
+    states = vec.state.copy()
+    envs = _scalar_envs(states, {"terminate_on_safety_limits": True})
+    actions = np.array([[1.5], [0.2], [-0.3], [0.0]], np.float32)
+    obs, _, terminated, truncated, info = vec.step(actions)
+    np.testing.assert_array_equal(terminated, [True, False, False, False])
+    assert not np.any(truncated)
+    np.testing.assert_array_equal(info["_final_obs"], [True, False, False, False])
+    s_obs = [env.step(actions[j])[0] for j, env in enumerate(envs)]
+    np.testing.assert_allclose(info["final_obs"][0], s_obs[0], atol=1e-6)
+    for j in range(1, n):
+        np.testing.assert_allclose(obs[j], s_obs[j], atol=1e-6)
+    assert vec.steps.tolist() == [0, 1, 1, 1]
+
+
+@pytest.mark.parametrize("num_envs", [0, -1, 2.0, True])
+def test_vector_env_rejects_bad_num_envs(num_envs: object) -> None:
+    with pytest.raises(ConfigError, match="num_envs"):
+        QubeSwingUpVectorEnv(num_envs=num_envs)  # type: ignore[arg-type]
