@@ -1,0 +1,13 @@
+# Tutorial §6: DDPG swing-up and balance of the QUBE-Servo 2 (the env's defaults, written out).
+id: rl_hil/QubeSwingUp-v0
+config:
+  plant: tutorial              # or: courseware (the "real-style" mismatch)
+  sample_time_s: 0.01
+  substeps: 10                 # RK4 at 1 ms
+  episode_steps: 2000          # 20 s
+  initial_alpha_rad: 3.141592653589793   # hanging
+  initial_noise: 0.05
+  actuator_noise_std_v: 0.0
+  reward: {theta: 0.1, alpha: 1.0, theta_dot: 0.001, alpha_dot: 0.001, voltage: 0.001, upright_band_rad: 0.17453292519943295, flag: 100.0}
+  observation: {theta_dot_max_rad_s: 30.0, alpha_dot_max_rad_s: 40.0}
+  terminate_on_safety_limits: false   # true on the real rig (isDone: arm beyond 150 deg, action outside [-1, 1])

@@ -1,0 +1,128 @@
+"""``rl-hil`` command line: run the classical baselines and validate them like an RL policy.
+
+    rl-hil swingup [--out DIR]                     main job: energy swing-up + LQR on both profiles
+    rl-hil validate motor-lqt [--out DIR]          LQ tracking of a 1 rad/s step (the motor yardstick)
+    rl-hil validate qube-lqr [--alpha0-deg 10]     LQR balance from a tilted start
+    rl-hil validate qube-swingup [--profile P]     energy swing-up from hanging
+
+Each prints a metrics table, writes a PNG of the response and a JSON of the metrics under --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+from rl_hil.validate import (
+    format_metrics,
+    pendulum_metrics,
+    plot_motor,
+    plot_qube,
+    simulate,
+    tracking_metrics,
+    write_metrics_json,
+)
+
+PROFILE_NAMES = ("tutorial", "courseware")
+
+
+def _qube_runs(kind: str, profiles: Sequence[str], seed: int, alpha0_deg: float) -> dict[str, tuple[Any, dict]]:
+    from rl_hil.control.adapters import QubePolicy
+    from rl_hil.control.qube_baselines import EnergySwingUp, QubeLQR
+    from rl_hil.envs.qube import QubeSwingUpEnv
+    from rl_hil.plants.qube import profile
+
+    runs = {}
+    for name in profiles:
+        params = profile(name)
+        env = QubeSwingUpEnv({"plant": name})
+        if kind == "qube-lqr":
+            controller: Any = QubeLQR(params)
+            options = {"state": [0.0, math.radians(alpha0_deg), 0.0, 0.0]}
+        else:
+            controller = EnergySwingUp(params)
+            options = None
+        traj = simulate(env, QubePolicy(controller, env), seed=seed, options=options)
+        runs[name] = (traj, pendulum_metrics(traj))
+    return runs
+
+
+def _motor_runs(seed: int) -> dict[str, tuple[Any, dict]]:
+    from rl_hil.control.adapters import MotorPolicy
+    from rl_hil.control.motor_lqt import MotorLQT
+    from rl_hil.envs.motor import DCMotorDQNEnv, DCMotorTrackingEnv
+
+    envs = {
+        "DQN task (1201 voltages)": DCMotorDQNEnv(),
+        "tracking task (continuous)": DCMotorTrackingEnv(
+            {"reference": {"kind": "step", "amplitude": 1.0}, "episode_steps": 1000}
+        ),
+    }
+    runs = {}
+    for name, env in envs.items():
+        controller = MotorLQT(env.config.motor, env.config.sample_time_s)
+        traj = simulate(env, MotorPolicy(controller, env), seed=seed, options={"speed_rad_s": 0.0})
+        runs[name] = (traj, tracking_metrics(traj))
+    return runs
+
+
+def run_validation(kind: str, out: Path, profiles: Sequence[str], seed: int, alpha0_deg: float, stem: str) -> dict:
+    if kind == "motor-lqt":
+        runs = _motor_runs(seed)
+        title = "LQ tracking (integral action + feedforward, Kalman-estimated current), 1.0 rad/s step"
+        png = plot_motor({k: v[0] for k, v in runs.items()}, out / f"{stem}.png", title)
+    else:
+        runs = _qube_runs(kind, profiles, seed, alpha0_deg)
+        title = "LQR balance from α₀ = %g°" % alpha0_deg if kind == "qube-lqr" else "energy swing-up + LQR catch"
+        png = plot_qube({k: v[0] for k, v in runs.items()}, out / f"{stem}.png", f"{title}: {', '.join(profiles)}")
+    for name, (_, metrics) in runs.items():
+        print(format_metrics(f"{kind} — {name}", metrics))
+        print()
+    payload = {"kind": kind, "seed": seed, "runs": {k: v[1] for k, v in runs.items()}}
+    write_metrics_json(out / f"{stem}.json", payload)
+    print(f"plot: {png}")
+    print(f"metrics: {out / f'{stem}.json'}")
+    return payload
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rl-hil", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    swing = sub.add_parser("swingup", help="main job: classical swing-up of the simulated QUBE, plot of the response")
+    swing.add_argument("--out", type=Path, default=Path("out"))
+    swing.add_argument("--seed", type=int, default=1)
+    swing.add_argument("--profile", choices=PROFILE_NAMES, action="append", help="default: both profiles")
+
+    val = sub.add_parser("validate", help="run a classical baseline on its env and report the metrics")
+    val.add_argument("baseline", choices=("motor-lqt", "qube-lqr", "qube-swingup"))
+    val.add_argument("--out", type=Path, default=Path("out"))
+    val.add_argument("--seed", type=int, default=1)
+    val.add_argument("--profile", choices=PROFILE_NAMES, action="append", help="QUBE profiles (default: both)")
+    val.add_argument("--alpha0-deg", type=float, default=10.0, help="initial pendulum angle for qube-lqr [deg]")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    profiles = tuple(args.profile) if args.profile else PROFILE_NAMES
+    if args.command == "swingup":
+        payload = run_validation("qube-swingup", args.out, profiles, args.seed, 0.0, "swingup")
+    else:
+        if not math.isfinite(args.alpha0_deg):
+            print("error: --alpha0-deg must be finite", file=sys.stderr)
+            return 2
+        stem = args.baseline.replace("-", "_")
+        payload = run_validation(args.baseline, args.out, profiles, args.seed, args.alpha0_deg, stem)
+    if args.command == "swingup":
+        failed = [k for k, m in payload["runs"].items() if not (m["held_to_end"] and m["max_abs_theta_deg"] < 150.0)]
+        if failed:
+            print(f"swing-up did not reach and hold upright within the arm limit on: {', '.join(failed)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
