@@ -81,7 +81,7 @@ def simulate(
         actions.append(np.asarray(action))
         rewards.append(reward)
         voltages.append(info["voltage_v"])
-        costs.append(info["cost"] if "cost" in info else _qube_cost_from_info(env, info))
+        costs.append(info["cost"])
         if "state" in info:
             states.append(info["state"])
         if "speed_rad_s" in info:
@@ -105,13 +105,6 @@ def simulate(
         signals=signals,
         terminated=bool(terminated),
     )
-
-
-def _qube_cost_from_info(env: Any, info: dict[str, Any]) -> float:
-    from rl_hil.envs.qube import qube_cost
-
-    th, al, td, ad = info["state"]
-    return float(qube_cost(th, al, td, ad, info["voltage_v"], env.unwrapped.config.reward))
 
 
 def tracking_metrics(traj: Trajectory, band_fraction: float = 0.02) -> dict[str, float]:

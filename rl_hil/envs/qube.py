@@ -226,7 +226,12 @@ class QubeSwingUpEnv(gym.Env):
         reward = float(qube_reward(th, al, td, ad, voltage, cfg.reward))
         terminated = bool(cfg.terminate_on_safety_limits and (out_of_band or abs(th) > self.params.arm_limit_rad))
         truncated = self._step >= cfg.episode_steps
-        info = {"voltage_v": voltage, "state": np.array(self.state), "action_out_of_band": out_of_band}
+        info = {
+            "voltage_v": voltage,
+            "state": np.array(self.state),
+            "cost": float(qube_cost(th, al, td, ad, voltage, cfg.reward)),
+            "action_out_of_band": out_of_band,
+        }
         return qube_observation(th, al, td, ad, cfg.observation), reward, terminated, truncated, info
 
 
