@@ -32,9 +32,10 @@ import platform
 import statistics
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 try:  # run as `python bench/sim_speed.py` from the repo root without an install
     import rl_hil  # noqa: F401
@@ -138,7 +139,12 @@ class Row:
             "sample_time_s": self.sample_time_s,
             "note": self.note,
             "repeats": [
-                {"steps": r.steps, "seconds": r.seconds, "steps_per_s": r.rate, "env_steps_per_s": r.rate * self.num_envs}
+                {
+                    "steps": r.steps,
+                    "seconds": r.seconds,
+                    "steps_per_s": r.rate,
+                    "env_steps_per_s": r.rate * self.num_envs,
+                }
                 for r in self.runs
             ],
             "steps_per_s_median": self.median,
@@ -245,7 +251,9 @@ def run_all(seconds: float, repeats: int, batches: Sequence[int], max_steps: int
 
     made = gym.make(ENV_ID)
     rows.append(
-        measure("env (gym.make)", 1, ts, single_env_stepper(made, seed), check_every=16, note=wrapper_chain(made), **common)
+        measure(
+            "env (gym.make)", 1, ts, single_env_stepper(made, seed), check_every=16, note=wrapper_chain(made), **common
+        )
     )
     made.close()
 
@@ -330,7 +338,17 @@ def _fmt(x: float, digits: int = 0) -> str:
 
 
 def format_table(rows: Sequence[Row]) -> str:
-    header = ["row", "N", "runs", "steps/s med", "steps/s best", "env-steps/s med", "env-steps/s best", "RTF total", "RTF per env"]
+    header = [
+        "row",
+        "N",
+        "runs",
+        "steps/s med",
+        "steps/s best",
+        "env-steps/s med",
+        "env-steps/s best",
+        "RTF total",
+        "RTF per env",
+    ]
     body = [
         [
             r.name,
@@ -349,7 +367,7 @@ def format_table(rows: Sequence[Row]) -> str:
 
     def line(cells: list[str]) -> str:
         first = cells[0].ljust(widths[0])
-        rest = [cell.rjust(w) for cell, w in zip(cells[1:], widths[1:])]
+        rest = [cell.rjust(w) for cell, w in zip(cells[1:], widths[1:], strict=True)]
         return "  ".join([first, *rest])
 
     out = [line(header), "  ".join("-" * w for w in widths)]

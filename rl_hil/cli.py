@@ -13,8 +13,9 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from rl_hil.validate import (
     format_metrics,
@@ -76,7 +77,7 @@ def run_validation(kind: str, out: Path, profiles: Sequence[str], seed: int, alp
         png = plot_motor({k: v[0] for k, v in runs.items()}, out / f"{stem}.png", title)
     else:
         runs = _qube_runs(kind, profiles, seed, alpha0_deg)
-        title = "LQR balance from α₀ = %g°" % alpha0_deg if kind == "qube-lqr" else "energy swing-up + LQR catch"
+        title = f"LQR balance from α₀ = {alpha0_deg:g}°" if kind == "qube-lqr" else "energy swing-up + LQR catch"
         png = plot_qube({k: v[0] for k, v in runs.items()}, out / f"{stem}.png", f"{title}: {', '.join(profiles)}")
     for name, (_, metrics) in runs.items():
         print(format_metrics(f"{kind} — {name}", metrics))
@@ -89,7 +90,9 @@ def run_validation(kind: str, out: Path, profiles: Sequence[str], seed: int, alp
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rl-hil", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="rl-hil", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     swing = sub.add_parser("swingup", help="main job: classical swing-up of the simulated QUBE, plot of the response")

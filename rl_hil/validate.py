@@ -29,9 +29,10 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -122,8 +123,10 @@ def tracking_metrics(traj: Trajectory, band_fraction: float = 0.02) -> dict[str,
         metrics["rise_time_s"] = float(t[above90[0]] - t[above10[0]]) if len(above90) else math.inf
         metrics["overshoot_pct"] = max(0.0, float(np.max((y - target) * np.sign(span)) / abs(span) * 100.0))
         outside = np.nonzero(np.abs(y - target) > band_fraction * abs(span))[0]
-        metrics["settling_time_s"] = float(t[outside[-1] + 1]) if len(outside) and outside[-1] + 1 < len(t) else (
-            0.0 if not len(outside) else math.inf
+        metrics["settling_time_s"] = (
+            float(t[outside[-1] + 1])
+            if len(outside) and outside[-1] + 1 < len(t)
+            else (0.0 if not len(outside) else math.inf)
         )
     tail = max(1, len(y) // 10)
     metrics["steady_state_error"] = abs(target - float(np.mean(y[-tail:])))

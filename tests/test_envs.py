@@ -419,7 +419,7 @@ def test_qube_safety_limits_terminate_beyond_the_arm_limit() -> None:
     env = QubeSwingUpEnv({"terminate_on_safety_limits": True})
     limit = TUTORIAL.arm_limit_rad
     env.reset(options={"state": (limit - math.radians(5.0), math.pi, 0.0, 0.0)})
-    for step in range(1, 200):
+    for step in range(1, 200):  # noqa: B007 (read after the loop)
         _, _, terminated, truncated, info = env.step(np.ones(1, np.float32))
         assert terminated == (abs(info["state"][0]) > limit)
         assert not truncated

@@ -84,8 +84,12 @@ def test_pendulum_metrics_never_upright():
 @pytest.mark.parametrize("env_cls", [DCMotorDQNEnv, DCMotorTrackingEnv])
 def test_lqt_tracks_a_unit_step_within_the_voltage_band(env_cls):
     env = env_cls({"reference": {"kind": "step", "amplitude": 1.0}, "episode_steps": 1000})
-    traj = simulate(env, MotorPolicy(MotorLQT(env.config.motor, env.config.sample_time_s), env), seed=0,
-                    options={"speed_rad_s": 0.0})
+    traj = simulate(
+        env,
+        MotorPolicy(MotorLQT(env.config.motor, env.config.sample_time_s), env),
+        seed=0,
+        options={"speed_rad_s": 0.0},
+    )
     m = tracking_metrics(traj)
     assert m["steady_state_error"] < 0.02
     assert 0.0 <= traj.voltages.min() and traj.voltages.max() <= 12.0
@@ -98,11 +102,17 @@ def test_lqt_integral_action_removes_model_mismatch():
 
     env = DCMotorTrackingEnv({"reference": {"kind": "step", "amplitude": 0.8}, "episode_steps": 1500})
     nominal = env.config.motor
-    env_mismatch = DCMotorTrackingEnv({"reference": {"kind": "step", "amplitude": 0.8}, "episode_steps": 1500,
-                                       "motor": {"viscous_friction_nms": 0.13}})
+    env_mismatch = DCMotorTrackingEnv(
+        {
+            "reference": {"kind": "step", "amplitude": 0.8},
+            "episode_steps": 1500,
+            "motor": {"viscous_friction_nms": 0.13},
+        }
+    )
     controller = MotorLQT(replace(nominal), env.config.sample_time_s)
-    m = tracking_metrics(simulate(env_mismatch, MotorPolicy(controller, env_mismatch), seed=0,
-                                  options={"speed_rad_s": 0.0}))
+    m = tracking_metrics(
+        simulate(env_mismatch, MotorPolicy(controller, env_mismatch), seed=0, options={"speed_rad_s": 0.0})
+    )
     assert m["steady_state_error"] < 1e-3
 
 

@@ -85,7 +85,11 @@ class MotorLQT:
         x_hat = self._x_prior + self.filter_gain * innovation
         error = reference - speed
         x_ss = self.steady_state_per_speed * reference
-        u = self.voltage_per_speed * reference - float(self.state_gain @ (x_hat - x_ss)) + self.integral_gain * self._integral
+        u = (
+            self.voltage_per_speed * reference
+            - float(self.state_gain @ (x_hat - x_ss))
+            + self.integral_gain * self._integral
+        )
         u_sat = min(max(u, m.voltage_min_v), m.voltage_max_v)
         saturated_same_way = (u > m.voltage_max_v and error > 0) or (u < m.voltage_min_v and error < 0)
         if not saturated_same_way:

@@ -76,7 +76,11 @@ class MotorRewardWeights:
 
 def motor_cost(error: Any, error_rate: Any, voltage: Any, weights: MotorRewardWeights) -> Any:
     """The quadratic cost alone, Q_e e² + Q_ė ė² + R_u V² (what validation sums as 'cost')."""
-    return weights.error * error * error + weights.error_rate * error_rate * error_rate + weights.voltage * voltage * voltage
+    return (
+        weights.error * error * error
+        + weights.error_rate * error_rate * error_rate
+        + weights.voltage * voltage * voltage
+    )
 
 
 def motor_reward(error: Any, error_rate: Any, voltage: Any, weights: MotorRewardWeights) -> Any:

@@ -35,7 +35,7 @@ class MinMax:
         return self.low + (x_n + 1.0) * (0.5 * (self.high - self.low))
 
     @classmethod
-    def symmetric(cls, limit: float) -> "MinMax":
+    def symmetric(cls, limit: float) -> MinMax:
         return cls(-limit, limit)
 
 

@@ -46,7 +46,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from rl_hil._validation import ConfigError, from_mapping, require_finite, require_int, require_non_negative, require_positive
+from rl_hil._validation import (
+    ConfigError,
+    from_mapping,
+    require_finite,
+    require_int,
+    require_non_negative,
+    require_positive,
+)
 from rl_hil.envs.normalization import MinMax
 from rl_hil.plants.qube import QubeParameters, integrate, integrate_batch, profile, wrap_angle
 
@@ -83,7 +90,9 @@ def qube_cost(theta: Any, alpha: Any, theta_dot: Any, alpha_dot: Any, voltage: A
     )
 
 
-def qube_reward(theta: Any, alpha: Any, theta_dot: Any, alpha_dot: Any, voltage: Any, weights: QubeRewardWeights) -> Any:
+def qube_reward(
+    theta: Any, alpha: Any, theta_dot: Any, alpha_dot: Any, voltage: Any, weights: QubeRewardWeights
+) -> Any:
     """r = −cost + flag·[|wrap(α)| < band]."""
     upright = np.abs(wrap_angle(alpha)) < weights.upright_band_rad
     return -qube_cost(theta, alpha, theta_dot, alpha_dot, voltage, weights) + weights.flag * upright
@@ -98,7 +107,9 @@ class QubeObservationScales:
         require_positive(self, "theta_dot_max_rad_s", "alpha_dot_max_rad_s")
 
 
-def qube_observation(theta: Any, alpha: Any, theta_dot: Any, alpha_dot: Any, scales: QubeObservationScales) -> np.ndarray:
+def qube_observation(
+    theta: Any, alpha: Any, theta_dot: Any, alpha_dot: Any, scales: QubeObservationScales
+) -> np.ndarray:
     """[sin θ, cos θ, sin α, cos α, θ̇/θ̇_max, α̇/α̇_max], rates clipped to [−1, 1]; last axis, float32."""
     obs = np.stack(
         [

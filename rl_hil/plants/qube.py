@@ -43,8 +43,9 @@ hold), ``substeps`` steps per period (default 10 × 1 ms under Ts = 10 ms).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -160,29 +161,29 @@ class QubeParameters:
         """Potential energy from hanging to upright, 2 m_p g l [J]."""
         return 2 * self.pendulum_mass_kg * self.gravity_m_s2 * self.pendulum_com_m
 
-    def constants(self) -> "QubeConstants":
+    def constants(self) -> QubeConstants:
         """The lumped coefficients the equations of motion use (computed once per parameter set)."""
         n = self.gear_ratio
         jp = self.pendulum_inertia_pivot_kgm2
         ja = self.pendulum_axial_inertia_kgm2
-        l = self.pendulum_com_m
+        com = self.pendulum_com_m
         return QubeConstants(
             m11_base=self.arm_inertia_axis_kgm2
             + n * n * self.motor_inertia_kgm2
             + self.pendulum_mass_kg * self.arm_length_m**2
             + ja,
             delta=jp - ja,
-            coupling=self.pendulum_mass_kg * self.arm_length_m * l,
+            coupling=self.pendulum_mass_kg * self.arm_length_m * com,
             pendulum_inertia=jp,
             torque_per_volt=n * self.torque_constant_nm_per_a / self.motor_resistance_ohm,
             arm_viscous=self.arm_damping_nms
             + n * n * self.motor_damping_nms
             + n * n * self.torque_constant_nm_per_a * self.back_emf_constant_vs_per_rad / self.motor_resistance_ohm,
             pendulum_viscous=self.pendulum_damping_nms,
-            gravity_torque=self.pendulum_mass_kg * self.gravity_m_s2 * l,
+            gravity_torque=self.pendulum_mass_kg * self.gravity_m_s2 * com,
         )
 
-    def without_losses(self) -> "QubeParameters":
+    def without_losses(self) -> QubeParameters:
         """Same geometry with all damping and back-EMF removed (an energy-conserving plant)."""
         return replace(
             self,
@@ -312,7 +313,9 @@ def integrate(
     return th, al, td, ad
 
 
-def integrate_batch(state: np.ndarray, voltage: np.ndarray, period_s: float, substeps: int, k: QubeConstants) -> np.ndarray:
+def integrate_batch(
+    state: np.ndarray, voltage: np.ndarray, period_s: float, substeps: int, k: QubeConstants
+) -> np.ndarray:
     """Advance a batch, ``state`` of shape (4, N) and ``voltage`` of shape (N,), by one control period."""
     th, al, td, ad = state
     dt = period_s / substeps
@@ -332,9 +335,7 @@ def derivative(state: np.ndarray, voltage: float, params: QubeParameters) -> np.
 def mass_matrix(alpha: float, params: QubeParameters) -> np.ndarray:
     k = params.constants()
     s, c = math.sin(alpha), math.cos(alpha)
-    return np.array(
-        [[k.m11_base + k.delta * s * s, k.coupling * c], [k.coupling * c, k.pendulum_inertia]]
-    )
+    return np.array([[k.m11_base + k.delta * s * s, k.coupling * c], [k.coupling * c, k.pendulum_inertia]])
 
 
 def mechanical_energy(state: np.ndarray, params: QubeParameters) -> float:
