@@ -49,7 +49,9 @@ class PiecewiseConstant:
     def __post_init__(self) -> None:
         if len(self.switch_times_s) != len(self.levels) or not self.levels:
             raise ConfigError("PiecewiseConstant needs one level per switch time, at least one")
-        if self.switch_times_s[0] != 0.0 or any(b <= a for a, b in zip(self.switch_times_s[:-1], self.switch_times_s[1:], strict=True)):
+        if self.switch_times_s[0] != 0.0 or any(
+            b <= a for a, b in zip(self.switch_times_s[:-1], self.switch_times_s[1:], strict=True)
+        ):
             raise ConfigError("PiecewiseConstant.switch_times_s must start at 0 and increase")
 
     def __call__(self, t: np.ndarray | float) -> np.ndarray:
