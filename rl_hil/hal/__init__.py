@@ -1,0 +1,1 @@
+"""Hardware abstraction layer (filled in below)."""

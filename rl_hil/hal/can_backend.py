@@ -1,0 +1,70 @@
+"""``can`` backend: the board behind any python-can interface.
+
+``virtual`` (one process), ``slcan`` (a USB–CAN adapter, or the virtual QUBE on a pseudo-terminal),
+``socketcan``, ``pcan``, … — whatever python-can supports, chosen by ``CanConfig.interface``. The
+bus is opened in ``open`` and shut down in ``close`` (after the 0 V command). ``read`` drains every
+frame already queued (so the velocity estimate sees every sample) and returns the newest sample,
+waiting for one only when none is queued.
+"""
+
+from __future__ import annotations
+
+import time
+
+import can
+
+from rl_hil.hal.device import Device, DeviceConfig
+from rl_hil.hal.errors import DeviceFaultError, HalError
+from rl_hil.hal.sample import DeviceSample
+
+
+class CanDevice(Device):
+    def __init__(self, config: DeviceConfig):
+        super().__init__(config)
+        self.bus: can.BusABC | None = None
+
+    def _open_backend(self) -> None:
+        c = self.config.can
+        try:
+            self.bus = can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate, **c.options)
+        except (can.CanError, OSError, ValueError) as error:
+            raise HalError(f"cannot open CAN interface {c.interface!r} channel {c.channel!r}: {error}") from error
+
+    def _close_backend(self) -> None:
+        if self.bus is not None:
+            try:
+                self.bus.shutdown()
+            finally:
+                self.bus = None
+
+    def _send(self, arbitration_id: int, data: bytes) -> None:
+        assert self.bus is not None
+        try:
+            self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False), timeout=0.01)
+        except can.CanError as error:
+            raise DeviceFaultError(f"CAN transmit failed (bus-off or adapter gone): {error}", ("bus_off",)) from error
+
+    def _receive(self, deadline: float) -> DeviceSample | None:
+        assert self.bus is not None
+        newest = None
+        while True:
+            remaining = 0.0 if newest is not None else deadline - time.monotonic()
+            if remaining < 0.0:
+                return None
+            try:
+                message = self.bus.recv(timeout=remaining)
+            except can.CanError as error:
+                raise DeviceFaultError(f"CAN receive failed: {error}", ("bus_off",)) from error
+            except (ValueError, UnicodeDecodeError) as error:
+                # python-can's slcan parser raises on a garbled line; count it like a bad frame.
+                self.counters.rejected += 1
+                self.counters.last_error = f"unparseable frame from the adapter: {error}"
+                continue
+            if message is None:
+                return newest
+            if message.is_error_frame or message.is_remote_frame or message.is_extended_id:
+                self.counters.rejected += 1
+                continue
+            sample = self._feed(message.arbitration_id, bytes(message.data), time.monotonic())
+            if sample is not None:
+                newest = sample

@@ -1,0 +1,235 @@
+"""The abstract QUBE device: public methods enforce, backends implement (python-can's BusABC shape).
+
+    with create_device(DeviceConfig(backend="can", can=CanConfig(interface="virtual"))) as dev:
+        dev.enable()
+        sample = dev.read()            # DeviceSample, checked and fresh
+        dev.write_voltage(3.0)          # clamped to ±voltage_limit_v, non-finite rejected
+
+Lifecycle (ros2_control's hardware components): ``open`` connects (configure), ``enable`` turns the
+amplifier on (activate), ``disable`` commands 0 V with the amplifier off (deactivate), ``close``
+releases (cleanup). ``close`` is idempotent and always sends 0 V with the amplifier off first, on
+every path out of a ``with`` block, including exceptions.
+
+Backends subclass :class:`Device` and implement ``_open``, ``_close``, ``_send`` (one COMMAND
+frame) and ``_receive`` (frames until one sample completes); they are registered by name in
+:data:`BACKENDS` and loaded lazily, so a backend whose library is missing fails only when chosen.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any
+
+from rl_hil._validation import ConfigError, from_mapping, require_positive
+from rl_hil.hal.errors import DeviceFaultError, DeviceTimeoutError, NotOpenError, ProtocolError
+from rl_hil.hal.host_protocol import CommandSequencer, LinkCounters, SampleAssembler
+from rl_hil.hal.sample import DeviceSample
+
+MAX_VOLTAGE_V = 12.0
+"""The QUBE amplifier's limit; no configuration may exceed it."""
+
+
+@dataclass(frozen=True)
+class CanConfig:
+    """python-can bus arguments: ``interface`` (virtual, slcan, socketcan, pcan, …), ``channel``."""
+
+    interface: str = "virtual"
+    channel: str = "rl_hil"
+    bitrate: int = 1_000_000
+    options: dict[str, Any] = field(default_factory=dict)
+    """Extra keyword arguments for ``can.Bus`` (e.g. ``sleep_after_open`` for slcan)."""
+
+    def __post_init__(self) -> None:
+        if self.interface == "udp_multicast":
+            raise ConfigError("CanConfig.interface udp_multicast sends off this host; use virtual or slcan")
+        if not isinstance(self.interface, str) or not self.interface:
+            raise ConfigError(f"CanConfig.interface must be a python-can interface name, got {self.interface!r}")
+        require_positive(self, "bitrate")
+
+
+@dataclass(frozen=True)
+class DeviceConfig:
+    backend: str = "sim"
+    """Registered backend name: ``sim`` (in-process virtual QUBE, simulated clock) or ``can``."""
+    voltage_limit_v: float = MAX_VOLTAGE_V
+    """|V| is clamped to this before any backend sees it (≤ 12 V)."""
+    read_timeout_s: float = 0.05
+    max_sample_age_s: float = 0.05
+    """``read`` refuses a sample whose transport age (``DeviceSample.age_s``) exceeds this."""
+    velocity_window_s: float = 0.01
+    raise_on_fault: bool = True
+    """``read`` raises DeviceFaultError (with the sample attached) when the board reports a fault."""
+    can: CanConfig = field(default_factory=CanConfig)
+    sim: dict[str, Any] = field(default_factory=dict)
+    """VirtualQubeConfig fields for the ``sim`` backend."""
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"DeviceConfig.backend {self.backend!r} is not registered; known: {sorted(BACKENDS)}")
+        require_positive(self, "voltage_limit_v", "read_timeout_s", "max_sample_age_s", "velocity_window_s")
+        if self.voltage_limit_v > MAX_VOLTAGE_V:
+            raise ConfigError(f"DeviceConfig.voltage_limit_v must be <= {MAX_VOLTAGE_V}, got {self.voltage_limit_v}")
+        if not isinstance(self.can, CanConfig):
+            raise ConfigError("DeviceConfig.can must be a CanConfig")
+
+
+class Device(ABC):
+    """A QUBE board behind some transport. Use as a context manager."""
+
+    def __init__(self, config: DeviceConfig):
+        self.config = config
+        self.counters = LinkCounters()
+        self._assembler = SampleAssembler(velocity_window_s=config.velocity_window_s, counters=self.counters)
+        self._sequencer = CommandSequencer()
+        self._open = False
+        self._enabled = False
+        self._last_voltage = 0.0
+        self.last_sample: DeviceSample | None = None
+
+    # -- public API: checks here, once, for every backend ---------------------------------------
+    @property
+    def is_open(self) -> bool:
+        return self._open
+
+    @property
+    def amplifier_enabled(self) -> bool:
+        """What the host asked for; the board's own view is ``sample.flags.amplifier_on``."""
+        return self._enabled
+
+    def open(self) -> Device:
+        if not self._open:
+            self._assembler.reset()
+            self._open_backend()
+            self._open = True
+        return self
+
+    def close(self) -> None:
+        """Send 0 V with the amplifier off, then release the transport. Safe to call twice."""
+        if not self._open:
+            return
+        try:
+            self._enabled = False
+            self._command(0.0)
+        except Exception:  # noqa: BLE001 - closing must finish; the device watchdog is the backstop
+            pass
+        finally:
+            self._open = False
+            self._close_backend()
+
+    def __enter__(self) -> Device:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def enable(self) -> None:
+        """Turn the amplifier on at 0 V. After a watchdog trip the board needs this explicit edge:
+        a disabled command first, then an enabled one."""
+        self._require_open()
+        self._enabled = False
+        self._command(0.0)
+        self._enabled = True
+        self._command(0.0)
+
+    def disable(self) -> None:
+        """0 V and amplifier off."""
+        self._require_open()
+        self._enabled = False
+        self._command(0.0)
+
+    def write_voltage(self, volts: float) -> float:
+        """Command ``volts`` (clamped to ±voltage_limit_v); returns what was sent. Raises ValueError
+        for a non-finite value, sending nothing."""
+        self._require_open()
+        v = float(volts)
+        if not math.isfinite(v):
+            raise ValueError(f"voltage must be finite, got {volts!r}")
+        limit = self.config.voltage_limit_v
+        v = min(max(v, -limit), limit)
+        self._command(v)
+        return v
+
+    def read(self, timeout: float | None = None) -> DeviceSample:
+        """The newest sample not returned before. Never a stale or unchecked one: raises
+        ProtocolError when frames arrived but every one failed its checks, DeviceTimeoutError when
+        nothing valid arrived within ``timeout`` (default ``read_timeout_s``) or the newest sample is
+        older than ``max_sample_age_s``, DeviceFaultError when the board reports a fault and
+        ``raise_on_fault`` is set (the sample is attached as ``error.sample``)."""
+        self._require_open()
+        c = self.counters
+        wait = self.config.read_timeout_s if timeout is None else timeout
+        rejected_before = c.rejected
+        sample = self._receive(time.monotonic() + wait)
+        if sample is None:
+            c.timeouts += 1
+            if c.rejected > rejected_before:
+                raise ProtocolError(
+                    f"{c.rejected - rejected_before} frames rejected and no valid sample within "
+                    f"{wait * 1e3:.1f} ms; last: {c.last_error}"
+                )
+            raise DeviceTimeoutError(f"no sample within {wait * 1e3:.1f} ms")
+        if sample.age_s > self.config.max_sample_age_s:
+            c.late += 1
+            raise DeviceTimeoutError(
+                f"newest sample is {sample.age_s * 1e3:.1f} ms late (limit {self.config.max_sample_age_s * 1e3:.1f} ms)"
+            )
+        self.last_sample = sample
+        faults = sample.flags.faults()
+        if faults and self.config.raise_on_fault:
+            error = DeviceFaultError(f"device reports {', '.join(faults)}", faults)
+            error.sample = sample  # type: ignore[attr-defined]
+            raise error
+        return sample
+
+    # -- shared plumbing ------------------------------------------------------------------------
+    def _require_open(self) -> None:
+        if not self._open:
+            raise NotOpenError(f"{type(self).__name__} is not open")
+
+    def _command(self, volts: float) -> None:
+        arbitration_id, data = self._sequencer.frame(volts, self._enabled)
+        self._send(arbitration_id, data)
+        self.counters.commands_sent += 1
+        self._last_voltage = volts
+
+    def _feed(self, arbitration_id: int, data: bytes, host_time_s: float) -> DeviceSample | None:
+        return self._assembler.feed(arbitration_id, data, host_time_s)
+
+    # -- backend hooks --------------------------------------------------------------------------
+    @abstractmethod
+    def _open_backend(self) -> None: ...
+
+    @abstractmethod
+    def _close_backend(self) -> None: ...
+
+    @abstractmethod
+    def _send(self, arbitration_id: int, data: bytes) -> None:
+        """Put one frame on the wire (raise DeviceFaultError if the transport refuses, e.g. bus-off)."""
+
+    @abstractmethod
+    def _receive(self, deadline: float) -> DeviceSample | None:
+        """Feed received frames to ``self._feed`` until it returns a sample or ``time.monotonic()``
+        passes ``deadline``; return the sample or None."""
+
+
+BACKENDS: dict[str, str] = {
+    "sim": "rl_hil.hal.sim_backend:SimDevice",
+    "can": "rl_hil.hal.can_backend:CanDevice",
+}
+
+
+def register_backend(name: str, target: str) -> None:
+    """Register ``"module:Class"`` under ``name`` (a subclass of Device taking a DeviceConfig)."""
+    BACKENDS[name] = target
+
+
+def create_device(config: DeviceConfig | dict[str, Any] | None = None) -> Device:
+    """Instantiate the configured backend (not yet open)."""
+    cfg = from_mapping(DeviceConfig, config)
+    module_name, _, class_name = BACKENDS[cfg.backend].partition(":")
+    cls = getattr(importlib.import_module(module_name), class_name)
+    return cls(cfg)

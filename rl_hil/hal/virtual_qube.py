@@ -1,0 +1,390 @@
+"""The virtual QUBE board: a plant from :mod:`rl_hil.plants` behind the wire protocol, behaving like
+hardware. Pure: the caller passes the device clock in, so the same model runs in lockstep inside the
+``sim`` backend and in real time in ``rl_hil_sim_bridge``.
+
+What it models
+| feature              | behaviour                                                                   |
+| -------------------- | --------------------------------------------------------------------------- |
+| physics              | RK4 at ``physics_rate_hz`` (1 kHz) with the latched voltage held (ZOH)      |
+| encoders             | floor(angle · N / 2π), N = 2048; pendulum zero hanging (power-up position)  |
+| voltage              | 1 mV wire quantization, clamped to ±``voltage_limit_v``, 0 unless the amplifier is on |
+| amplifier gate       | on only by an enabling command; any disabling command turns it off          |
+| watchdog             | no valid command for ``watchdog_timeout_s`` (50 ms): amplifier off, ``watchdog_tripped`` set |
+| re-enable            | after a trip only by an explicit edge: a disabling command, then an enabling one |
+| stall                | ``stall_voltage_v`` or more applied for ``stall_time_s`` without the arm encoder moving: amplifier off, ``stall`` set (a stalled motor, or a stuck encoder) |
+| command checks       | checksum, length, id, rolling counter: repeated and older commands rejected and counted |
+| heartbeat            | uptime, overruns, rejected commands, every ``heartbeat_period_s``           |
+
+Fault injection (``FaultConfig``): outgoing frames dropped or corrupted (one flipped bit) with a
+probability, all outgoing frames delayed, the arm encoder stuck from a time on, bus-off from a time
+on (nothing sent or received, so the host times out and the watchdog takes the motor to 0 V).
+
+Real-style profile (``RealStyleConfig``, :func:`real_style`): the mismatches that hurt sim-trained
+policies — the courseware parameter set instead of the tutorial's, Coulomb friction on the arm, a
+voltage dead-zone, encoder noise, and a transport delay between a command's arrival and its effect.
+
+What it does not model: electrical dynamics of the amplifier (current limit, PWM), encoder index
+pulses, CAN arbitration and bit timing (frames are delivered whole by the transport), temperature.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from rl_hil._validation import (
+    ConfigError,
+    from_mapping,
+    require_choice,
+    require_in_range,
+    require_int,
+    require_non_negative,
+    require_positive,
+)
+from rl_hil.hal import protocol
+from rl_hil.hal.errors import ProtocolError
+from rl_hil.plants.dc_motor import DCMotorParameters
+from rl_hil.plants.dc_motor import continuous_model as motor_model
+from rl_hil.plants.dc_motor import discretize as motor_discretize
+from rl_hil.plants.qube import integrate, profile
+
+PLANTS = ("pendulum", "motor")
+
+
+@dataclass(frozen=True)
+class RealStyleConfig:
+    """Mismatches between the simulation a policy trained on and a real rig."""
+
+    enabled: bool = False
+    profile: str = "courseware"
+    """Parameter set of the 'real' plant (pendulum)."""
+    coulomb_friction_nm: float = 0.002
+    """Arm Coulomb friction torque [N·m] (smoothed with tanh(θ̇ / 0.05 rad/s))."""
+    dead_zone_v: float = 0.3
+    """|V| below this does nothing; above it the voltage is reduced by it [V]."""
+    encoder_noise_counts: float = 0.5
+    """Standard deviation of Gaussian noise on both encoder readings [counts]."""
+    transport_delay_s: float = 0.02
+    """Delay from a command's arrival to its effect on the plant [s]: 1–3 control periods at 100 Hz."""
+
+    def __post_init__(self) -> None:
+        require_non_negative(self, "coulomb_friction_nm", "dead_zone_v", "encoder_noise_counts", "transport_delay_s")
+        profile(self.profile)
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """Faults injected on the device side; all off by default."""
+
+    drop_probability: float = 0.0
+    """Each outgoing frame is lost with this probability."""
+    corrupt_probability: float = 0.0
+    """Each outgoing frame has one random bit flipped with this probability."""
+    delay_s: float = 0.0
+    """Every outgoing frame queued from ``delay_after_s`` on leaves this much later [s]."""
+    delay_after_s: float = 0.0
+    stuck_encoder_after_s: float = math.inf
+    """From this device time on the arm encoder reading freezes [s]."""
+    bus_off_after_s: float = math.inf
+    """From this device time on the board neither sends nor receives [s]."""
+
+    def __post_init__(self) -> None:
+        require_in_range(self, "drop_probability", 0.0, 1.0)
+        require_in_range(self, "corrupt_probability", 0.0, 1.0)
+        require_non_negative(self, "delay_s", "delay_after_s")
+        for name in ("stuck_encoder_after_s", "bus_off_after_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or value < 0:
+                raise ConfigError(f"FaultConfig.{name} must be a time >= 0 or inf, got {value!r}")
+
+
+@dataclass(frozen=True)
+class VirtualQubeConfig:
+    plant: str = "pendulum"
+    """``pendulum`` (QUBE rotary pendulum) or ``motor`` (the DC-motor speed loop; arm encoder = shaft)."""
+    profile: str = "tutorial"
+    """QUBE parameter profile of the pendulum plant (``real_style`` may override it)."""
+    physics_rate_hz: float = 1000.0
+    state_rate_hz: float = 1000.0
+    """Samples sent per second; must divide the physics rate."""
+    heartbeat_period_s: float = 0.1
+    watchdog_timeout_s: float = 0.05
+    voltage_limit_v: float = 12.0
+    stall_voltage_v: float = 3.0
+    stall_time_s: float = 1.0
+    initial_state: tuple[float, float, float, float] = (0.0, math.pi, 0.0, 0.0)
+    """[θ, α, θ̇, α̇] at start (pendulum); for the motor only θ̇ (the speed) is used."""
+    seed: int = 0
+    real_style: RealStyleConfig = field(default_factory=RealStyleConfig)
+    faults: FaultConfig = field(default_factory=FaultConfig)
+
+    def __post_init__(self) -> None:
+        require_choice(self, "plant", PLANTS)
+        profile(self.profile)
+        require_positive(
+            self, "physics_rate_hz", "state_rate_hz", "heartbeat_period_s", "watchdog_timeout_s", "stall_time_s"
+        )
+        require_in_range(self, "voltage_limit_v", 0.0, 12.0)
+        require_non_negative(self, "stall_voltage_v")
+        require_int(self, "seed", minimum=0)
+        ratio = self.physics_rate_hz / self.state_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError(
+                f"VirtualQubeConfig.state_rate_hz ({self.state_rate_hz}) must divide physics_rate_hz ({self.physics_rate_hz})"
+            )
+        state = tuple(self.initial_state)
+        if len(state) != 4 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in state):
+            raise ConfigError(f"VirtualQubeConfig.initial_state must be 4 finite numbers, got {self.initial_state!r}")
+        for name, cls in (("real_style", RealStyleConfig), ("faults", FaultConfig)):
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(f"VirtualQubeConfig.{name} must be a {cls.__name__}")
+
+
+def real_style(**overrides: Any) -> VirtualQubeConfig:
+    """The real-style device: courseware plant, friction, dead-zone, noise, 20 ms transport delay."""
+    base = VirtualQubeConfig(real_style=RealStyleConfig(enabled=True))
+    return from_mapping(VirtualQubeConfig, overrides, base)
+
+
+@dataclass
+class DeviceCounters:
+    commands_valid: int = 0
+    commands_rejected: int = 0
+    """Malformed, repeated or reordered commands (never applied)."""
+    samples_sent: int = 0
+    frames_dropped: int = 0
+    frames_corrupted: int = 0
+    overruns: int = 0
+    """Physics periods that started late by more than one period (set by the real-time runner)."""
+    watchdog_trips: int = 0
+    stalls: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+class VirtualQube:
+    """The board. ``receive`` takes host frames, ``advance(now)`` runs physics up to ``now`` and
+    returns the frames due by then. Times are device seconds, non-decreasing."""
+
+    def __init__(self, config: VirtualQubeConfig | dict[str, Any] | None = None):
+        self.config = cfg = from_mapping(VirtualQubeConfig, config)
+        self.counters = DeviceCounters()
+        self._rng = np.random.default_rng(cfg.seed)
+        rs = cfg.real_style
+        self.params = profile(rs.profile if rs.enabled else cfg.profile)
+        self._k = self.params.constants()
+        self._dt = 1.0 / cfg.physics_rate_hz
+        self._steps_per_sample = round(cfg.physics_rate_hz / cfg.state_rate_hz)
+        self._rad_per_count = 2.0 * math.pi / protocol.COUNTS_PER_REV
+        if cfg.plant == "motor":
+            motor = DCMotorParameters()
+            model = motor_discretize(motor_model(motor), self._dt)
+            self._motor_a = model.A
+            self._motor_b = model.B[:, 0]
+            # A friction torque τ is cancelled at steady state by the voltage τ·R/K.
+            self._motor_volts_per_nm = motor.armature_resistance_ohm / motor.motor_constant
+            self._motor_state = np.array(
+                [cfg.initial_state[2], motor.viscous_friction_nms * cfg.initial_state[2] / motor.motor_constant]
+            )
+            self._motor_angle = float(cfg.initial_state[0])
+        self.state: tuple[float, float, float, float] = tuple(float(x) for x in cfg.initial_state)  # type: ignore[assignment]
+        self.time_s = 0.0
+        self._step_count = 0
+        self.amplifier_on = False
+        self.watchdog_tripped = False
+        self.stall = False
+        self._enable_armed = True
+        self._latched_voltage = 0.0
+        self._pending_voltages: deque[tuple[float, float]] = deque()
+        self.applied_voltage_v = 0.0
+        self._last_valid_command_s = -math.inf
+        self._command_check = protocol.CounterCheck()
+        self.last_command_counter = 0
+        self._sequence = 0
+        self._heartbeat_counter = 0
+        self._next_heartbeat_s = 0.0
+        self._outbox: list[tuple[float, int, bytes]] = []
+        self._stall_since: float | None = None
+        self._stall_counts: int | None = None
+        self._stuck_counts: int | None = None
+        self.command_log: list[tuple[int, float, float]] = []
+        """(counter, device time latched, voltage) of every valid command, when ``log_commands``."""
+        self.log_commands = False
+
+    # -- host → device --------------------------------------------------------------------------
+    def receive(self, arbitration_id: int, data: bytes, now_s: float) -> bool:
+        """Check and apply one frame from the host; False if it was rejected (and counted)."""
+        if now_s >= self.config.faults.bus_off_after_s:
+            return False
+        try:
+            command = protocol.decode(arbitration_id, bytes(data))
+        except ProtocolError:
+            self.counters.commands_rejected += 1
+            return False
+        if not isinstance(command, protocol.Command):
+            self.counters.commands_rejected += 1
+            return False
+        verdict = self._command_check.check(command.counter)
+        if verdict in (protocol.Verdict.REPEATED, protocol.Verdict.STALE):
+            self.counters.commands_rejected += 1
+            return False
+        self.counters.commands_valid += 1
+        self._last_valid_command_s = now_s
+        self.last_command_counter = command.counter
+        if not command.amplifier_enable:
+            self.amplifier_on = False
+            self._enable_armed = True
+        elif not self.amplifier_on and self._enable_armed:
+            self.amplifier_on = True
+            self.watchdog_tripped = False
+            self.stall = False
+            self._stall_since = None
+        limit = self.config.voltage_limit_v
+        volts = min(max(command.voltage_v, -limit), limit)
+        rs = self.config.real_style
+        if rs.enabled and rs.dead_zone_v > 0.0:
+            volts = 0.0 if abs(volts) <= rs.dead_zone_v else volts - math.copysign(rs.dead_zone_v, volts)
+        if rs.enabled and rs.transport_delay_s > 0.0:
+            self._pending_voltages.append((now_s + rs.transport_delay_s, volts))
+        else:
+            self._latched_voltage = volts
+        if self.log_commands:
+            self.command_log.append((command.counter, now_s, volts))
+        return True
+
+    # -- time → physics and frames ---------------------------------------------------------------
+    def advance(self, now_s: float) -> list[tuple[int, bytes]]:
+        """Run physics steps up to ``now_s`` and return the frames due (in order)."""
+        cfg = self.config
+        while self.time_s + self._dt <= now_s + 1e-12:
+            self._physics_step()
+            self._step_count += 1
+            self.time_s = self._step_count * self._dt
+            if self._step_count % self._steps_per_sample == 0:
+                self._emit_sample()
+            if self.time_s >= self._next_heartbeat_s:
+                self._emit_heartbeat()
+                self._next_heartbeat_s += cfg.heartbeat_period_s
+        due = [(i, d) for t, i, d in self._outbox if t <= now_s + 1e-12]
+        self._outbox = [item for item in self._outbox if item[0] > now_s + 1e-12]
+        if now_s >= cfg.faults.bus_off_after_s:
+            return []
+        return due
+
+    def _physics_step(self) -> None:
+        cfg = self.config
+        t = self.time_s
+        while self._pending_voltages and self._pending_voltages[0][0] <= t + 1e-12:
+            self._latched_voltage = self._pending_voltages.popleft()[1]
+        if self.amplifier_on and t - self._last_valid_command_s > cfg.watchdog_timeout_s:
+            self.amplifier_on = False
+            self.watchdog_tripped = True
+            self._enable_armed = False
+            self.counters.watchdog_trips += 1
+        volts = self._latched_voltage if self.amplifier_on else 0.0
+        self.applied_voltage_v = volts
+        rs = cfg.real_style
+        if cfg.plant == "pendulum":
+            if rs.enabled and rs.coulomb_friction_nm > 0.0:
+                # Friction torque as the equivalent voltage it cancels (torque = g_V·V − …).
+                volts -= rs.coulomb_friction_nm / self._k.torque_per_volt * math.tanh(self.state[2] / 0.05)
+            self.state = integrate(self.state, volts, self._dt, 1, self._k)
+        else:
+            if rs.enabled and rs.coulomb_friction_nm > 0.0:
+                volts -= rs.coulomb_friction_nm * self._motor_volts_per_nm * math.tanh(self._motor_state[0] / 0.05)
+            speed_before = float(self._motor_state[0])
+            self._motor_state = self._motor_a @ self._motor_state + self._motor_b * volts
+            self._motor_angle += 0.5 * (speed_before + float(self._motor_state[0])) * self._dt
+            self.state = (self._motor_angle, math.pi, float(self._motor_state[0]), 0.0)
+        self._check_stall()
+
+    def _arm_counts_true(self) -> int:
+        return math.floor(self.state[0] / self._rad_per_count)
+
+    def _check_stall(self) -> None:
+        cfg = self.config
+        if not self.amplifier_on or abs(self.applied_voltage_v) < cfg.stall_voltage_v:
+            self._stall_since = None
+            return
+        counts = self._read_arm_counts(noise=False)
+        if self._stall_since is None or counts != self._stall_counts:
+            self._stall_since, self._stall_counts = self.time_s, counts
+        elif self.time_s - self._stall_since >= cfg.stall_time_s:
+            self.amplifier_on = False
+            self.stall = True
+            self._enable_armed = False
+            self.counters.stalls += 1
+
+    def _read_arm_counts(self, noise: bool) -> int:
+        if self.time_s >= self.config.faults.stuck_encoder_after_s:
+            if self._stuck_counts is None:
+                self._stuck_counts = self._arm_counts_true()
+            return self._stuck_counts
+        counts = self._arm_counts_true()
+        rs = self.config.real_style
+        if noise and rs.enabled and rs.encoder_noise_counts > 0.0:
+            counts += int(round(self._rng.normal(0.0, rs.encoder_noise_counts)))
+        return counts
+
+    def _emit_sample(self) -> None:
+        rs = self.config.real_style
+        arm = self._read_arm_counts(noise=True)
+        pendulum = math.floor((self.state[1] - math.pi) / self._rad_per_count)
+        if rs.enabled and rs.encoder_noise_counts > 0.0:
+            pendulum += int(round(self._rng.normal(0.0, rs.encoder_noise_counts)))
+        limit = (1 << 23) - 1
+        arm = max(-limit, min(limit, arm))
+        pendulum = max(-limit, min(limit, pendulum))
+        self._sequence = (self._sequence + 1) & 0xFF
+        status = protocol.StatusState(
+            timestamp_us=int(round(self.time_s * 1e6)) % protocol.TIMESTAMP_WRAP_US,
+            current_a=max(-2.047, min(2.047, round(self._current(), 3))),
+            amplifier_on=self.amplifier_on,
+            amplifier_fault=False,
+            watchdog_tripped=self.watchdog_tripped,
+            stall=self.stall,
+            last_command_counter=self.last_command_counter,
+            sequence=self._sequence,
+        )
+        self._queue(protocol.EncoderState(arm, pendulum, self._sequence))
+        self._queue(status)
+        self.counters.samples_sent += 1
+
+    def _current(self) -> float:
+        if self.config.plant == "motor":
+            return float(self._motor_state[1])
+        p = self.params
+        n = p.gear_ratio
+        return (self.applied_voltage_v - n * p.back_emf_constant_vs_per_rad * self.state[2]) / p.motor_resistance_ohm
+
+    def _emit_heartbeat(self) -> None:
+        c = self.counters
+        self._heartbeat_counter = (self._heartbeat_counter + 1) & 0xFF
+        self._queue(
+            protocol.Heartbeat(
+                uptime_ms=int(self.time_s * 1000) & 0xFFFFFFFF,
+                overruns=min(c.overruns, 255),
+                rx_rejected=min(c.commands_rejected, 255),
+                counter=self._heartbeat_counter,
+            )
+        )
+
+    def _queue(self, message: protocol.Message) -> None:
+        faults = self.config.faults
+        arbitration_id, data = protocol.encode(message)
+        if faults.drop_probability > 0.0 and self._rng.random() < faults.drop_probability:
+            self.counters.frames_dropped += 1
+            return
+        if faults.corrupt_probability > 0.0 and self._rng.random() < faults.corrupt_probability:
+            bit = int(self._rng.integers(len(data) * 8))
+            data = bytearray(data)
+            data[bit // 8] ^= 1 << (bit % 8)
+            data = bytes(data)
+            self.counters.frames_corrupted += 1
+        delay = faults.delay_s if self.time_s >= faults.delay_after_s else 0.0
+        self._outbox.append((self.time_s + delay, arbitration_id, data))

@@ -1,0 +1,66 @@
+"""Frame transports of the device side: one ``send``/``recv`` shape over python-can and slcan/pty."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import can
+
+from rl_hil.hal.slcan import SlcanPtyAdapter
+
+
+class FrameLink(Protocol):
+    def send(self, arbitration_id: int, data: bytes) -> bool: ...
+    def recv(self, timeout: float) -> tuple[int, bytes] | None: ...
+    def close(self) -> None: ...
+
+
+class PythonCanLink:
+    """The device on a python-can bus (``virtual`` in one process, or a real interface)."""
+
+    def __init__(self, interface: str = "virtual", channel: str = "rl_hil", **kwargs: object):
+        if interface == "udp_multicast":
+            raise ValueError("udp_multicast sends off this host; use virtual or slcan")
+        # receive_own_messages stays off: the device must not hear its own state frames.
+        self.bus = can.Bus(interface=interface, channel=channel, **kwargs)
+        self.dropped_tx = 0
+
+    def send(self, arbitration_id: int, data: bytes) -> bool:
+        try:
+            self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False), timeout=0.0)
+            return True
+        except can.CanError:
+            self.dropped_tx += 1
+            return False
+
+    def recv(self, timeout: float) -> tuple[int, bytes] | None:
+        message = self.bus.recv(timeout=max(0.0, timeout))
+        if message is None or message.is_error_frame or message.is_remote_frame:
+            return None
+        return message.arbitration_id, bytes(message.data)
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+class SlcanLink:
+    """The device as the firmware of a USB–CAN adapter speaking slcan on a pseudo-terminal."""
+
+    def __init__(self) -> None:
+        self.adapter = SlcanPtyAdapter()
+
+    @property
+    def port_path(self) -> str:
+        return self.adapter.port_path
+
+    def send(self, arbitration_id: int, data: bytes) -> bool:
+        return self.adapter.send(arbitration_id, data)
+
+    def recv(self, timeout: float) -> tuple[int, bytes] | None:
+        frame = self.adapter.recv(timeout=max(0.0, timeout))
+        if frame is None or frame.remote or frame.extended:
+            return None
+        return frame.arbitration_id, bytes(frame.data)
+
+    def close(self) -> None:
+        self.adapter.close()

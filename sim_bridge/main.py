@@ -1,0 +1,100 @@
+"""``rl-hil-virtual-qube``: the virtual QUBE board as a process.
+
+    rl-hil-virtual-qube --transport slcan --port-file /tmp/qube.port [--config device.yaml]
+    rl-hil-virtual-qube --transport can --interface virtual --channel qube   (same-process tests)
+
+With ``--transport slcan`` it emulates a USB–CAN adapter on a new pseudo-terminal and writes the
+terminal's path to ``--port-file`` (and stdout) once it is ready; a host then opens it with
+``can.Bus(interface="slcan", channel=PATH)``. ``--config`` is a YAML mapping of
+:class:`rl_hil.hal.virtual_qube.VirtualQubeConfig` fields (``real_style:``, ``faults:`` …);
+``--real-style`` starts from the real-style profile. SIGTERM/SIGINT stop it cleanly; ``--stats-json``
+then receives the run's counters, jitter and (with ``--log-commands``) every applied command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from rl_hil._validation import ConfigError, from_mapping
+from rl_hil.hal.virtual_qube import VirtualQube, VirtualQubeConfig, real_style
+from rl_hil_sim_bridge.links import PythonCanLink, SlcanLink
+from rl_hil_sim_bridge.runner import RealTimeRunner
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rl-hil-virtual-qube", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--transport", choices=("slcan", "can"), default="slcan")
+    parser.add_argument("--interface", default="virtual", help="python-can interface for --transport can")
+    parser.add_argument("--channel", default="rl_hil", help="python-can channel for --transport can")
+    parser.add_argument("--config", type=Path, help="YAML of VirtualQubeConfig fields")
+    parser.add_argument("--real-style", action="store_true", help="start from the real-style profile")
+    parser.add_argument("--duration", type=float, default=math.inf, help="stop after this many seconds")
+    parser.add_argument("--port-file", type=Path, help="write the slcan pty path here when ready")
+    parser.add_argument("--stats-json", type=Path, help="write counters and timing here at exit")
+    parser.add_argument("--log-commands", action="store_true", help="record every applied command (for latency)")
+    return parser
+
+
+def load_config(path: Path | None, start_real_style: bool) -> VirtualQubeConfig:
+    base = real_style() if start_real_style else VirtualQubeConfig()
+    if path is None:
+        return base
+    values = yaml.safe_load(path.read_text()) or {}
+    if "initial_state" in values:
+        values["initial_state"] = tuple(values["initial_state"])
+    return from_mapping(VirtualQubeConfig, values, base)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        config = load_config(args.config, args.real_style)
+    except (ConfigError, OSError, yaml.YAMLError) as error:
+        print(f"rl-hil-virtual-qube: bad configuration: {error}", file=sys.stderr)
+        return 2
+    device = VirtualQube(config)
+    device.log_commands = args.log_commands
+    link: Any = SlcanLink() if args.transport == "slcan" else PythonCanLink(args.interface, args.channel)
+    runner = RealTimeRunner(device, link)
+    signal.signal(signal.SIGTERM, lambda *_: runner.stop.set())
+    signal.signal(signal.SIGINT, lambda *_: runner.stop.set())
+    if args.transport == "slcan":
+        if args.port_file:
+            tmp = args.port_file.with_suffix(".tmp")
+            tmp.write_text(link.port_path + "\n")
+            os.replace(tmp, args.port_file)  # atomic: a reader never sees half a path
+        print(link.port_path, flush=True)
+    try:
+        stats = runner.run(args.duration)
+    finally:
+        link.close()
+    if args.stats_json:
+        payload = {
+            "run": stats.summary(),
+            "start_monotonic_s": stats.start_monotonic_s,
+            "device": device.counters.as_dict(),
+            "applied_voltage_v": device.applied_voltage_v,
+            "amplifier_on": device.amplifier_on,
+            "watchdog_tripped": device.watchdog_tripped,
+            "commands": device.command_log if args.log_commands else [],
+            "lateness_s": stats.lateness_s if args.log_commands else [],
+        }
+        args.stats_json.parent.mkdir(parents=True, exist_ok=True)
+        args.stats_json.write_text(json.dumps(payload))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,92 @@
+"""Real-time loop of the virtual QUBE: physics on an absolute monotonic grid, commands as they come.
+
+Tick k is due at t0 + k·dt (dt = 1 / physics_rate). Between ticks the loop blocks on the transport
+until the next deadline, so a command is latched the moment it arrives (not at the next tick) and
+no time drifts from ``sleep(dt)``. A tick served more than one period late is an overrun (counted,
+and the missed physics steps are still integrated, so the plant's time stays exact). Lateness of
+every tick (jitter) is recorded for the benchmark.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rl_hil.hal.virtual_qube import VirtualQube
+from rl_hil_sim_bridge.links import FrameLink
+
+
+@dataclass
+class RunStats:
+    start_monotonic_s: float = 0.0
+    """``time.monotonic()`` at device time 0: host time of a device time t is this + t."""
+    ticks: int = 0
+    overruns: int = 0
+    frames_sent: int = 0
+    frames_received: int = 0
+    lateness_s: list[float] = field(default_factory=list)
+
+    def summary(self) -> dict[str, float | int]:
+        late = np.asarray(self.lateness_s) if self.lateness_s else np.zeros(1)
+        return {
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "frames_sent": self.frames_sent,
+            "frames_received": self.frames_received,
+            "jitter_p50_us": float(np.percentile(late, 50) * 1e6),
+            "jitter_p99_us": float(np.percentile(late, 99) * 1e6),
+            "jitter_max_us": float(late.max() * 1e6),
+        }
+
+
+class RealTimeRunner:
+    """Runs ``device`` over ``link`` until ``stop`` is set or ``duration_s`` passes."""
+
+    def __init__(self, device: VirtualQube, link: FrameLink, record_jitter: bool = True):
+        self.device = device
+        self.link = link
+        self.record_jitter = record_jitter
+        self.stop = threading.Event()
+        self.stats = RunStats()
+
+    def run(self, duration_s: float = math.inf) -> RunStats:
+        # One busy Python thread starves a 1 kHz loop unless the GIL is handed over more often.
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
+        device, link, stats = self.device, self.link, self.stats
+        dt = 1.0 / device.config.physics_rate_hz
+        t0 = time.monotonic()
+        stats.start_monotonic_s = t0
+        k = 1
+        end = t0 + duration_s
+        while not self.stop.is_set():
+            now = time.monotonic()
+            if now >= end:
+                break
+            deadline = t0 + k * dt
+            if now >= deadline:
+                late = now - deadline
+                if late > dt:
+                    stats.overruns += int(late // dt)
+                    device.counters.overruns = stats.overruns
+                if self.record_jitter:
+                    stats.lateness_s.append(late)
+                for arbitration_id, data in device.advance(now - t0):
+                    stats.frames_sent += link.send(arbitration_id, data)
+                stats.ticks += 1
+                k = int((now - t0) // dt) + 1
+                continue
+            frame = link.recv(timeout=deadline - now)
+            if frame is not None:
+                stats.frames_received += 1
+                device.receive(frame[0], frame[1], time.monotonic() - t0)
+        return stats
+
+    def start_thread(self, duration_s: float = math.inf) -> threading.Thread:
+        thread = threading.Thread(target=self.run, args=(duration_s,), name="virtual-qube", daemon=True)
+        thread.start()
+        return thread
