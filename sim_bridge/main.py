@@ -28,7 +28,7 @@ import yaml
 from rl_hil._validation import ConfigError, from_mapping
 from rl_hil.hal.virtual_qube import VirtualQube, VirtualQubeConfig, real_style
 from rl_hil_sim_bridge.links import PythonCanLink, SlcanLink
-from rl_hil_sim_bridge.runner import RealTimeRunner
+from rl_hil_sim_bridge.runner import RealTimeRunner, request_realtime
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,6 +44,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--port-file", type=Path, help="write the slcan pty path here when ready")
     parser.add_argument("--stats-json", type=Path, help="write counters and timing here at exit")
     parser.add_argument("--log-commands", action="store_true", help="record every applied command (for latency)")
+    parser.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=10,
+        help="SCHED_FIFO priority of the loop (0: normal scheduling); "
+        "falls back to normal scheduling with a warning where the OS refuses",
+    )
     return parser
 
 
@@ -76,6 +83,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             tmp.write_text(link.port_path + "\n")
             os.replace(tmp, args.port_file)  # atomic: a reader never sees half a path
         print(link.port_path, flush=True)
+    realtime = request_realtime(args.realtime_priority)
+    if args.realtime_priority > 0 and not realtime:
+        print("rl-hil-virtual-qube: real-time priority refused; running with normal scheduling", file=sys.stderr)
     try:
         stats = runner.run(args.duration)
     finally:
@@ -85,6 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "run": stats.summary(),
             "start_monotonic_s": stats.start_monotonic_s,
             "device": device.counters.as_dict(),
+            "realtime_scheduling": realtime,
             "applied_voltage_v": device.applied_voltage_v,
             "amplifier_on": device.amplifier_on,
             "watchdog_tripped": device.watchdog_tripped,

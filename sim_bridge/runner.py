@@ -10,6 +10,7 @@ every tick (jitter) is recorded for the benchmark.
 from __future__ import annotations
 
 import math
+import os
 import sys
 import threading
 import time
@@ -44,11 +45,29 @@ class RunStats:
         }
 
 
+def request_realtime(priority: int) -> bool:
+    """Ask for SCHED_FIFO at ``priority`` for the calling thread; False where not permitted.
+
+    Measured here with the host in another process: default scheduling gave 15–490 overruns per
+    30 s at 1 kHz (the host's slcan reader takes the core at the wrong moment), SCHED_FIFO none.
+    The loop blocks in select between ticks, so it cannot starve the machine.
+    """
+    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (PermissionError, OSError):
+        return False
+
+
 class RealTimeRunner:
     """Runs ``device`` over ``link`` until ``stop`` is set or ``duration_s`` passes."""
 
-    def __init__(self, device: VirtualQube, link: FrameLink, record_jitter: bool = True):
+    def __init__(self, device: VirtualQube, link: FrameLink, record_jitter: bool = True, realtime_priority: int = 0):
         self.device = device
+        self.realtime_priority = realtime_priority
+        self.realtime = False
         self.link = link
         self.record_jitter = record_jitter
         self.stop = threading.Event()
@@ -57,6 +76,7 @@ class RealTimeRunner:
     def run(self, duration_s: float = math.inf) -> RunStats:
         # One busy Python thread starves a 1 kHz loop unless the GIL is handed over more often.
         sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
+        self.realtime = request_realtime(self.realtime_priority)
         device, link, stats = self.device, self.link, self.stats
         dt = 1.0 / device.config.physics_rate_hz
         t0 = time.monotonic()
@@ -84,6 +104,14 @@ class RealTimeRunner:
             if frame is not None:
                 stats.frames_received += 1
                 device.receive(frame[0], frame[1], time.monotonic() - t0)
+        # Stopping: take in what the host already sent (its closing 0 V command), bounded.
+        for _ in range(64):
+            frame = link.recv(timeout=0.0)
+            if frame is None:
+                break
+            stats.frames_received += 1
+            device.receive(frame[0], frame[1], time.monotonic() - t0)
+        device.advance(time.monotonic() - t0)
         return stats
 
     def start_thread(self, duration_s: float = math.inf) -> threading.Thread:

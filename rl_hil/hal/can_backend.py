@@ -26,7 +26,7 @@ class CanDevice(Device):
     def _open_backend(self) -> None:
         c = self.config.can
         try:
-            self.bus = can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate, **c.options)
+            self.bus = can.Bus(interface=c.interface, channel=c.channel, **{"bitrate": c.bitrate, **c.options})
         except (can.CanError, OSError, ValueError) as error:
             raise HalError(f"cannot open CAN interface {c.interface!r} channel {c.channel!r}: {error}") from error
 
