@@ -320,16 +320,14 @@ def test_bus_off_times_out_and_the_board_watchdog_takes_the_motor_to_0_v() -> No
     with sim({"faults": {"bus_off_after_s": bus_off_s}}) as dev:
         board = dev.device
         dev.enable()
-        for _ in range(45):
-            dev.write_voltage(2.0)
-            dev.read()
-        assert board.applied_voltage_v == 2.0
-        while dev.clock_s < bus_off_s - 1e-9:
-            dev.write_voltage(2.0)
-            dev.read()
-        dev.write_voltage(2.0)  # the board no longer hears it
+        last_ok_s = 0.0
         with pytest.raises(DeviceTimeoutError):
-            dev.read()
+            for _ in range(100):
+                dev.write_voltage(2.0)  # from bus-off on the board no longer hears it
+                dev.read()
+                last_ok_s = dev.clock_s
+                assert board.applied_voltage_v == 2.0
+        assert bus_off_s - 0.01 - 1e-9 <= last_ok_s < bus_off_s <= dev.clock_s + 1e-9
         board.advance(bus_off_s + board.config.watchdog_timeout_s + 1.0 / board.config.physics_rate_hz + 1e-9)
         assert board.watchdog_tripped and not board.amplifier_on
         assert board.applied_voltage_v == 0.0
@@ -420,6 +418,15 @@ def test_a_half_without_its_partner_is_unpaired() -> None:
     assembler = SampleAssembler()
     encoders_1, _ = pair(1, 1_000)
     assert assembler.feed(*encoders_1, 0.0) is None
+    sample = feed_pair(assembler, pair(2, 2_000, arm=7))
+    assert sample is not None and sample.arm_counts == 7
+    assert assembler.counters.unpaired == 1
+
+
+def test_an_orphaned_status_half_is_counted_unpaired() -> None:
+    assembler = SampleAssembler()
+    _, status_1 = pair(1, 1_000)  # the encoders frame of sample 1 was lost
+    assert assembler.feed(*status_1, 0.0) is None
     sample = feed_pair(assembler, pair(2, 2_000, arm=7))
     assert sample is not None and sample.arm_counts == 7
     assert assembler.counters.unpaired == 1
@@ -603,7 +610,7 @@ def test_can_device_transmit_failure_is_a_fault_and_close_still_releases(channel
 
 def test_can_device_open_failure_is_a_hal_error() -> None:
     dev = create_device({"backend": "can", "can": {"interface": "no_such_interface_xyz"}})
-    with pytest.raises((HalError, ImportError, ValueError)):
+    with pytest.raises(HalError, match="cannot open CAN interface 'no_such_interface_xyz'"):
         dev.open()
     assert not dev.is_open
 

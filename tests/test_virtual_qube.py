@@ -373,20 +373,8 @@ def test_motor_plant_reports_the_steady_state_current() -> None:
         ({"plant": "turbine"}, "VirtualQubeConfig.plant"),
         ({"initial_state": (0.0, math.pi)}, "VirtualQubeConfig.initial_state"),
         ({"watchdog": 0.05}, "watchdog"),
-        pytest.param(
-            {"profile": "lab"},
-            "VirtualQubeConfig.profile",
-            marks=pytest.mark.xfail(
-                strict=True, reason="profile() raises 'unknown QUBE profile ...' without naming the config field"
-            ),
-        ),
-        pytest.param(
-            {"real_style": {"profile": "lab"}},
-            "RealStyleConfig.profile",
-            marks=pytest.mark.xfail(
-                strict=True, reason="profile() raises 'unknown QUBE profile ...' without naming the config field"
-            ),
-        ),
+        ({"profile": "lab"}, "VirtualQubeConfig.profile"),
+        ({"real_style": {"profile": "lab"}}, "RealStyleConfig.profile"),
     ],
 )
 def test_bad_configuration_raises_config_error_naming_the_field(overrides: dict, names: str) -> None:

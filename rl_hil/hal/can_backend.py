@@ -44,10 +44,25 @@ class CanDevice(Device):
         except can.CanError as error:
             raise DeviceFaultError(f"CAN transmit failed (bus-off or adapter gone): {error}", ("bus_off",)) from error
 
+    def _more_queued(self) -> bool:
+        """Whether a non-blocking receive could return something.
+
+        python-can's slcan reads its serial port one byte at a time with the port's own timeout,
+        so ``recv(timeout=0)`` on an empty port still waits that timeout (1 ms): measured, it
+        doubled the sample latency. Ask the port instead; other interfaces honour ``timeout=0``.
+        """
+        port = getattr(self.bus, "serialPortOrig", None)
+        if port is None:
+            return True
+        queue = getattr(self.bus, "_queue", None)
+        return bool(port.in_waiting) or bool(queue is not None and queue.qsize())
+
     def _receive(self, deadline: float) -> DeviceSample | None:
         assert self.bus is not None
         newest = None
         while True:
+            if newest is not None and not self._more_queued():
+                return newest
             remaining = 0.0 if newest is not None else deadline - time.monotonic()
             if remaining < 0.0:
                 return None

@@ -96,6 +96,11 @@ class Device(ABC):
         return self._open
 
     @property
+    def command_counter(self) -> int:
+        """Rolling counter (8 bit) of the last COMMAND sent; the board echoes the one it applied."""
+        return self._sequencer.counter
+
+    @property
     def amplifier_enabled(self) -> bool:
         """What the host asked for; the board's own view is ``sample.flags.amplifier_on``."""
         return self._enabled

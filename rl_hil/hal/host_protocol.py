@@ -125,6 +125,10 @@ class SampleAssembler:
         else:
             encoders, status = self._encoders, message
         if encoders is not None and status is not None and encoders.sequence == status.sequence:
+            # A stored half of another sample (its partner was lost) is dropped with the pair.
+            c.unpaired += (self._encoders is not None and self._encoders is not encoders) + (
+                self._status is not None and self._status is not status
+            )
             self._encoders = self._status = None
         else:
             # Half a sample: keep it until its partner arrives; a half that is replaced was unpaired.

@@ -8,10 +8,10 @@ sample; a test of an hour of control runs in seconds.
 
 from __future__ import annotations
 
-from rl_hil._validation import ConfigError
+from rl_hil._validation import ConfigError, from_mapping
 from rl_hil.hal.device import Device, DeviceConfig
 from rl_hil.hal.sample import DeviceSample
-from rl_hil.hal.virtual_qube import VirtualQube
+from rl_hil.hal.virtual_qube import VirtualQube, VirtualQubeConfig
 
 
 class SimDevice(Device):
@@ -21,12 +21,12 @@ class SimDevice(Device):
         self.step_s = float(options.pop("step_s", 0.01))
         if not self.step_s > 0:
             raise ConfigError(f"DeviceConfig.sim.step_s must be > 0, got {self.step_s!r}")
-        self._device_options = options
+        self._device_config = from_mapping(VirtualQubeConfig, options)  # bad options fail here, not at open
         self.device: VirtualQube | None = None
         self.clock_s = 0.0
 
     def _open_backend(self) -> None:
-        self.device = VirtualQube(self._device_options)
+        self.device = VirtualQube(self._device_config)
         self.clock_s = 0.0
 
     def _close_backend(self) -> None:

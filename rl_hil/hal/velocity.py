@@ -29,7 +29,8 @@ class WindowedVelocity:
         history = self._history
         history.append((time_s, counts))
         # Keep the newest sample older than the window as the far end of the difference.
-        while len(history) > 2 and time_s - history[1][0] >= self.window_s:
+        # The 1e-9 s slack keeps µs timestamps times 1e-6 from flipping the window by a sample.
+        while len(history) > 2 and time_s - history[1][0] >= self.window_s - 1e-9:
             history.popleft()
         t0, c0 = history[0]
         dt = time_s - t0

@@ -25,6 +25,8 @@ voltage dead-zone, encoder noise, and a transport delay between a command's arri
 
 What it does not model: electrical dynamics of the amplifier (current limit, PWM), encoder index
 pulses, CAN arbitration and bit timing (frames are delivered whole by the transport), temperature.
+The current signal spans the QUBE board's ±2.047 A; the tutorial's DC motor (R = 1 Ω) draws more at
+high voltage and then reads as saturated (its speed loop observes speed only).
 """
 
 from __future__ import annotations
@@ -55,6 +57,13 @@ from rl_hil.plants.qube import integrate, profile
 PLANTS = ("pendulum", "motor")
 
 
+def _require_profile(owner: object) -> None:
+    try:
+        profile(owner.profile)  # type: ignore[attr-defined]
+    except ConfigError as error:
+        raise ConfigError(f"{type(owner).__name__}.profile: {error}") from None
+
+
 @dataclass(frozen=True)
 class RealStyleConfig:
     """Mismatches between the simulation a policy trained on and a real rig."""
@@ -73,7 +82,7 @@ class RealStyleConfig:
 
     def __post_init__(self) -> None:
         require_non_negative(self, "coulomb_friction_nm", "dead_zone_v", "encoder_noise_counts", "transport_delay_s")
-        profile(self.profile)
+        _require_profile(self)
 
 
 @dataclass(frozen=True)
@@ -124,7 +133,7 @@ class VirtualQubeConfig:
 
     def __post_init__(self) -> None:
         require_choice(self, "plant", PLANTS)
-        profile(self.profile)
+        _require_profile(self)
         require_positive(
             self, "physics_rate_hz", "state_rate_hz", "heartbeat_period_s", "watchdog_timeout_s", "stall_time_s"
         )
