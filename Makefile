@@ -45,6 +45,7 @@ test: venv
 bench: venv
 	@mkdir -p $(OUT)/bench
 	$(PY) bench/sim_speed.py --json $(OUT)/bench/sim_speed.json
+	$(PY) bench/hal_latency.py --json $(OUT)/bench/hal_latency.json
 
 clean:
 	rm -rf $(VENV) $(OUT) build *.egg-info .pytest_cache .hypothesis

@@ -9,6 +9,7 @@ every tick (jitter) is recorded for the benchmark.
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import sys
@@ -61,6 +62,17 @@ def request_realtime(priority: int) -> bool:
         return False
 
 
+def freeze_heap() -> None:
+    """Collect once, then move every object alive now out of the collector's reach (gc.freeze).
+
+    A full collection walks all tracked objects: with numpy, cantools and python-can imported that
+    is ~80,000 objects and took 23 ms here — 23 missed 1 kHz ticks whenever it ran. Objects made by
+    the loop itself are few and still collected by the young generations.
+    """
+    gc.collect()
+    gc.freeze()
+
+
 class RealTimeRunner:
     """Runs ``device`` over ``link`` until ``stop`` is set or ``duration_s`` passes."""
 
@@ -77,6 +89,7 @@ class RealTimeRunner:
         # One busy Python thread starves a 1 kHz loop unless the GIL is handed over more often.
         sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
         self.realtime = request_realtime(self.realtime_priority)
+        freeze_heap()
         device, link, stats = self.device, self.link, self.stats
         dt = 1.0 / device.config.physics_rate_hz
         t0 = time.monotonic()
