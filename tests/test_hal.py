@@ -502,7 +502,7 @@ def can_device(channel: str, **config: Any) -> CanDevice:
 
 def received_commands(peer: can.BusABC) -> list[Command]:
     commands = []
-    for _ in range(100):
+    for _ in range(1000):
         message = peer.recv(timeout=0.0)
         if message is None:
             break
@@ -518,19 +518,23 @@ def send_frames(peer: can.BusABC, frames: list[tuple[int, bytes]]) -> None:
 
 
 def test_can_device_sends_counted_commands_and_0_v_disabled_on_close(channel: str, peer: can.BusABC) -> None:
-    with can_device(channel, voltage_limit_v=10.0) as dev:
-        dev.enable()
+    with can_device(channel, voltage_limit_v=10.0, enable_timeout_s=0.05) as dev:
+        # No board answers on this bus: enable sends the disable→enable edge, keeps the watchdog
+        # fed while it waits, and gives up with a clear error, leaving the host disabled.
+        with pytest.raises(DeviceFaultError, match="did not turn the amplifier on"):
+            dev.enable()
+        assert not dev.amplifier_enabled
         dev.write_voltage(1.5)
         dev.write_voltage(-11.0)
-    commands = received_commands(peer)
-    assert [(c.voltage_v, c.amplifier_enable) for c in commands] == [
-        (0.0, False),
-        (0.0, True),
-        (1.5, True),
-        (-10.0, True),
-        (0.0, False),
-    ]
-    counters = [c.counter for c in commands]
+    received = received_commands(peer)
+    commands = [(c.voltage_v, c.amplifier_enable) for c in received]
+    enabling = commands.index((0.0, True))
+    assert commands[:enabling] == [(0.0, False)]
+    after = commands[enabling:]
+    tries = after.index((0.0, False))
+    assert tries >= 1 and set(after[:tries]) == {(0.0, True)}
+    assert after[tries:] == [(0.0, False), (1.5, False), (-10.0, False), (0.0, False), (0.0, False)]
+    counters = [c.counter for c in received]
     assert all((b - a) % 256 == 1 for a, b in zip(counters, counters[1:]))
     assert not dev.is_open and dev.bus is None
 

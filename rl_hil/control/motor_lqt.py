@@ -68,7 +68,7 @@ class MotorLQT:
         self.state_gain = K[0, :2]
         self.integral_gain = -K[0, 2]
         # Steady state per unit speed: x_ss = [1, b/K], u_ss = 1 / dc_gain.
-        self.steady_state_per_speed = np.array([1.0, motor.viscous_friction_nms / motor.motor_constant])
+        self.steady_state_per_speed = np.array([1.0, motor.steady_state_current_a(1.0)])
         self.voltage_per_speed = 1.0 / motor.dc_gain
         W = np.diag([1e-12, config.process_noise_current])
         self.filter_gain = kalman_gain(A, C, W, np.array([[config.measurement_noise_speed]]))[:, 0]

@@ -80,6 +80,6 @@ class CanDevice(Device):
             if message.is_error_frame or message.is_remote_frame or message.is_extended_id:
                 self.counters.rejected += 1
                 continue
-            sample = self._feed(message.arbitration_id, bytes(message.data), time.monotonic())
+            sample = self._feed(message.arbitration_id, bytes(message.data), self._clock())
             if sample is not None:
                 newest = sample

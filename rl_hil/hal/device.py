@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import importlib
 import math
+import numbers
 import time
+from collections import deque
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any
@@ -63,6 +65,8 @@ class DeviceConfig:
     velocity_window_s: float = 0.01
     raise_on_fault: bool = True
     """``read`` raises DeviceFaultError (with the sample attached) when the board reports a fault."""
+    enable_timeout_s: float = 0.5
+    """``enable`` waits this long for the board to confirm the amplifier is on."""
     can: CanConfig = field(default_factory=CanConfig)
     sim: dict[str, Any] = field(default_factory=dict)
     """VirtualQubeConfig fields for the ``sim`` backend."""
@@ -70,7 +74,9 @@ class DeviceConfig:
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ConfigError(f"DeviceConfig.backend {self.backend!r} is not registered; known: {sorted(BACKENDS)}")
-        require_positive(self, "voltage_limit_v", "read_timeout_s", "max_sample_age_s", "velocity_window_s")
+        require_positive(
+            self, "voltage_limit_v", "read_timeout_s", "max_sample_age_s", "velocity_window_s", "enable_timeout_s"
+        )
         if self.voltage_limit_v > MAX_VOLTAGE_V:
             raise ConfigError(f"DeviceConfig.voltage_limit_v must be <= {MAX_VOLTAGE_V}, got {self.voltage_limit_v}")
         if not isinstance(self.can, CanConfig):
@@ -88,6 +94,9 @@ class Device(ABC):
         self._open = False
         self._enabled = False
         self._last_voltage = 0.0
+        self._sent: deque[tuple[int, int, float]] = deque(maxlen=256)
+        """(command number since open, wire counter, host time sent) of the latest commands."""
+        self._acknowledged = 0
         self.last_sample: DeviceSample | None = None
 
     # -- public API: checks here, once, for every backend ---------------------------------------
@@ -108,6 +117,8 @@ class Device(ABC):
     def open(self) -> Device:
         if not self._open:
             self._assembler.reset()
+            self._sent.clear()
+            self._acknowledged = 0
             self._open_backend()
             self._open = True
         return self
@@ -118,6 +129,8 @@ class Device(ABC):
             return
         try:
             self._enabled = False
+            # Twice: one lost frame must not leave the last voltage on until the watchdog trips.
+            self._command(0.0)
             self._command(0.0)
         except Exception:  # noqa: BLE001 - closing must finish; the device watchdog is the backstop
             pass
@@ -131,14 +144,33 @@ class Device(ABC):
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def enable(self) -> None:
-        """Turn the amplifier on at 0 V. After a watchdog trip the board needs this explicit edge:
-        a disabled command first, then an enabled one."""
+    def enable(self) -> DeviceSample:
+        """Turn the amplifier on at 0 V and wait until the board confirms it; returns that sample.
+
+        Sends the explicit edge the board needs after a trip (a disabling command, then enabling
+        ones, which also keep its watchdog fed while waiting). Raises DeviceFaultError if the board
+        does not report the amplifier on within ``enable_timeout_s``; the host then stays disabled.
+        """
         self._require_open()
         self._enabled = False
         self._command(0.0)
         self._enabled = True
+        deadline = self._clock() + self.config.enable_timeout_s
+        last_flags = None
+        for _ in range(10_000):  # bounded; the deadline ends it first
+            self._command(0.0)
+            sample = self._receive(time.monotonic() + min(self.config.read_timeout_s, 0.02))
+            if sample is not None:
+                last_flags = sample.flags
+                if sample.flags.amplifier_on and self._echo_number(sample) >= self._sent[-1][0] - 1:
+                    self.last_sample = sample
+                    return sample
+            if self._clock() > deadline:
+                break
+        self._enabled = False
         self._command(0.0)
+        raise DeviceFaultError(f"board did not turn the amplifier on within {self.config.enable_timeout_s:.2f} s "
+                               f"(last status {last_flags})", ("enable_failed",))
 
     def disable(self) -> None:
         """0 V and amplifier off."""
@@ -150,6 +182,8 @@ class Device(ABC):
         """Command ``volts`` (clamped to ±voltage_limit_v); returns what was sent. Raises ValueError
         for a non-finite value, sending nothing."""
         self._require_open()
+        if isinstance(volts, bool) or not isinstance(volts, numbers.Real):
+            raise ValueError(f"voltage must be a real number of volts, got {volts!r}")
         v = float(volts)
         if not math.isfinite(v):
             raise ValueError(f"voltage must be finite, got {volts!r}")
@@ -167,6 +201,8 @@ class Device(ABC):
         self._require_open()
         c = self.counters
         wait = self.config.read_timeout_s if timeout is None else timeout
+        if isinstance(wait, bool) or not isinstance(wait, numbers.Real) or not 0.0 <= wait < math.inf:
+            raise ValueError(f"read timeout must be a finite number of seconds >= 0, got {timeout!r}")
         rejected_before = c.rejected
         sample = self._receive(time.monotonic() + wait)
         if sample is None:
@@ -177,10 +213,17 @@ class Device(ABC):
                     f"{wait * 1e3:.1f} ms; last: {c.last_error}"
                 )
             raise DeviceTimeoutError(f"no sample within {wait * 1e3:.1f} ms")
-        if sample.age_s > self.config.max_sample_age_s:
+        limit = self.config.max_sample_age_s
+        if sample.age_s > limit:
+            c.late += 1
+            raise DeviceTimeoutError(f"newest sample is {sample.age_s * 1e3:.1f} ms late (limit {limit * 1e3:.1f} ms)")
+        unreflected = self._unreflected_for(sample)
+        if unreflected > limit:
+            # A delay present from the first frame is invisible to age_s; the echo is not fooled.
             c.late += 1
             raise DeviceTimeoutError(
-                f"newest sample is {sample.age_s * 1e3:.1f} ms late (limit {self.config.max_sample_age_s * 1e3:.1f} ms)"
+                f"newest sample reflects no command sent in the last {unreflected * 1e3:.1f} ms "
+                f"(limit {limit * 1e3:.1f} ms): the link delays frames or loses commands"
             )
         self.last_sample = sample
         faults = sample.flags.faults()
@@ -191,6 +234,33 @@ class Device(ABC):
         return sample
 
     # -- shared plumbing ------------------------------------------------------------------------
+    def _clock(self) -> float:
+        """The host clock samples and commands are timed on (backends on a simulated clock override)."""
+        return time.monotonic()
+
+    def _echo_number(self, sample: DeviceSample) -> int:
+        """Command number (since open) the board last applied, from its 8-bit echo; 0 if none of ours."""
+        for number, counter, _ in reversed(self._sent):
+            if counter == sample.last_command_counter:
+                return number
+        return 0
+
+    def _unreflected_for(self, sample: DeviceSample) -> float:
+        """How long ago the oldest command newer than the board's echo was sent [s] (0 if none).
+
+        Also counts commands that no returned sample ever echoed (``commands_unacknowledged``).
+        """
+        if not self._sent:
+            return 0.0
+        echoed = self._echo_number(sample)
+        if echoed > self._acknowledged:
+            self.counters.commands_unacknowledged += echoed - self._acknowledged - 1
+            self._acknowledged = echoed
+        for number, _, sent_at in self._sent:
+            if number > echoed:
+                return self._clock() - sent_at
+        return 0.0
+
     def _require_open(self) -> None:
         if not self._open:
             raise NotOpenError(f"{type(self).__name__} is not open")
@@ -199,6 +269,7 @@ class Device(ABC):
         arbitration_id, data = self._sequencer.frame(volts, self._enabled)
         self._send(arbitration_id, data)
         self.counters.commands_sent += 1
+        self._sent.append((self.counters.commands_sent, self._sequencer.counter, self._clock()))
         self._last_voltage = volts
 
     def _feed(self, arbitration_id: int, data: bytes, host_time_s: float) -> DeviceSample | None:

@@ -37,7 +37,11 @@ class LinkCounters:
     unpaired: int = 0
     """Half samples dropped because their partner frame never came."""
     late: int = 0
-    """Samples refused by ``read`` as older than ``max_sample_age_s``."""
+    """Samples refused by ``read`` as older than ``max_sample_age_s``, by transport age or because
+    they reflect no command sent within that time."""
+    commands_unacknowledged: int = 0
+    """Commands the board never echoed in a returned sample: lost on the way, or replaced by a
+    newer one before the board took a sample (both show as a gap in the echoed counter)."""
     timeouts: int = 0
     """``read`` calls that ended without a valid sample."""
     heartbeats: int = 0
@@ -62,24 +66,20 @@ class CommandSequencer:
         return protocol.encode(protocol.Command(voltage_v, amplifier_enable, self.counter))
 
 
-@dataclass
-class _Unwrapper:
-    """Unwraps a rolling counter of ``modulus`` into a monotonic integer."""
-
-    modulus: int
-    value: int | None = None
-
-    def unwrap(self, raw: int) -> int:
-        if self.value is None:
-            self.value = raw
-        else:
-            self.value += (raw - self.value) % self.modulus
-        return self.value
+MAX_CLOCK_SKEW = 500e-6
+"""Largest rate difference between the board's clock and the host's that ``age_s`` absorbs
+(crystals are within ±100 ppm): without it a slow board clock would make every sample look
+later and later until reads fail."""
 
 
 @dataclass
 class SampleAssembler:
-    """Turns received frames into checked :class:`DeviceSample` s."""
+    """Turns received frames into checked :class:`DeviceSample` s.
+
+    Order comes from the 24-bit device time stamp (16.8 s of range), not the 8-bit sequence, so a
+    gap of any length below that is told apart from a reordered frame. The 8-bit sequence pairs
+    the two frames of a sample and counts the samples lost in a gap.
+    """
 
     counts_per_rev: int = protocol.COUNTS_PER_REV
     velocity_window_s: float = 0.01
@@ -89,10 +89,13 @@ class SampleAssembler:
         self._rad_per_count = 2.0 * math.pi / self.counts_per_rev
         self._arm_velocity = WindowedVelocity(self.counts_per_rev, self.velocity_window_s)
         self._pendulum_velocity = WindowedVelocity(self.counts_per_rev, self.velocity_window_s)
-        self._sequence = protocol.CounterCheck()
-        self._clock = _Unwrapper(protocol.TIMESTAMP_WRAP_US)
-        self._sample_number = _Unwrapper(256)
+        self._last_stamp_us: int | None = None
+        self._time_us = 0
+        self._last_sequence = 0
+        self._sample_number = 0
+        self._period_s = math.inf
         self._clock_offset = math.inf
+        self._last_host_s = 0.0
         self._encoders: protocol.EncoderState | None = None
         self._status: protocol.StatusState | None = None
 
@@ -100,6 +103,31 @@ class SampleAssembler:
         counters = self.counters
         self.__post_init__()
         self.counters = counters
+
+    def _order(self, status: protocol.StatusState, sequence: int) -> bool:
+        """Place the sample in time; False (counted stale) if it is not newer than the last."""
+        c = self.counters
+        stamp = status.timestamp_us
+        if self._last_stamp_us is None:
+            self._last_stamp_us, self._time_us, self._last_sequence = stamp, stamp, sequence
+            self._sample_number = sequence
+            return True
+        step_us = (stamp - self._last_stamp_us) % protocol.TIMESTAMP_WRAP_US
+        if step_us == 0 or step_us >= protocol.TIMESTAMP_WRAP_US // 2:
+            c.stale += 1  # repeated, or older than the last accepted: a duplicated or late frame
+            return False
+        steps = (sequence - self._last_sequence) % 256
+        dt = step_us * 1e-6
+        if steps == 1:
+            self._period_s = min(self._period_s, dt)
+        elif math.isfinite(self._period_s):
+            # The 8-bit sequence wraps every 256 samples; the time stamp says how many wraps.
+            steps += 256 * max(0, round((dt / self._period_s - steps) / 256))
+        c.lost += max(0, steps - 1)
+        self._sample_number += max(1, steps)
+        self._last_stamp_us, self._last_sequence = stamp, sequence
+        self._time_us += step_us
+        return True
 
     def feed(self, arbitration_id: int, data: bytes, host_time_s: float) -> DeviceSample | None:
         """Process one received frame; returns a sample when this frame completes one."""
@@ -139,26 +167,27 @@ class SampleAssembler:
                 c.unpaired += self._status is not None
                 self._status = message
             return None
-        missing_before = self._sequence.missing
-        verdict = self._sequence.check(encoders.sequence)
-        if verdict in (protocol.Verdict.REPEATED, protocol.Verdict.STALE):
-            c.stale += 1
+        if not self._order(status, encoders.sequence):
             return None
-        c.lost += self._sequence.missing - missing_before
         c.samples += 1
-        time_s = self._clock.unwrap(status.timestamp_us) * 1e-6
-        self._clock_offset = min(self._clock_offset, host_time_s - time_s)
+        time_s = self._time_us * 1e-6
+        drift = MAX_CLOCK_SKEW * max(0.0, host_time_s - self._last_host_s) if math.isfinite(self._clock_offset) else 0.0
+        self._clock_offset = min(self._clock_offset + drift, host_time_s - time_s)
+        self._last_host_s = host_time_s
         rad = self._rad_per_count
+        arm_rate, arm_valid = self._arm_velocity.update(time_s, encoders.arm_counts)
+        pendulum_rate, pendulum_valid = self._pendulum_velocity.update(time_s, encoders.pendulum_counts)
         return DeviceSample(
-            sequence=self._sample_number.unwrap(encoders.sequence),
+            sequence=self._sample_number,
             device_time_s=time_s,
             host_time_s=host_time_s,
             arm_counts=encoders.arm_counts,
             pendulum_counts=encoders.pendulum_counts,
             arm_angle_rad=encoders.arm_counts * rad,
             pendulum_angle_rad=math.pi + encoders.pendulum_counts * rad,
-            arm_velocity_rad_s=self._arm_velocity.update(time_s, encoders.arm_counts),
-            pendulum_velocity_rad_s=self._pendulum_velocity.update(time_s, encoders.pendulum_counts),
+            arm_velocity_rad_s=arm_rate,
+            pendulum_velocity_rad_s=pendulum_rate,
+            velocity_valid=arm_valid and pendulum_valid,
             motor_current_a=status.current_a,
             age_s=host_time_s - time_s - self._clock_offset,
             flags=StatusFlags(status.amplifier_on, status.amplifier_fault, status.watchdog_tripped, status.stall),

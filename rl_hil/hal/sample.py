@@ -38,7 +38,7 @@ class DeviceSample:
     """
 
     sequence: int
-    """Sample number since open (unwrapped)."""
+    """The board's 8-bit sample sequence unwrapped on the host (gaps included, monotonic)."""
     device_time_s: float
     """Device clock when the sample was taken [s] (unwrapped, starts near 0 at device start)."""
     host_time_s: float
@@ -53,6 +53,8 @@ class DeviceSample:
     """θ̇ estimated by the HAL from the counts [rad/s]."""
     pendulum_velocity_rad_s: float
     """α̇ estimated by the HAL from the counts [rad/s]."""
+    velocity_valid: bool
+    """False for one velocity window after a gap in the samples (the estimate then spans the gap)."""
     motor_current_a: float
     """Armature current [A] as the board measures it."""
     age_s: float

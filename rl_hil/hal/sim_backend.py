@@ -25,6 +25,9 @@ class SimDevice(Device):
         self.device: VirtualQube | None = None
         self.clock_s = 0.0
 
+    def _clock(self) -> float:
+        return self.clock_s
+
     def _open_backend(self) -> None:
         self.device = VirtualQube(self._device_config)
         self.clock_s = 0.0

@@ -51,7 +51,6 @@ from rl_hil.hal import protocol
 from rl_hil.hal.errors import ProtocolError
 from rl_hil.plants.dc_motor import DCMotorParameters
 from rl_hil.plants.dc_motor import continuous_model as motor_model
-from rl_hil.plants.dc_motor import discretize as motor_discretize
 from rl_hil.plants.qube import integrate, profile
 
 PLANTS = ("pendulum", "motor")
@@ -123,8 +122,9 @@ class VirtualQubeConfig:
     heartbeat_period_s: float = 0.1
     watchdog_timeout_s: float = 0.05
     voltage_limit_v: float = 12.0
-    stall_voltage_v: float = 3.0
-    stall_time_s: float = 1.0
+    stall_voltage_v: float = 1.0
+    """At or above this applied voltage the arm encoder must move within ``stall_time_s``."""
+    stall_time_s: float = 0.3
     initial_state: tuple[float, float, float, float] = (0.0, math.pi, 0.0, 0.0)
     """[θ, α, θ̇, α̇] at start (pendulum); for the motor only θ̇ (the speed) is used."""
     seed: int = 0
@@ -151,6 +151,15 @@ class VirtualQubeConfig:
         for name, cls in (("real_style", RealStyleConfig), ("faults", FaultConfig)):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"VirtualQubeConfig.{name} must be a {cls.__name__}")
+
+
+def _rk4_linear(A: np.ndarray, B: np.ndarray, x: np.ndarray, u: float, dt: float) -> np.ndarray:
+    """One RK4 step of dx/dt = A x + B u (the motor's continuous model; exact to O(dt⁵))."""
+    k1 = A @ x + B * u
+    k2 = A @ (x + 0.5 * dt * k1) + B * u
+    k3 = A @ (x + 0.5 * dt * k2) + B * u
+    k4 = A @ (x + dt * k3) + B * u
+    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def real_style(**overrides: Any) -> VirtualQubeConfig:
@@ -192,18 +201,17 @@ class VirtualQube:
         self._rad_per_count = 2.0 * math.pi / protocol.COUNTS_PER_REV
         if cfg.plant == "motor":
             motor = DCMotorParameters()
-            model = motor_discretize(motor_model(motor), self._dt)
-            self._motor_a = model.A
-            self._motor_b = model.B[:, 0]
+            model = motor_model(motor)  # the continuous model; segments between events vary in length
+            self._motor_A, self._motor_B = model.A, model.B[:, 0]
             # A friction torque τ is cancelled at steady state by the voltage τ·R/K.
             self._motor_volts_per_nm = motor.armature_resistance_ohm / motor.motor_constant
-            self._motor_state = np.array(
-                [cfg.initial_state[2], motor.viscous_friction_nms * cfg.initial_state[2] / motor.motor_constant]
-            )
+            speed0 = float(cfg.initial_state[2])
+            self._motor_state = np.array([speed0, motor.steady_state_current_a(speed0)])
             self._motor_angle = float(cfg.initial_state[0])
         self.state: tuple[float, float, float, float] = tuple(float(x) for x in cfg.initial_state)  # type: ignore[assignment]
         self.time_s = 0.0
         self._step_count = 0
+        """Grid ticks passed; ``time_s`` is the exact physics time (between ticks after a command)."""
         self.amplifier_on = False
         self.watchdog_tripped = False
         self.stall = False
@@ -227,7 +235,10 @@ class VirtualQube:
 
     # -- host → device --------------------------------------------------------------------------
     def receive(self, arbitration_id: int, data: bytes, now_s: float) -> bool:
-        """Check and apply one frame from the host; False if it was rejected (and counted)."""
+        """Check and apply one frame from the host at device time ``now_s``; False if rejected
+        (and counted). Physics is first integrated up to ``now_s`` with the old voltage, so a
+        command acts from the instant it arrives, never earlier."""
+        self._integrate_to(now_s)
         if now_s >= self.config.faults.bus_off_after_s:
             return False
         try:
@@ -240,13 +251,18 @@ class VirtualQube:
             return False
         verdict = self._command_check.check(command.counter)
         if verdict in (protocol.Verdict.REPEATED, protocol.Verdict.STALE):
-            self.counters.commands_rejected += 1
-            return False
+            if command.amplifier_enable:
+                self.counters.commands_rejected += 1
+                return False
+            # A disabling command is always safe to obey, and it starts a new counter sequence:
+            # a host that reconnects (its counter restarting at 1) is not locked out.
+            self._command_check.reset()
+            self._command_check.check(command.counter)
         self.counters.commands_valid += 1
         self._last_valid_command_s = now_s
         self.last_command_counter = command.counter
         if not command.amplifier_enable:
-            self.amplifier_on = False
+            self._amplifier_off()
             self._enable_armed = True
         elif not self.amplifier_on and self._enable_armed:
             self.amplifier_on = True
@@ -258,59 +274,84 @@ class VirtualQube:
         rs = self.config.real_style
         if rs.enabled and rs.dead_zone_v > 0.0:
             volts = 0.0 if abs(volts) <= rs.dead_zone_v else volts - math.copysign(rs.dead_zone_v, volts)
-        if rs.enabled and rs.transport_delay_s > 0.0:
-            self._pending_voltages.append((now_s + rs.transport_delay_s, volts))
+        if not self.amplifier_on:
+            volts = 0.0  # a gated amplifier latches nothing that could act later
+        effect_s = now_s + (rs.transport_delay_s if rs.enabled else 0.0)
+        if effect_s > now_s:
+            self._pending_voltages.append((effect_s, volts))
         else:
             self._latched_voltage = volts
         if self.log_commands:
-            self.command_log.append((command.counter, now_s, volts))
+            self.command_log.append((command.counter, effect_s, volts))
         return True
+
+    def _amplifier_off(self) -> None:
+        """Amplifier off and nothing latched or in flight, so a later enable starts from 0 V."""
+        self.amplifier_on = False
+        self._latched_voltage = 0.0
+        self._pending_voltages.clear()
 
     # -- time → physics and frames ---------------------------------------------------------------
     def advance(self, now_s: float) -> list[tuple[int, bytes]]:
-        """Run physics steps up to ``now_s`` and return the frames due (in order)."""
-        cfg = self.config
-        while self.time_s + self._dt <= now_s + 1e-12:
-            self._physics_step()
-            self._step_count += 1
-            self.time_s = self._step_count * self._dt
-            if self._step_count % self._steps_per_sample == 0:
-                self._emit_sample()
-            if self.time_s >= self._next_heartbeat_s:
-                self._emit_heartbeat()
-                self._next_heartbeat_s += cfg.heartbeat_period_s
+        """Run physics up to ``now_s`` and return the frames due by then (in order)."""
+        self._integrate_to(now_s)
         due = [(i, d) for t, i, d in self._outbox if t <= now_s + 1e-12]
         self._outbox = [item for item in self._outbox if item[0] > now_s + 1e-12]
-        if now_s >= cfg.faults.bus_off_after_s:
+        if now_s >= self.config.faults.bus_off_after_s:
             return []
         return due
 
-    def _physics_step(self) -> None:
+    def _integrate_to(self, t_s: float) -> None:
+        """Integrate in segments that end at grid ticks, at ``t_s`` and where a delayed voltage
+        takes effect; grid ticks emit samples and heartbeats and run the watchdog."""
+        while self.time_s < t_s - 1e-12:
+            next_grid = (self._step_count + 1) * self._dt
+            end = min(next_grid, t_s)
+            if self._pending_voltages:
+                end = min(end, max(self._pending_voltages[0][0], self.time_s))
+            if end > self.time_s:
+                self._physics_segment(end - self.time_s)
+                self.time_s = end
+            while self._pending_voltages and self._pending_voltages[0][0] <= self.time_s + 1e-12:
+                self._latched_voltage = self._pending_voltages.popleft()[1]
+            if self.time_s >= next_grid - 1e-12:
+                self.time_s = next_grid
+                self._step_count += 1
+                self._on_tick()
+
+    def _on_tick(self) -> None:
         cfg = self.config
-        t = self.time_s
-        while self._pending_voltages and self._pending_voltages[0][0] <= t + 1e-12:
-            self._latched_voltage = self._pending_voltages.popleft()[1]
-        if self.amplifier_on and t - self._last_valid_command_s > cfg.watchdog_timeout_s:
-            self.amplifier_on = False
+        self._check_stall()
+        if self._step_count % self._steps_per_sample == 0:
+            self._emit_sample()
+        if self.time_s >= self._next_heartbeat_s:
+            self._emit_heartbeat()
+            self._next_heartbeat_s += cfg.heartbeat_period_s
+        # Watchdog for the period starting now: 0 V within timeout + one period of the last command.
+        if self.amplifier_on and self.time_s - self._last_valid_command_s > cfg.watchdog_timeout_s:
+            self._amplifier_off()
             self.watchdog_tripped = True
             self._enable_armed = False
             self.counters.watchdog_trips += 1
+
+    def _physics_segment(self, dt: float) -> None:
+        """Advance the plant by ``dt`` seconds with the latched voltage held."""
         volts = self._latched_voltage if self.amplifier_on else 0.0
         self.applied_voltage_v = volts
-        rs = cfg.real_style
-        if cfg.plant == "pendulum":
-            if rs.enabled and rs.coulomb_friction_nm > 0.0:
+        rs = self.config.real_style
+        friction = rs.enabled and rs.coulomb_friction_nm > 0.0
+        if self.config.plant == "pendulum":
+            if friction:
                 # Friction torque as the equivalent voltage it cancels (torque = g_V·V − …).
                 volts -= rs.coulomb_friction_nm / self._k.torque_per_volt * math.tanh(self.state[2] / 0.05)
-            self.state = integrate(self.state, volts, self._dt, 1, self._k)
+            self.state = integrate(self.state, volts, dt, 1, self._k)
         else:
-            if rs.enabled and rs.coulomb_friction_nm > 0.0:
+            if friction:
                 volts -= rs.coulomb_friction_nm * self._motor_volts_per_nm * math.tanh(self._motor_state[0] / 0.05)
             speed_before = float(self._motor_state[0])
-            self._motor_state = self._motor_a @ self._motor_state + self._motor_b * volts
-            self._motor_angle += 0.5 * (speed_before + float(self._motor_state[0])) * self._dt
+            self._motor_state = _rk4_linear(self._motor_A, self._motor_B, self._motor_state, volts, dt)
+            self._motor_angle += 0.5 * (speed_before + float(self._motor_state[0])) * dt
             self.state = (self._motor_angle, math.pi, float(self._motor_state[0]), 0.0)
-        self._check_stall()
 
     def _arm_counts_true(self) -> int:
         return math.floor(self.state[0] / self._rad_per_count)

@@ -72,6 +72,10 @@ class DCMotorParameters:
         k = self.motor_constant
         return k / (self.viscous_friction_nms * self.armature_resistance_ohm + k * k)
 
+    def steady_state_current_a(self, speed_rad_s: float) -> float:
+        """Current that holds ``speed_rad_s`` against friction at steady state, b ω / K [A]."""
+        return self.viscous_friction_nms * speed_rad_s / self.motor_constant
+
     @property
     def max_speed_rad_s(self) -> float:
         """Steady-state speed at the upper voltage limit [rad/s]."""
@@ -146,7 +150,7 @@ class DCMotorPlant:
         p = self.params
         self.speed_rad_s = float(speed_rad_s)
         if current_a is None:
-            current_a = p.viscous_friction_nms * speed_rad_s / p.motor_constant
+            current_a = p.steady_state_current_a(speed_rad_s)
         self.current_a = float(current_a)
 
     def saturate(self, voltage: float) -> float:
