@@ -51,7 +51,7 @@ from rl_hil.hal.device import create_device
 from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
 from rl_hil.hal.virtual_qube import VirtualQube
 from rl_hil_sim_bridge.links import PythonCanLink
-from rl_hil_sim_bridge.runner import RealTimeRunner, freeze_heap
+from rl_hil_sim_bridge.runner import RealTimeRunner, prepare_process
 
 DEFAULT_JSON = Path("out/bench/hal_latency.json")
 TARGET_P99_MS = {"virtual": 0.5, "slcan": 1.0}
@@ -78,7 +78,6 @@ def host_loop(device_config: dict[str, Any], rate_hz: float, seconds: float) -> 
     """
     sends: list[tuple[int, float]] = []
     samples: list[tuple[float, float]] = []
-    freeze_heap()  # the host process is as exposed to a 23 ms full collection as the device
     with create_device(device_config) as dev:
         dev.read(timeout=2.0)
         dev.enable()
@@ -237,7 +236,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not 0 < args.seconds <= 600:
         parser.error("--seconds must be in (0, 600]")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # no DDS here, but keep the rule
-    sys.setswitchinterval(0.0005)
+    prepare_process()  # switch interval and a frozen heap, for the host loop and the in-process device
     rows = []
     for transport in args.transports:
         for rate in args.rates:

@@ -124,6 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         failed = [k for k, m in payload["runs"].items() if not (m["held_to_end"] and m["max_abs_theta_deg"] < 150.0)]
         if failed:
             print(f"swing-up did not reach and hold upright within the arm limit on: {', '.join(failed)}")
+            return 1
     return 0
 
 

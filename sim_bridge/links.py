@@ -6,6 +6,7 @@ from typing import Protocol
 
 import can
 
+from rl_hil.hal.device import check_can_interface
 from rl_hil.hal.slcan import SlcanPtyAdapter
 
 
@@ -19,8 +20,7 @@ class PythonCanLink:
     """The device on a python-can bus (``virtual`` in one process, or a real interface)."""
 
     def __init__(self, interface: str = "virtual", channel: str = "rl_hil", **kwargs: object):
-        if interface == "udp_multicast":
-            raise ValueError("udp_multicast sends off this host; use virtual or slcan")
+        check_can_interface(interface, "PythonCanLink interface")
         # receive_own_messages stays off: the device must not hear its own state frames.
         self.bus = can.Bus(interface=interface, channel=channel, **kwargs)
         self.dropped_tx = 0

@@ -23,12 +23,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import can
 import yaml
 
 from rl_hil._validation import ConfigError, from_mapping
 from rl_hil.hal.virtual_qube import VirtualQube, VirtualQubeConfig, real_style
 from rl_hil_sim_bridge.links import PythonCanLink, SlcanLink
-from rl_hil_sim_bridge.runner import RealTimeRunner, request_realtime
+from rl_hil_sim_bridge.runner import RealTimeRunner, prepare_process, request_realtime
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,6 +60,8 @@ def load_config(path: Path | None, start_real_style: bool) -> VirtualQubeConfig:
     if path is None:
         return base
     values = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(values, dict):
+        raise ConfigError(f"{path}: expected a mapping of VirtualQubeConfig fields, got {type(values).__name__}")
     if "initial_state" in values:
         values["initial_state"] = tuple(values["initial_state"])
     return from_mapping(VirtualQubeConfig, values, base)
@@ -71,22 +74,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, OSError, yaml.YAMLError) as error:
         print(f"rl-hil-virtual-qube: bad configuration: {error}", file=sys.stderr)
         return 2
+    if not args.duration > 0:  # also refuses NaN
+        print(f"rl-hil-virtual-qube: --duration must be > 0 s, got {args.duration}", file=sys.stderr)
+        return 2
     device = VirtualQube(config)
     device.log_commands = args.log_commands
-    link: Any = SlcanLink() if args.transport == "slcan" else PythonCanLink(args.interface, args.channel)
+    try:
+        link: Any = SlcanLink() if args.transport == "slcan" else PythonCanLink(args.interface, args.channel)
+    except (ConfigError, OSError, ValueError, can.CanError) as error:
+        print(f"rl-hil-virtual-qube: cannot open the {args.transport} transport: {error}", file=sys.stderr)
+        return 2
     runner = RealTimeRunner(device, link)
     signal.signal(signal.SIGTERM, lambda *_: runner.stop.set())
     signal.signal(signal.SIGINT, lambda *_: runner.stop.set())
-    if args.transport == "slcan":
-        if args.port_file:
-            tmp = args.port_file.with_suffix(".tmp")
-            tmp.write_text(link.port_path + "\n")
-            os.replace(tmp, args.port_file)  # atomic: a reader never sees half a path
-        print(link.port_path, flush=True)
-    realtime = request_realtime(args.realtime_priority)
-    if args.realtime_priority > 0 and not realtime:
-        print("rl-hil-virtual-qube: real-time priority refused; running with normal scheduling", file=sys.stderr)
     try:
+        prepare_process()
+        realtime = request_realtime(args.realtime_priority)
+        if args.realtime_priority > 0 and not realtime:
+            print("rl-hil-virtual-qube: real-time priority refused; running with normal scheduling", file=sys.stderr)
+        if args.transport == "slcan":
+            if args.port_file:
+                tmp = args.port_file.with_suffix(".tmp")
+                tmp.write_text(link.port_path + "\n")
+                os.replace(tmp, args.port_file)  # atomic: a reader never sees half a path
+            print(link.port_path, flush=True)
         stats = runner.run(args.duration)
     finally:
         link.close()
@@ -100,7 +111,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             "amplifier_on": device.amplifier_on,
             "watchdog_tripped": device.watchdog_tripped,
             "commands": device.command_log if args.log_commands else [],
-            "lateness_s": stats.lateness_s if args.log_commands else [],
         }
         args.stats_json.parent.mkdir(parents=True, exist_ok=True)
         args.stats_json.write_text(json.dumps(payload))

@@ -23,6 +23,30 @@ from rl_hil.hal.virtual_qube import VirtualQube
 from rl_hil_sim_bridge.links import FrameLink
 
 
+class LatenessHistogram:
+    """Tick lateness in 1 µs bins up to 100 ms (fixed memory however long the run), plus the max."""
+
+    BIN_S = 1e-6
+    BINS = 100_000
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(self.BINS + 1, dtype=np.int64)  # last bin: 100 ms or more
+        self.max_s = 0.0
+        self.total = 0
+
+    def add(self, late_s: float) -> None:
+        self.counts[min(int(late_s / self.BIN_S), self.BINS)] += 1
+        self.total += 1
+        if late_s > self.max_s:
+            self.max_s = late_s
+
+    def percentile_s(self, q: float) -> float:
+        if self.total == 0:
+            return 0.0
+        index = int(np.searchsorted(np.cumsum(self.counts), q / 100.0 * self.total))
+        return (index + 1) * self.BIN_S  # upper edge of the bin
+
+
 @dataclass
 class RunStats:
     start_monotonic_s: float = 0.0
@@ -31,19 +55,30 @@ class RunStats:
     overruns: int = 0
     frames_sent: int = 0
     frames_received: int = 0
-    lateness_s: list[float] = field(default_factory=list)
+    lateness: LatenessHistogram = field(default_factory=LatenessHistogram)
 
     def summary(self) -> dict[str, float | int]:
-        late = np.asarray(self.lateness_s) if self.lateness_s else np.zeros(1)
+        late = self.lateness
         return {
             "ticks": self.ticks,
             "overruns": self.overruns,
             "frames_sent": self.frames_sent,
             "frames_received": self.frames_received,
-            "jitter_p50_us": float(np.percentile(late, 50) * 1e6),
-            "jitter_p99_us": float(np.percentile(late, 99) * 1e6),
-            "jitter_max_us": float(late.max() * 1e6),
+            "jitter_p50_us": late.percentile_s(50) * 1e6,
+            "jitter_p99_us": late.percentile_s(99) * 1e6,
+            "jitter_max_us": late.max_s * 1e6,
         }
+
+
+def prepare_process() -> None:
+    """Process-wide settings a 1 kHz loop in CPython needs; call once, from ``main`` or a bench.
+
+    - ``sys.setswitchinterval(0.5 ms)``: one busy Python thread otherwise holds the GIL for 5 ms
+      and drops a 1 kHz timer to a few hundred Hz (measured on this machine).
+    - :func:`freeze_heap`: no 23 ms full garbage collection in the middle of the run.
+    """
+    sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
+    freeze_heap()
 
 
 def request_realtime(priority: int) -> bool:
@@ -51,7 +86,8 @@ def request_realtime(priority: int) -> bool:
 
     Measured here with the host in another process: default scheduling gave 15–490 overruns per
     30 s at 1 kHz (the host's slcan reader takes the core at the wrong moment), SCHED_FIFO none.
-    The loop blocks in select between ticks, so it cannot starve the machine.
+    Between ticks the loop blocks on the transport, so it leaves the core to others; only while it
+    is catching up after an overrun does it run without blocking.
     """
     if priority <= 0 or not hasattr(os, "sched_setscheduler"):
         return False
@@ -76,20 +112,17 @@ def freeze_heap() -> None:
 class RealTimeRunner:
     """Runs ``device`` over ``link`` until ``stop`` is set or ``duration_s`` passes."""
 
-    def __init__(self, device: VirtualQube, link: FrameLink, record_jitter: bool = True, realtime_priority: int = 0):
+    def __init__(self, device: VirtualQube, link: FrameLink, realtime_priority: int = 0):
         self.device = device
         self.realtime_priority = realtime_priority
+        """SCHED_FIFO priority requested for the thread that calls ``run`` (0: normal scheduling)."""
         self.realtime = False
         self.link = link
-        self.record_jitter = record_jitter
         self.stop = threading.Event()
         self.stats = RunStats()
 
     def run(self, duration_s: float = math.inf) -> RunStats:
-        # One busy Python thread starves a 1 kHz loop unless the GIL is handed over more often.
-        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
         self.realtime = request_realtime(self.realtime_priority)
-        freeze_heap()
         device, link, stats = self.device, self.link, self.stats
         dt = 1.0 / device.config.physics_rate_hz
         t0 = time.monotonic()
@@ -106,8 +139,7 @@ class RealTimeRunner:
                 if late > dt:
                     stats.overruns += int(late // dt)
                     device.counters.overruns = stats.overruns
-                if self.record_jitter:
-                    stats.lateness_s.append(late)
+                stats.lateness.add(late)
                 for arbitration_id, data in device.advance(now - t0):
                     stats.frames_sent += link.send(arbitration_id, data)
                 stats.ticks += 1

@@ -26,7 +26,7 @@ from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
 from rl_hil.hal.virtual_qube import VirtualQube
 from rl_hil.plants.qube import TUTORIAL, wrap_angle
 from rl_hil_sim_bridge.links import PythonCanLink
-from rl_hil_sim_bridge.runner import RealTimeRunner
+from rl_hil_sim_bridge.runner import RealTimeRunner, prepare_process
 
 BALANCE_SECONDS = 30.0
 CONTROL_PERIOD_S = 0.01
@@ -67,7 +67,7 @@ def report(name: str, host: dict, device: dict) -> None:
         f"max |theta| {host['max_theta_deg']:.1f} deg\n"
         f"  host:   commands sent {host['commands_sent']}, samples {host['samples']}, frames rejected "
         f"{host['rejected']}, stale {host['stale']}, samples lost {host['lost']}, unpaired {host['unpaired']}, "
-        f"late {host['late']}, timeouts {host['timeouts']}\n"
+        f"late {host['late']}, timeouts {host['timeouts']}, commands unacknowledged {host['commands_unacknowledged']}\n"
         f"  device: commands valid {device['commands_valid']}, rejected {device['commands_rejected']}, "
         f"lost in transit {lost_commands}, samples sent {device['samples_sent']}, overruns {device['overruns']}"
     )
@@ -77,12 +77,13 @@ def assert_balanced(host: dict, device: dict) -> None:
     assert host["steps"] >= 0.9 * BALANCE_SECONDS / CONTROL_PERIOD_S
     assert host["max_alpha_deg"] < 10.0
     assert host["max_theta_deg"] < 150.0
-    assert host["rejected"] == 0 and host["stale"] == 0
+    assert host["rejected"] == 0 and host["stale"] == 0 and host["timeouts"] == 0 and host["late"] == 0
     assert device["commands_rejected"] == 0
     assert device["watchdog_trips"] == 0 and device["stalls"] == 0
 
 
 def test_lqr_balances_over_the_virtual_bus_in_one_process():
+    prepare_process()  # host loop and device thread share this process (and its GIL)
     channel = f"qube-{uuid.uuid4().hex}"
     model = VirtualQube({"initial_state": START})
     runner = RealTimeRunner(model, PythonCanLink("virtual", channel))

@@ -13,6 +13,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 LIBRARY = REPO / "rl_hil"
 LIBRARY_FILES = sorted(LIBRARY.rglob("*.py"))
+# The virtual device is hardware, not ROS: it must not need rclpy either.
+BRIDGE_FILES = sorted((REPO / "sim_bridge").rglob("*.py"))
 
 
 def _rclpy_imports(source: str, filename: str) -> list[int]:
@@ -45,7 +47,7 @@ def test_library_has_python_files() -> None:
     assert len(LIBRARY_FILES) >= 5
 
 
-@pytest.mark.parametrize("path", LIBRARY_FILES, ids=lambda p: str(p.relative_to(REPO)))
+@pytest.mark.parametrize("path", LIBRARY_FILES + BRIDGE_FILES, ids=lambda p: str(p.relative_to(REPO)))
 def test_no_library_module_imports_rclpy(path: Path) -> None:
     assert _rclpy_imports(path.read_text(encoding="utf-8"), str(path)) == []
 
@@ -56,6 +58,7 @@ def test_importing_the_library_does_not_load_rclpy(tmp_path: Path) -> None:
     (tmp_path / "rclpy" / "__init__.py").write_text("")
     code = (
         "import sys, rl_hil, rl_hil.envs, rl_hil.plants.qube, rl_hil.plants.dc_motor, rl_hil.signals\n"
+        "import rl_hil.hal.device, rl_hil.hal.can_backend, rl_hil.hal.sim_backend, rl_hil_sim_bridge.main\n"
         "import importlib.util\n"
         "assert importlib.util.find_spec('rclpy') is not None\n"
         "loaded = sorted(m for m in sys.modules if m == 'rclpy' or m.startswith('rclpy.'))\n"

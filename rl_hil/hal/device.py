@@ -21,18 +21,27 @@ import importlib
 import math
 import numbers
 import time
-from collections import deque
 from abc import ABC, abstractmethod
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
 from rl_hil._validation import ConfigError, from_mapping, require_positive
+from rl_hil.hal import protocol
 from rl_hil.hal.errors import DeviceFaultError, DeviceTimeoutError, NotOpenError, ProtocolError
 from rl_hil.hal.host_protocol import CommandSequencer, LinkCounters, SampleAssembler
 from rl_hil.hal.sample import DeviceSample
 
-MAX_VOLTAGE_V = 12.0
-"""The QUBE amplifier's limit; no configuration may exceed it."""
+MAX_VOLTAGE_V = protocol.VOLTAGE_LIMIT_V
+"""The QUBE amplifier's limit (the wire's range); no configuration may exceed it."""
+
+
+def check_can_interface(interface: object, owner: str = "CanConfig.interface") -> None:
+    """Refuse interfaces that would put frames off this host (python-can's udp_multicast)."""
+    if interface == "udp_multicast":
+        raise ConfigError(f"{owner} udp_multicast sends off this host; use virtual or slcan")
+    if not isinstance(interface, str) or not interface:
+        raise ConfigError(f"{owner} must be a python-can interface name, got {interface!r}")
 
 
 @dataclass(frozen=True)
@@ -46,10 +55,7 @@ class CanConfig:
     """Extra keyword arguments for ``can.Bus`` (e.g. ``sleep_after_open`` for slcan)."""
 
     def __post_init__(self) -> None:
-        if self.interface == "udp_multicast":
-            raise ConfigError("CanConfig.interface udp_multicast sends off this host; use virtual or slcan")
-        if not isinstance(self.interface, str) or not self.interface:
-            raise ConfigError(f"CanConfig.interface must be a python-can interface name, got {self.interface!r}")
+        check_can_interface(self.interface)
         require_positive(self, "bitrate")
 
 
@@ -157,20 +163,24 @@ class Device(ABC):
         self._enabled = True
         deadline = self._clock() + self.config.enable_timeout_s
         last_flags = None
+        first_enabling = self.counters.commands_sent + 1
         for _ in range(10_000):  # bounded; the deadline ends it first
             self._command(0.0)
             sample = self._receive(time.monotonic() + min(self.config.read_timeout_s, 0.02))
             if sample is not None:
                 last_flags = sample.flags
-                if sample.flags.amplifier_on and self._echo_number(sample) >= self._sent[-1][0] - 1:
+                if sample.flags.amplifier_on and self._echo_number(sample) >= first_enabling:
                     self.last_sample = sample
                     return sample
             if self._clock() > deadline:
                 break
         self._enabled = False
         self._command(0.0)
-        raise DeviceFaultError(f"board did not turn the amplifier on within {self.config.enable_timeout_s:.2f} s "
-                               f"(last status {last_flags})", ("enable_failed",))
+        raise DeviceFaultError(
+            f"board did not turn the amplifier on within {self.config.enable_timeout_s:.2f} s "
+            f"(last status {last_flags})",
+            ("enable_failed",),
+        )
 
     def disable(self) -> None:
         """0 V and amplifier off."""

@@ -51,7 +51,7 @@ from rl_hil.hal import protocol
 from rl_hil.hal.errors import ProtocolError
 from rl_hil.plants.dc_motor import DCMotorParameters
 from rl_hil.plants.dc_motor import continuous_model as motor_model
-from rl_hil.plants.qube import integrate, profile
+from rl_hil.plants.qube import integrate, motor_current, profile
 
 PLANTS = ("pendulum", "motor")
 
@@ -99,10 +99,13 @@ class FaultConfig:
     """From this device time on the arm encoder reading freezes [s]."""
     bus_off_after_s: float = math.inf
     """From this device time on the board neither sends nor receives [s]."""
+    command_drop_probability: float = 0.0
+    """Each incoming frame is lost before the board sees it with this probability."""
 
     def __post_init__(self) -> None:
         require_in_range(self, "drop_probability", 0.0, 1.0)
         require_in_range(self, "corrupt_probability", 0.0, 1.0)
+        require_in_range(self, "command_drop_probability", 0.0, 1.0)
         require_non_negative(self, "delay_s", "delay_after_s")
         for name in ("stuck_encoder_after_s", "bus_off_after_s"):
             value = getattr(self, name)
@@ -137,7 +140,7 @@ class VirtualQubeConfig:
         require_positive(
             self, "physics_rate_hz", "state_rate_hz", "heartbeat_period_s", "watchdog_timeout_s", "stall_time_s"
         )
-        require_in_range(self, "voltage_limit_v", 0.0, 12.0)
+        require_in_range(self, "voltage_limit_v", 0.0, protocol.VOLTAGE_LIMIT_V)
         require_non_negative(self, "stall_voltage_v")
         require_int(self, "seed", minimum=0)
         ratio = self.physics_rate_hz / self.state_rate_hz
@@ -239,8 +242,11 @@ class VirtualQube:
         (and counted). Physics is first integrated up to ``now_s`` with the old voltage, so a
         command acts from the instant it arrives, never earlier."""
         self._integrate_to(now_s)
-        if now_s >= self.config.faults.bus_off_after_s:
+        faults = self.config.faults
+        if now_s >= faults.bus_off_after_s:
             return False
+        if faults.command_drop_probability > 0.0 and self._rng.random() < faults.command_drop_probability:
+            return False  # lost on the wire: the board never knew
         try:
             command = protocol.decode(arbitration_id, bytes(data))
         except ProtocolError:
@@ -408,9 +414,7 @@ class VirtualQube:
     def _current(self) -> float:
         if self.config.plant == "motor":
             return float(self._motor_state[1])
-        p = self.params
-        n = p.gear_ratio
-        return (self.applied_voltage_v - n * p.back_emf_constant_vs_per_rad * self.state[2]) / p.motor_resistance_ohm
+        return motor_current(self.applied_voltage_v, self.state[2], self.params)
 
     def _emit_heartbeat(self) -> None:
         c = self.counters

@@ -356,6 +356,12 @@ def pendulum_energy(alpha: Any, alpha_dot: Any, params: QubeParameters, cos: Cal
     return 0.5 * k.pendulum_inertia * alpha_dot * alpha_dot + k.gravity_torque * (cos(alpha) - 1.0)
 
 
+def motor_current(voltage: float, theta_dot: float, params: QubeParameters) -> float:
+    """Armature current at quasi-static equilibrium, i = (V − n K_b θ̇) / R_m [A] (inductance neglected)."""
+    back_emf = params.gear_ratio * params.back_emf_constant_vs_per_rad * theta_dot
+    return (voltage - back_emf) / params.motor_resistance_ohm
+
+
 def wrap_angle(angle: Any) -> Any:
     """Map an angle to [−π, π) (scalar or array); angles already in range come back unchanged."""
     if isinstance(angle, float):
