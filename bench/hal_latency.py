@@ -9,7 +9,8 @@ processes):
 
 | figure            | definition                                                                  |
 | ----------------- | --------------------------------------------------------------------------- |
-| command latency   | HAL ``write_voltage`` called → the board latched the command (device log)   |
+| command latency   | HAL ``write_voltage`` called → the board latched the command and the plant  |
+|                   | runs on it (physics steps are split at a command's arrival; device log)     |
 | sample latency    | the board took the sample (its device time) → HAL ``read()`` returned it     |
 | device jitter     | how late each 1 ms physics tick was served                                   |
 | overruns          | ticks served more than one period late                                       |
