@@ -1,0 +1,1 @@
+"""Training workflow: the trainer loop, the Episode Manager log and figure, checkpoints."""

@@ -1,0 +1,270 @@
+"""The training loop behind ``rl-hil train CONFIG.yaml`` (the toolbox's ``train(agent, env, opts)``).
+
+Per step: act (with exploration) → env.step → observe → one update. Per episode: the Episode
+Manager record and figure, the stop and save criteria of the training options, a checkpoint.
+A checkpoint holds everything to resume or deploy: the agent's full state (networks, targets,
+optimizers, noise, epsilon, counters, RNG states), the config as loaded, the env id, the episode
+and step counts, and the library versions. Ctrl-C finishes the current step, saves, and returns;
+the interrupted episode is not recorded (resume starts it again).
+
+Reproducibility: episode k resets the env with seed ``seed + k`` and the agent draws from
+generators seeded by ``seed``, so the same config trains the same agent, and a resumed run does
+the same next update as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import signal
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import rl_hil
+import rl_hil.envs  # noqa: F401  (registers the env ids)
+from rl_hil.training.episode_manager import EpisodeManager, EpisodeRecord
+
+CHECKPOINT_FORMAT = 1
+CRITERIA = ("AverageSteps", "AverageReward", "EpisodeReward", "GlobalStepCount", "EpisodeCount", "None")
+
+
+def criterion_value(name: str, rewards: Sequence[float], steps: Sequence[int], window: int, total_steps: int) -> float:
+    """The quantity a StopTrainingCriteria / SaveAgentCriteria name compares with its value."""
+    if name == "AverageSteps":
+        return float(np.mean(steps[-window:]))
+    if name == "AverageReward":
+        return float(np.mean(rewards[-window:]))
+    if name == "EpisodeReward":
+        return float(rewards[-1])
+    if name == "GlobalStepCount":
+        return float(total_steps)
+    if name == "EpisodeCount":
+        return float(len(rewards))
+    if name == "None":
+        return -math.inf
+    raise ValueError(f"unknown criterion {name!r}; known: {CRITERIA}")
+
+
+def criterion_met(name: str, value: float, threshold: float) -> bool:
+    """The toolbox's rule: met when the value equals or exceeds the threshold (never for None)."""
+    return name != "None" and value >= threshold
+
+
+@dataclass
+class TrainResult:
+    status: str
+    """``stopped`` (StopTrainingCriteria met), ``max_episodes``, or ``interrupted`` (Ctrl-C)."""
+    episodes: int
+    total_steps: int
+    wall_time_s: float
+    checkpoint: Path
+    best_checkpoint: Path | None
+    records: list[EpisodeRecord]
+
+
+def versions() -> dict[str, str]:
+    import torch
+
+    return {
+        "rl_hil": rl_hil.__version__,
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "gymnasium": gym.__version__,
+    }
+
+
+def save_checkpoint(
+    path: Path, agent: Any, config: Any, raw_config: dict, episode: int, total_steps: int, wall: float
+) -> Path:
+    import torch
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "agent_kind": config.agent,
+        "agent_state": agent.state_dict(),
+        "config": raw_config,
+        "env_id": config.env_id,
+        "episode": episode,
+        "total_steps": total_steps,
+        "wall_time_s": wall,
+        "versions": versions(),
+    }
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)  # atomic: an interrupted save never leaves half a checkpoint
+    return path
+
+
+def load_checkpoint(path: Path) -> dict:
+    import torch
+
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as error:  # noqa: BLE001 - any failure to read is the same thing to the user
+        raise ValueError(f"{path}: not a readable rl_hil checkpoint ({error})") from error
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not an rl_hil checkpoint of format {CHECKPOINT_FORMAT}")
+    return payload
+
+
+class Trainer:
+    """Train ``config`` (a TrainConfig); ``raw_config`` is the mapping it was loaded from (saved as is)."""
+
+    def __init__(self, config: Any, raw_config: dict, output_dir: Path | None = None, progress: bool = True):
+        from rl_hil.agents import make_agent
+
+        self.config = config
+        self.raw_config = raw_config
+        self.output_dir = Path(output_dir or config.output_dir)
+        self.progress = progress
+        self.env = gym.make(config.env_id, config=config.env_config).unwrapped
+        self.agent = make_agent(
+            config.agent, config.agent_options, self.env.observation_space, self.env.action_space, config.seed
+        )
+        opts = config.training_options
+        self.manager = EpisodeManager(
+            self.output_dir, f"{config.agent.upper()} on {config.env_id}", plots=opts.plots != "none"
+        )
+        self.episode = 0
+        self.total_steps = 0
+        self.wall_offset_s = 0.0
+        self._interrupt = False
+
+    def resume(self, checkpoint: Path) -> None:
+        payload = load_checkpoint(checkpoint)
+        if payload["env_id"] != self.config.env_id or payload["agent_kind"] != self.config.agent:
+            raise ValueError(
+                f"{checkpoint} holds a {payload['agent_kind']} agent for {payload['env_id']}, "
+                f"the config a {self.config.agent} agent for {self.config.env_id}"
+            )
+        self.agent.load_state_dict(payload["agent_state"])
+        self.episode = int(payload["episode"])
+        self.total_steps = int(payload["total_steps"])
+        self.wall_offset_s = float(payload["wall_time_s"])
+        self.manager.load_existing()
+        self.manager.records = self.manager.records[: self.episode]
+
+    def run(self, on_episode: Callable[[EpisodeRecord], None] | None = None) -> TrainResult:
+        cfg, opts, env, agent = self.config, self.config.training_options, self.env, self.agent
+        start = time.monotonic() - self.wall_offset_s
+        window = opts.score_averaging_window_length
+        rewards = [r.EpisodeReward for r in self.manager.records]
+        steps = [r.EpisodeSteps for r in self.manager.records]
+        checkpoint = self.output_dir / "checkpoint.pt"
+        best: Path | None = None
+        status = "max_episodes"
+        bar = self._progress_bar(opts.max_episodes)
+        writer = _tensorboard(self.output_dir)
+        previous_handler = self._catch_ctrl_c()
+        try:
+            while self.episode < opts.max_episodes:
+                obs, _ = env.reset(seed=cfg.seed + self.episode)
+                agent.reset_episode()
+                q0 = float(agent.q0(obs))
+                episode_reward = 0.0
+                t = 0
+                for t in range(1, opts.max_steps_per_episode + 1):
+                    action = agent.act(obs, explore=True)
+                    next_obs, reward, terminated, truncated, _ = env.step(action)
+                    truncated = truncated or t == opts.max_steps_per_episode
+                    agent.observe(obs, action, reward, next_obs, terminated, truncated)
+                    diagnostics = agent.update()
+                    self.total_steps += 1
+                    episode_reward += float(reward)
+                    obs = next_obs
+                    if terminated or truncated or self._interrupt:
+                        break
+                if self._interrupt:
+                    status = "interrupted"  # the partial episode is not recorded; the agent state is
+                    break
+                self.episode += 1
+                rewards.append(episode_reward)
+                steps.append(t)
+                wall = time.monotonic() - start
+                record = EpisodeRecord(
+                    episode=self.episode,
+                    EpisodeReward=episode_reward,
+                    AverageReward=float(np.mean(rewards[-window:])),
+                    EpisodeQ0=q0,
+                    EpisodeSteps=t,
+                    AverageSteps=float(np.mean(steps[-window:])),
+                    TotalAgentSteps=self.total_steps,
+                    WallTime_s=wall,
+                )
+                self.manager.add(record)
+                if writer is not None:
+                    for key in ("EpisodeReward", "AverageReward", "EpisodeQ0", "EpisodeSteps"):
+                        writer.add_scalar(key, getattr(record, key), self.episode)
+                    for key, value in diagnostics.items():
+                        writer.add_scalar(f"update/{key}", value, self.total_steps)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(
+                        reward=f"{episode_reward:.1f}", avg=f"{record.AverageReward:.1f}", Q0=f"{q0:.1f}",
+                        steps_per_s=f"{self.total_steps / max(wall, 1e-9):.0f}",
+                    )  # fmt: skip
+                elif opts.verbose:
+                    print(f"episode {self.episode}: reward {episode_reward:.2f} average {record.AverageReward:.2f} "
+                          f"Q0 {q0:.2f} steps {t} ({self.total_steps / max(wall, 1e-9):.0f} steps/s)")  # fmt: skip
+                if on_episode is not None:
+                    on_episode(record)
+                save_value = criterion_value(opts.save_agent_criteria, rewards, steps, window, self.total_steps)
+                if criterion_met(opts.save_agent_criteria, save_value, opts.save_agent_value):
+                    best = save_checkpoint(
+                        self.output_dir / "saved_agents" / f"agent_episode_{self.episode}.pt",
+                        agent, cfg, self.raw_config, self.episode, self.total_steps, wall,
+                    )  # fmt: skip
+                save_checkpoint(checkpoint, agent, cfg, self.raw_config, self.episode, self.total_steps, wall)
+                stop_value = criterion_value(opts.stop_training_criteria, rewards, steps, window, self.total_steps)
+                if criterion_met(opts.stop_training_criteria, stop_value, opts.stop_training_value):
+                    status = "stopped"
+                    break
+        finally:
+            if status == "interrupted":
+                wall = time.monotonic() - start
+                save_checkpoint(checkpoint, agent, cfg, self.raw_config, self.episode, self.total_steps, wall)
+            if previous_handler is not None:
+                signal.signal(signal.SIGINT, previous_handler)
+            if bar is not None:
+                bar.close()
+            if writer is not None:
+                writer.close()
+            self.manager.draw()
+        return TrainResult(
+            status, self.episode, self.total_steps, time.monotonic() - start, checkpoint, best, self.manager.records
+        )
+
+    def _catch_ctrl_c(self):
+        """Ctrl-C sets a flag the loop checks after each step, so no update is cut in half."""
+        if threading.current_thread() is not threading.main_thread():
+            return None
+
+        def on_sigint(signum, frame):
+            self._interrupt = True
+
+        return signal.signal(signal.SIGINT, on_sigint)
+
+    def _progress_bar(self, total: int):
+        if not self.progress:
+            return None
+        from tqdm import tqdm
+
+        return tqdm(total=total, initial=self.episode, desc="train", unit="episode", dynamic_ncols=True)
+
+
+def _tensorboard(directory: Path):
+    """A SummaryWriter if tensorboard is installed, else None (it is optional)."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(log_dir=str(directory / "tensorboard"))
