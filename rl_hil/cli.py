@@ -89,6 +89,50 @@ def run_validation(kind: str, out: Path, profiles: Sequence[str], seed: int, alp
     return payload
 
 
+def run_train(args: argparse.Namespace) -> int:
+    from rl_hil._validation import ConfigError
+    from rl_hil.agents.options import load_train_config, load_yaml
+    from rl_hil.training.deploy import export_checkpoint
+    from rl_hil.training.trainer import Trainer
+
+    try:
+        config = load_train_config(args.config)
+    except (ConfigError, OSError) as error:
+        print(f"rl-hil train: {error}", file=sys.stderr)
+        return 2
+    raw = load_yaml(args.config)
+    out = Path(args.output_dir) if args.output_dir else Path(config.output_dir)
+    trainer = Trainer(config, raw, out, progress=not args.no_progress)
+    if args.resume:
+        trainer.resume(Path(args.resume))
+    result = trainer.run()
+    print(
+        f"{result.status}: {result.episodes} episodes, {result.total_steps} env steps, "
+        f"{result.wall_time_s:.0f} s ({result.total_steps / max(result.wall_time_s, 1e-9):.0f} steps/s)"
+    )
+    print(f"checkpoint: {result.checkpoint}")
+    if result.best_checkpoint:
+        print(f"last agent meeting SaveAgentCriteria: {result.best_checkpoint}")
+    print(f"episode log: {trainer.manager.jsonl_path}  figure: {trainer.manager.png_path}")
+    if config.agent in ("dqn", "ddpg", "td3"):
+        print(f"policy export: {export_checkpoint(result.checkpoint, out / 'policy.npz')}")
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from rl_hil.training.deploy import export_checkpoint
+
+    checkpoint = Path(args.checkpoint)
+    out = Path(args.out) if args.out else checkpoint.with_name("policy.npz")
+    try:
+        path = export_checkpoint(checkpoint, out)
+    except (ValueError, OSError) as error:
+        print(f"rl-hil export: {error}", file=sys.stderr)
+        return 2
+    print(f"policy export: {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rl-hil", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -106,11 +150,25 @@ def build_parser() -> argparse.ArgumentParser:
     val.add_argument("--seed", type=int, default=1)
     val.add_argument("--profile", choices=PROFILE_NAMES, action="append", help="QUBE profiles (default: both)")
     val.add_argument("--alpha0-deg", type=float, default=10.0, help="initial pendulum angle for qube-lqr [deg]")
+
+    train = sub.add_parser("train", help="train an agent from a YAML config (the toolbox's train)")
+    train.add_argument("config", type=Path)
+    train.add_argument("--resume", type=Path, help="continue from this checkpoint")
+    train.add_argument("--output-dir", type=Path, help="override the config's output_dir")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar (logs and figure still written)")
+
+    export = sub.add_parser("export", help="write the self-contained numpy policy of a checkpoint")
+    export.add_argument("checkpoint", type=Path)
+    export.add_argument("--out", type=Path, help="default: policy.npz next to the checkpoint")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "train":
+        return run_train(args)
+    if args.command == "export":
+        return run_export(args)
     profiles = tuple(args.profile) if args.profile else PROFILE_NAMES
     if args.command == "swingup":
         payload = run_validation("qube-swingup", args.out, profiles, args.seed, 0.0, "swingup")

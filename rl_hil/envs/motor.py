@@ -255,6 +255,8 @@ class _MotorEnv(gym.Env):
 class DCMotorDQNEnv(_MotorEnv):
     """The tutorial's DQN task: observe [e, y], choose one of 1201 voltages 0:0.01:12 V."""
 
+    observation_names = ("speed_error_rad_s", "speed_rad_s")
+
     default_config = staticmethod(dqn_default_config)
 
     def __init__(self, config: MotorEnvConfig | dict[str, Any] | None = None, render_mode: str | None = None):
@@ -282,6 +284,8 @@ class DCMotorDQNEnv(_MotorEnv):
 
 class DCMotorTrackingEnv(_MotorEnv):
     """The tutorial's DDPG task: normalized [y, y_ref, ẏ, ẏ_ref], continuous action in [−1, 1]."""
+
+    observation_names = ("speed_norm", "reference_norm", "speed_rate_norm", "reference_rate_norm")
 
     default_config = staticmethod(tracking_default_config)
 

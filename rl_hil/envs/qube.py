@@ -188,8 +188,14 @@ def _action_spaces() -> tuple[gym.spaces.Box, gym.spaces.Box]:
     )
 
 
+OBSERVATION_NAMES = ("sin_theta", "cos_theta", "sin_alpha", "cos_alpha", "theta_dot_norm", "alpha_dot_norm")
+"""The layout of :func:`qube_observation`, as exported with a policy."""
+
+
 class QubeSwingUpEnv(gym.Env):
     """One QUBE, scalar fast path (Python floats inside the integrator)."""
+
+    observation_names = OBSERVATION_NAMES
 
     metadata: dict[str, Any] = {"render_modes": []}
 

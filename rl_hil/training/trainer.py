@@ -82,15 +82,24 @@ def versions() -> dict[str, str]:
 
 
 def save_checkpoint(
-    path: Path, agent: Any, config: Any, raw_config: dict, episode: int, total_steps: int, wall: float
+    path: Path,
+    agent: Any,
+    config: Any,
+    raw_config: dict,
+    episode: int,
+    total_steps: int,
+    wall: float,
+    include_buffer: bool = True,
 ) -> Path:
+    """Write a checkpoint atomically; ``include_buffer`` keeps the replay memory (needed to resume
+    exactly; not needed to deploy)."""
     import torch
 
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
         "format": CHECKPOINT_FORMAT,
         "agent_kind": config.agent,
-        "agent_state": agent.state_dict(),
+        "agent_state": agent.state_dict(include_buffer=include_buffer),
         "config": raw_config,
         "env_id": config.env_id,
         "episode": episode,
@@ -119,13 +128,22 @@ def load_checkpoint(path: Path) -> dict:
 class Trainer:
     """Train ``config`` (a TrainConfig); ``raw_config`` is the mapping it was loaded from (saved as is)."""
 
-    def __init__(self, config: Any, raw_config: dict, output_dir: Path | None = None, progress: bool = True):
+    def __init__(
+        self,
+        config: Any,
+        raw_config: dict,
+        output_dir: Path | None = None,
+        progress: bool = True,
+        checkpoint_every: int = 10,
+    ):
         from rl_hil.agents import make_agent
 
         self.config = config
         self.raw_config = raw_config
         self.output_dir = Path(output_dir or config.output_dir)
         self.progress = progress
+        self.checkpoint_every = max(1, int(checkpoint_every))
+        """Episodes between full checkpoints (with the replay memory); the last one is always saved."""
         self.env = gym.make(config.env_id, config=config.env_config).unwrapped
         self.agent = make_agent(
             config.agent, config.agent_options, self.env.observation_space, self.env.action_space, config.seed
@@ -220,12 +238,14 @@ class Trainer:
                 save_value = criterion_value(opts.save_agent_criteria, rewards, steps, window, self.total_steps)
                 if criterion_met(opts.save_agent_criteria, save_value, opts.save_agent_value):
                     best = save_checkpoint(
-                        self.output_dir / "saved_agents" / f"agent_episode_{self.episode}.pt",
-                        agent, cfg, self.raw_config, self.episode, self.total_steps, wall,
+                        self.output_dir / opts.save_agent_directory / f"agent_episode_{self.episode}.pt",
+                        agent, cfg, self.raw_config, self.episode, self.total_steps, wall, include_buffer=False,
                     )  # fmt: skip
-                save_checkpoint(checkpoint, agent, cfg, self.raw_config, self.episode, self.total_steps, wall)
                 stop_value = criterion_value(opts.stop_training_criteria, rewards, steps, window, self.total_steps)
-                if criterion_met(opts.stop_training_criteria, stop_value, opts.stop_training_value):
+                stopping = criterion_met(opts.stop_training_criteria, stop_value, opts.stop_training_value)
+                if stopping or self.episode >= opts.max_episodes or self.episode % self.checkpoint_every == 0:
+                    save_checkpoint(checkpoint, agent, cfg, self.raw_config, self.episode, self.total_steps, wall)
+                if stopping:
                     status = "stopped"
                     break
         finally:

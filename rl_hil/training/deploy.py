@@ -1,0 +1,81 @@
+"""From a training checkpoint to what runs elsewhere: the agent rebuilt, its greedy policy, and the
+self-contained numpy export (``rl-hil export``).
+
+The export holds the actor's weights and layer list, the action scale and bounds, the sample time,
+the env id and the observation layout the policy expects (:mod:`rl_hil.agents.export`); a node
+loads it with numpy alone.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import rl_hil
+import rl_hil.envs  # noqa: F401  (registers the env ids)
+from rl_hil.training.trainer import load_checkpoint
+
+
+def agent_from_checkpoint(path: Path) -> tuple[Any, Any, gym.Env, dict]:
+    """(agent with the checkpoint's state, its TrainConfig, a fresh env of the config, the payload)."""
+    from rl_hil.agents import make_agent
+    from rl_hil.agents.options import train_config_from_mapping
+
+    payload = load_checkpoint(path)
+    config = train_config_from_mapping(payload["config"])
+    env = gym.make(config.env_id, config=config.env_config).unwrapped
+    agent = make_agent(config.agent, config.agent_options, env.observation_space, env.action_space, config.seed)
+    agent.load_state_dict(payload["agent_state"])
+    return agent, config, env, payload
+
+
+def greedy_policy(agent: Any):
+    """``obs -> action`` without exploration (what validation and deployment run)."""
+
+    def policy(observation: np.ndarray) -> Any:
+        return agent.act(observation, explore=False)
+
+    return policy
+
+
+def export_checkpoint(checkpoint: Path, out: Path) -> Path:
+    """Write the numpy export of the checkpoint's actor (DQN: its Q network, argmax) to ``out``."""
+    import torch.nn as nn
+
+    from rl_hil.agents.export import export_policy, weights_from_torch
+
+    agent, config, env, payload = agent_from_checkpoint(checkpoint)
+    metadata: dict[str, Any] = {
+        "env_id": config.env_id,
+        "env_config": config.env_config,
+        "sample_time_s": float(env.config.sample_time_s),
+        "observation_names": list(env.observation_names),
+        "agent": config.agent,
+        "trained_episodes": int(payload["episode"]),
+        "trained_steps": int(payload["total_steps"]),
+        "checkpoint": str(checkpoint),
+        "rl_hil_version": rl_hil.__version__,
+    }
+    if config.agent == "dqn":
+        network = nn.Sequential(agent.critic.body, agent.critic.head)
+        layers, weights = weights_from_torch(network)
+        metadata["action_set"] = [float(v) for v in env.voltages]
+        return export_policy(out, kind="dqn", layers=layers, weights=weights, metadata=metadata)
+    if config.agent not in ("ddpg", "td3"):
+        raise ValueError(f"export supports deterministic actors (ddpg, td3) and dqn; this checkpoint is {config.agent}")
+    actor = agent.actor
+    layers, weights = weights_from_torch(nn.Sequential(actor.body, actor.head, nn.Tanh()))
+    metadata["action_low"] = [float(x) for x in env.action_space.low]
+    metadata["action_high"] = [float(x) for x in env.action_space.high]
+    return export_policy(
+        out,
+        kind=config.agent,
+        layers=layers,
+        weights=weights,
+        action_scale=actor.action_scale.detach().numpy().astype(float),
+        action_bias=actor.action_bias.detach().numpy().astype(float),
+        metadata=metadata,
+    )

@@ -1,0 +1,143 @@
+"""The training workflow end to end on a tiny config: train, log, checkpoint, resume, export, CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from rl_hil.agents.export import load_policy
+from rl_hil.agents.options import train_config_from_mapping
+from rl_hil.cli import main
+from rl_hil.training.deploy import agent_from_checkpoint, export_checkpoint
+from rl_hil.training.trainer import Trainer, load_checkpoint
+
+
+def tiny(tmp_path, agent="ddpg", episodes=4, **training):
+    env = {"rl_hil/QubeSwingUp-v0": {"episode_steps": 40}, "rl_hil/DCMotorDQN-v0": {"episode_steps": 40}}
+    env_id = "rl_hil/DCMotorDQN-v0" if agent == "dqn" else "rl_hil/QubeSwingUp-v0"
+    options = {"SampleTime": 0.01, "MiniBatchSize": 16, "warmup_steps": 20}
+    if agent == "dqn":
+        options["critic"] = [{"fc": 16}, {"leaky_relu": 0.01}]
+    else:
+        options["actor"] = [{"fc": 16}, {"relu": None}]
+        options["critic"] = {
+            "observation_path": [{"fc": 16}],
+            "action_path": [{"fc": 16}],
+            "common_path": [{"relu": None}],
+        }
+    return {
+        "env_id": env_id,
+        "env_config": env[env_id],
+        "agent": agent,
+        "seed": 5,
+        "output_dir": str(tmp_path),
+        "agent_options": options,
+        "training_options": {"MaxEpisodes": episodes, "MaxStepsPerEpisode": 40, "StopTrainingCriteria": "None",
+                             "SaveAgentCriteria": "None", "Plots": "training-progress", **training},
+    }  # fmt: skip
+
+
+def train(raw, out, resume=None, **kwargs):
+    trainer = Trainer(train_config_from_mapping(raw), raw, out, progress=False, checkpoint_every=1, **kwargs)
+    if resume is not None:
+        trainer.resume(resume)
+    return trainer, trainer.run()
+
+
+def parameters(agent):
+    return [p.detach().clone() for net in agent.networks.values() for p in net.parameters()]
+
+
+@pytest.mark.parametrize("agent", ["ddpg", "dqn"])
+def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, agent):
+    torch.set_num_threads(1)
+    straight, _ = train(tiny(tmp_path / "a", agent, episodes=4), tmp_path / "a")
+    first, _ = train(tiny(tmp_path / "b", agent, episodes=2), tmp_path / "b")
+    resumed, result = train(
+        tiny(tmp_path / "b", agent, episodes=4), tmp_path / "b", resume=tmp_path / "b" / "checkpoint.pt"
+    )
+    assert result.episodes == 4 and result.total_steps == 160
+    for a, b in zip(parameters(straight.agent), parameters(resumed.agent), strict=True):
+        assert torch.equal(a, b)
+    log_a = [json.loads(line)["EpisodeReward"] for line in (tmp_path / "a" / "episodes.jsonl").read_text().splitlines()]
+    log_b = [json.loads(line)["EpisodeReward"] for line in (tmp_path / "b" / "episodes.jsonl").read_text().splitlines()]
+    assert log_a == log_b
+
+
+def test_checkpoint_holds_what_resume_and_deploy_need(tmp_path):
+    _, result = train(tiny(tmp_path), tmp_path)
+    payload = load_checkpoint(result.checkpoint)
+    assert payload["env_id"] == "rl_hil/QubeSwingUp-v0" and payload["episode"] == 4
+    assert {"rl_hil", "torch", "numpy", "gymnasium", "python"} <= set(payload["versions"])
+    assert payload["agent_state"]["buffer"] is not None and payload["config"]["seed"] == 5
+    assert (tmp_path / "training.png").stat().st_size > 5_000
+    assert len((tmp_path / "episodes.csv").read_text().splitlines()) == 5
+
+
+def test_stop_criterion_ends_training(tmp_path):
+    _, result = train(
+        tiny(tmp_path, episodes=50, StopTrainingCriteria="GlobalStepCount", StopTrainingValue=120), tmp_path
+    )
+    assert result.status == "stopped" and result.total_steps == 120 and result.episodes == 3
+
+
+@pytest.mark.parametrize("agent", ["ddpg", "dqn"])
+def test_export_matches_the_trained_agent(tmp_path, agent):
+    _, result = train(tiny(tmp_path, agent), tmp_path)
+    path = export_checkpoint(result.checkpoint, tmp_path / "policy.npz")
+    policy = load_policy(path)
+    trained, config, env, _ = agent_from_checkpoint(result.checkpoint)
+    assert policy.env_id == config.env_id and policy.sample_time_s == 0.01
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        obs = env.observation_space.sample() if agent == "dqn" else rng.uniform(-1, 1, 6).astype(np.float32)
+        expected = trained.act(obs, explore=False)
+        got = policy(obs)
+        if agent == "dqn":
+            assert int(got) == int(expected)
+        else:
+            np.testing.assert_allclose(got, expected, atol=1e-5)
+
+
+def test_cli_train_and_export(tmp_path, capsys):
+    config = tmp_path / "run.yaml"
+    config.write_text(yaml.safe_dump(tiny(tmp_path / "out", episodes=2)))
+    assert main(["train", str(config), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "2 episodes" in out and (tmp_path / "out" / "policy.npz").exists()
+    assert main(["export", str(tmp_path / "out" / "checkpoint.pt"), "--out", str(tmp_path / "p2.npz")]) == 0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({**tiny(tmp_path), "training_options": {"MaxEpisodez": 3}}))
+    assert main(["train", str(bad)]) == 2
+    assert "MaxEpisodez" in capsys.readouterr().err
+
+
+def test_ctrl_c_saves_and_stops(tmp_path):
+    """SIGINT mid-run: the trainer finishes the step, saves a checkpoint and reports 'interrupted'."""
+    config = tmp_path / "run.yaml"
+    config.write_text(yaml.safe_dump(tiny(tmp_path / "out", episodes=100000)))
+    code = (
+        "import os, signal, threading, sys\n"
+        "from rl_hil.cli import main\n"
+        "threading.Timer(4.0, lambda: os.kill(os.getpid(), signal.SIGINT)).start()\n"
+        f"sys.exit(main(['train', {str(config)!r}, '--no-progress']))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("interrupted")
+    assert load_checkpoint(tmp_path / "out" / "checkpoint.pt")["episode"] >= 0
+
+
+def test_the_options_mapping_table_in_docs_is_current():
+    from pathlib import Path
+
+    from rl_hil.agents.options import options_table
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "toolbox_options.md").read_text()
+    assert options_table() in doc
