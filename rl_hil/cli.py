@@ -133,6 +133,33 @@ def run_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_sim(args: argparse.Namespace) -> int:
+    from rl_hil.training.validation import format_rows, validate_policy
+    from rl_hil.validate import write_metrics_json
+
+    path = Path(args.policy)
+    try:
+        if path.suffix == ".npz":
+            from rl_hil.agents.export import load_policy
+
+            numpy_policy = load_policy(path)
+            policy, env_id = numpy_policy, numpy_policy.env_id
+            env_config = dict(numpy_policy.metadata.get("env_config") or {})
+        else:
+            from rl_hil.training.deploy import agent_from_checkpoint, greedy_policy
+
+            agent, config, _, _ = agent_from_checkpoint(path)
+            policy, env_id, env_config = greedy_policy(agent), config.env_id, dict(config.env_config)
+    except (ValueError, OSError) as error:
+        print(f"rl-hil sim: {error}", file=sys.stderr)
+        return 2
+    rows = validate_policy(policy, env_id, env_config, args.out)
+    print(format_rows(rows))
+    write_metrics_json(args.out / "sim.json", {"policy": str(path), "env_id": env_id, "rows": rows})
+    print(f"plots and metrics: {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rl-hil", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -157,6 +184,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--output-dir", type=Path, help="override the config's output_dir")
     train.add_argument("--no-progress", action="store_true", help="no progress bar (logs and figure still written)")
 
+    sim = sub.add_parser("sim", help="validate a checkpoint or exported policy next to the classical baseline")
+    sim.add_argument("policy", type=Path, help="checkpoint.pt or policy.npz")
+    sim.add_argument("--out", type=Path, default=Path("out/sim"))
+
     export = sub.add_parser("export", help="write the self-contained numpy policy of a checkpoint")
     export.add_argument("checkpoint", type=Path)
     export.add_argument("--out", type=Path, help="default: policy.npz next to the checkpoint")
@@ -169,6 +200,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_train(args)
     if args.command == "export":
         return run_export(args)
+    if args.command == "sim":
+        return run_sim(args)
     profiles = tuple(args.profile) if args.profile else PROFILE_NAMES
     if args.command == "swingup":
         payload = run_validation("qube-swingup", args.out, profiles, args.seed, 0.0, "swingup")

@@ -120,18 +120,29 @@ def test_cli_train_and_export(tmp_path, capsys):
 
 def test_ctrl_c_saves_and_stops(tmp_path):
     """SIGINT mid-run: the trainer finishes the step, saves a checkpoint and reports 'interrupted'."""
+    import signal
+    import time
+
     config = tmp_path / "run.yaml"
     config.write_text(yaml.safe_dump(tiny(tmp_path / "out", episodes=100000)))
-    code = (
-        "import os, signal, threading, sys\n"
-        "from rl_hil.cli import main\n"
-        "threading.Timer(4.0, lambda: os.kill(os.getpid(), signal.SIGINT)).start()\n"
-        f"sys.exit(main(['train', {str(config)!r}, '--no-progress']))\n"
-    )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.startswith("interrupted")
-    assert load_checkpoint(tmp_path / "out" / "checkpoint.pt")["episode"] >= 0
+    process = subprocess.Popen(
+        [sys.executable, "-m", "rl_hil.cli", "train", str(config), "--no-progress"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    log = tmp_path / "out" / "episodes.jsonl"
+    try:
+        deadline = time.monotonic() + 90.0
+        while not (log.exists() and log.read_text().count("\n") >= 2):  # training is under way
+            assert process.poll() is None and time.monotonic() < deadline, "training did not start"
+            time.sleep(0.1)
+        process.send_signal(signal.SIGINT)
+        stdout, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 0, stderr
+    assert stdout.startswith("interrupted")
+    assert load_checkpoint(tmp_path / "out" / "checkpoint.pt")["episode"] >= 2
 
 
 def test_the_options_mapping_table_in_docs_is_current():
@@ -141,3 +152,19 @@ def test_the_options_mapping_table_in_docs_is_current():
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "toolbox_options.md").read_text()
     assert options_table() in doc
+
+
+def test_cli_sim_validates_policy_and_baseline_on_every_scenario(tmp_path, capsys):
+    _, result = train(tiny(tmp_path, episodes=2), tmp_path)
+    export_checkpoint(result.checkpoint, tmp_path / "policy.npz")
+    for source in (tmp_path / "policy.npz", result.checkpoint):
+        out = tmp_path / f"sim_{source.suffix[1:]}"
+        assert main(["sim", str(source), "--out", str(out)]) == 0
+        rows = json.loads((out / "sim.json").read_text())["rows"]
+        scenarios = {r["scenario"] for r in rows}
+        assert scenarios == {"nominal", "randomized starts", "courseware profile", "actuator noise 0.2 V"}
+        assert {(r["scenario"], r["controller"]) for r in rows} == {
+            (s, c) for s in scenarios for c in ("policy", "baseline")
+        }
+        assert all("successes" in r for r in rows) and (out / "sim_nominal.png").exists()
+    assert main(["sim", str(tmp_path / "missing.npz")]) == 2
