@@ -115,7 +115,10 @@ def run_train(args: argparse.Namespace) -> int:
         print(f"last agent meeting SaveAgentCriteria: {result.best_checkpoint}")
     print(f"episode log: {trainer.manager.jsonl_path}  figure: {trainer.manager.png_path}")
     if config.agent in ("dqn", "ddpg", "td3"):
-        print(f"policy export: {export_checkpoint(result.checkpoint, out / 'policy.npz')}")
+        print(f"policy export (last agent): {export_checkpoint(result.checkpoint, out / 'policy.npz')}")
+        if result.best_checkpoint:
+            best = export_checkpoint(result.best_checkpoint, out / "policy_saved_agent.npz")
+            print(f"policy export (last agent meeting SaveAgentCriteria): {best}")
     return 0
 
 

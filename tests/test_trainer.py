@@ -168,3 +168,34 @@ def test_cli_sim_validates_policy_and_baseline_on_every_scenario(tmp_path, capsy
         }
         assert all("successes" in r for r in rows) and (out / "sim_nominal.png").exists()
     assert main(["sim", str(tmp_path / "missing.npz")]) == 2
+
+
+def test_resume_cuts_a_log_that_ran_ahead_of_its_checkpoint(tmp_path):
+    raw = tiny(tmp_path, episodes=2)
+    train(raw, tmp_path)
+    log = tmp_path / "episodes.jsonl"
+    ahead = json.loads(log.read_text().splitlines()[-1])
+    for extra in (3, 4):  # episodes logged after the last checkpoint, then a crash
+        log.write_text(log.read_text() + json.dumps({**ahead, "episode": extra}) + "\n")
+    _, result = train(tiny(tmp_path, episodes=4), tmp_path, resume=tmp_path / "checkpoint.pt")
+    episodes = [json.loads(line)["episode"] for line in log.read_text().splitlines()]
+    assert episodes == [1, 2, 3, 4] and result.episodes == 4
+    assert len((tmp_path / "episodes.csv").read_text().splitlines()) == 5
+
+
+def test_agent_sample_time_must_match_the_env(tmp_path):
+    from rl_hil._validation import ConfigError
+
+    raw = tiny(tmp_path)
+    raw["agent_options"]["SampleTime"] = 1.0
+    with pytest.raises(ConfigError, match="SampleTime"):
+        Trainer(train_config_from_mapping(raw), raw, tmp_path, progress=False)
+
+
+def test_export_carries_what_a_policy_node_checks(tmp_path):
+    _, result = train(tiny(tmp_path, episodes=1), tmp_path)
+    meta = load_policy(export_checkpoint(result.checkpoint, tmp_path / "p.npz")).metadata
+    assert meta["observation_function"] == "rl_hil.envs.qube:qube_observation"
+    resolved = meta["env_config_resolved"]
+    assert resolved["observation"]["theta_dot_max_rad_s"] == 30.0 and resolved["episode_steps"] == 40
+    assert "voltage_limit_v" in meta["action_to_voltage"]

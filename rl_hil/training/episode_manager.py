@@ -52,6 +52,16 @@ class EpisodeManager:
                 if line.strip():
                     self.records.append(EpisodeRecord(**json.loads(line)))
 
+    def rewrite(self, records: list[EpisodeRecord]) -> None:
+        """Replace the log files with ``records`` (resume cuts a log that ran ahead of its checkpoint)."""
+        self.records = []
+        for path in (self.jsonl_path, self.csv_path):
+            path.unlink(missing_ok=True)
+        plots, self.plots = self.plots, False
+        for record in records:
+            self.add(record)
+        self.plots = plots
+
     def add(self, record: EpisodeRecord) -> None:
         self.records.append(record)
         row = asdict(record)

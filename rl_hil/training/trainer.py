@@ -4,8 +4,10 @@ Per step: act (with exploration) → env.step → observe → one update. Per ep
 Manager record and figure, the stop and save criteria of the training options, a checkpoint.
 A checkpoint holds everything to resume or deploy: the agent's full state (networks, targets,
 optimizers, noise, epsilon, counters, RNG states), the config as loaded, the env id, the episode
-and step counts, and the library versions. Ctrl-C finishes the current step, saves, and returns;
-the interrupted episode is not recorded (resume starts it again).
+and step counts, and the library versions. Ctrl-C or SIGTERM finishes the current step,
+saves, and returns; the interrupted episode is not recorded and resume starts it again, so a resume
+is exact (the same as an uninterrupted run) from a checkpoint taken at an episode boundary, which
+every periodic and final checkpoint is.
 
 Reproducibility: episode k resets the env with seed ``seed + k`` and the agent draws from
 generators seeded by ``seed``, so the same config trains the same agent, and a resumed run does
@@ -14,11 +16,13 @@ the same next update as an uninterrupted one.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import platform
 import signal
 import threading
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +33,7 @@ import numpy as np
 
 import rl_hil
 import rl_hil.envs  # noqa: F401  (registers the env ids)
+from rl_hil._validation import ConfigError
 from rl_hil.training.episode_manager import EpisodeManager, EpisodeRecord
 
 CHECKPOINT_FORMAT = 1
@@ -102,6 +107,7 @@ def save_checkpoint(
         "agent_state": agent.state_dict(include_buffer=include_buffer),
         "config": raw_config,
         "env_id": config.env_id,
+        "env_config_resolved": resolved_env_config(config),
         "episode": episode,
         "total_steps": total_steps,
         "wall_time_s": wall,
@@ -111,6 +117,21 @@ def save_checkpoint(
     torch.save(payload, tmp)
     tmp.replace(path)  # atomic: an interrupted save never leaves half a checkpoint
     return path
+
+
+def resolved_env_config(config: Any) -> dict:
+    """The env's full configuration (every default filled in: observation scales, reward weights,
+    plant parameters), as plain data."""
+    env = gym.make(config.env_id, config=config.env_config).unwrapped
+    return _plain(dataclasses.asdict(env.config))
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -149,6 +170,13 @@ class Trainer:
             config.agent, config.agent_options, self.env.observation_space, self.env.action_space, config.seed
         )
         opts = config.training_options
+        env_ts = float(self.env.config.sample_time_s)
+        if abs(float(config.agent_options.sample_time) - env_ts) > 1e-12:
+            # The OU law uses the agent's Ts; the plant runs at the env's. They must agree.
+            raise ConfigError(
+                f"agent_options.SampleTime {config.agent_options.sample_time} differs from the env's sample "
+                f"time {env_ts} s; set SampleTime: {env_ts}"
+            )
         self.manager = EpisodeManager(
             self.output_dir, f"{config.agent.upper()} on {config.env_id}", plots=opts.plots != "none"
         )
@@ -164,12 +192,21 @@ class Trainer:
                 f"{checkpoint} holds a {payload['agent_kind']} agent for {payload['env_id']}, "
                 f"the config a {self.config.agent} agent for {self.config.env_id}"
             )
+        if payload["agent_state"].get("buffer") is None:
+            warnings.warn(
+                f"{checkpoint} was saved without its replay memory (a saved agent, not a training checkpoint): "
+                "training continues from an empty buffer, so it is not the run it came from",
+                stacklevel=2,
+            )
         self.agent.load_state_dict(payload["agent_state"])
+        if getattr(self.config.agent_options, "reset_experience_buffer_before_training", False):
+            self.agent.buffer.clear()
         self.episode = int(payload["episode"])
         self.total_steps = int(payload["total_steps"])
         self.wall_offset_s = float(payload["wall_time_s"])
+        # The log may run ahead of the checkpoint (full checkpoints come every few episodes): cut it back.
         self.manager.load_existing()
-        self.manager.records = self.manager.records[: self.episode]
+        self.manager.rewrite(self.manager.records[: self.episode])
 
     def run(self, on_episode: Callable[[EpisodeRecord], None] | None = None) -> TrainResult:
         cfg, opts, env, agent = self.config, self.config.training_options, self.env, self.agent
@@ -254,6 +291,7 @@ class Trainer:
                 save_checkpoint(checkpoint, agent, cfg, self.raw_config, self.episode, self.total_steps, wall)
             if previous_handler is not None:
                 signal.signal(signal.SIGINT, previous_handler)
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
             if bar is not None:
                 bar.close()
             if writer is not None:
@@ -264,14 +302,19 @@ class Trainer:
         )
 
     def _catch_ctrl_c(self):
-        """Ctrl-C sets a flag the loop checks after each step, so no update is cut in half."""
+        """Ctrl-C (or SIGTERM from a supervisor) sets a flag the loop checks after each step, so no
+        update is cut in half; a second one falls back to the default handler (abort the save)."""
         if threading.current_thread() is not threading.main_thread():
             return None
+        previous_term = signal.getsignal(signal.SIGTERM)
 
-        def on_sigint(signum, frame):
+        def on_signal(signum, frame):
             self._interrupt = True
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            signal.signal(signal.SIGTERM, previous_term)
 
-        return signal.signal(signal.SIGINT, on_sigint)
+        signal.signal(signal.SIGTERM, on_signal)
+        return signal.signal(signal.SIGINT, on_signal)
 
     def _progress_bar(self, total: int):
         if not self.progress:
