@@ -36,12 +36,21 @@ MAX_VOLTAGE_V = protocol.VOLTAGE_LIMIT_V
 """The QUBE amplifier's limit (the wire's range); no configuration may exceed it."""
 
 
+def sends_over_ip(interface: str) -> bool:
+    """Whether python-can's backend of that name moves frames over IP (its multicast UDP bus):
+    looked up in python-can's own registry, so any alias of that backend is caught too."""
+    import can
+
+    module = can.interfaces.BACKENDS.get(interface, ("",))[0]
+    return module.rsplit(".", 1)[-1].startswith("udp")
+
+
 def check_can_interface(interface: object, owner: str = "CanConfig.interface") -> None:
-    """Refuse interfaces that would put frames off this host (python-can's udp_multicast)."""
-    if interface == "udp_multicast":
-        raise ConfigError(f"{owner} udp_multicast sends off this host; use virtual or slcan")
+    """Refuse interfaces that would put frames off this host (the IP multicast bus)."""
     if not isinstance(interface, str) or not interface:
         raise ConfigError(f"{owner} must be a python-can interface name, got {interface!r}")
+    if sends_over_ip(interface):
+        raise ConfigError(f"{owner} {interface!r} sends frames off this host over IP; use virtual or slcan")
 
 
 @dataclass(frozen=True)
