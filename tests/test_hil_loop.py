@@ -35,6 +35,9 @@ START = (0.0, math.radians(5.0), 0.0, 0.0)
 
 def balance(device_config: dict, seconds: float) -> dict:
     """Run the LQR at 100 Hz on the wall clock; return what happened."""
+    # With the suite collected (and torch imported) a full garbage collection of pytest's heap took
+    # 136 ms here, longer than the board's 50 ms watchdog; a real control loop freezes its heap too.
+    prepare_process()
     lqr = QubeLQR(TUTORIAL)
     max_alpha = max_theta = 0.0
     steps = 0
@@ -83,7 +86,6 @@ def assert_balanced(host: dict, device: dict) -> None:
 
 
 def test_lqr_balances_over_the_virtual_bus_in_one_process():
-    prepare_process()  # host loop and device thread share this process (and its GIL)
     channel = f"qube-{uuid.uuid4().hex}"
     model = VirtualQube({"initial_state": START})
     runner = RealTimeRunner(model, PythonCanLink("virtual", channel))
