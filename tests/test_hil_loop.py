@@ -29,15 +29,22 @@ from rl_hil_sim_bridge.links import PythonCanLink
 from rl_hil_sim_bridge.runner import RealTimeRunner, prepare_process
 
 BALANCE_SECONDS = 30.0
+
+
+@pytest.fixture(autouse=True)
+def realtime_process():
+    """Freeze the heap before any device thread starts. With the suite collected (and torch
+    imported) one full garbage collection of pytest's heap took 136 ms here: longer than the
+    board's 50 ms watchdog, and, run while a device thread is up, it holds the GIL that long."""
+    prepare_process()
+
+
 CONTROL_PERIOD_S = 0.01
 START = (0.0, math.radians(5.0), 0.0, 0.0)
 
 
 def balance(device_config: dict, seconds: float) -> dict:
-    """Run the LQR at 100 Hz on the wall clock; return what happened."""
-    # With the suite collected (and torch imported) a full garbage collection of pytest's heap took
-    # 136 ms here, longer than the board's 50 ms watchdog; a real control loop freezes its heap too.
-    prepare_process()
+    """Run the LQR at 100 Hz on the wall clock; return what happened (call prepare_process first)."""
     lqr = QubeLQR(TUTORIAL)
     max_alpha = max_theta = 0.0
     steps = 0
