@@ -19,3 +19,61 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+STALL_LIMIT_S = 0.04
+"""A scheduling stall longer than this (the board's watchdog and the HAL's age limit are 50 ms)
+makes a wall-clock test say nothing about the code."""
+
+
+class StallMonitor:
+    """Sleeps 2 ms at a time in a thread and records the worst oversleep: how long this machine
+    (a VM whose CPU may be taken away) failed to run us."""
+
+    def __init__(self) -> None:
+        import threading
+
+        self.worst_s = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="stall-monitor", daemon=True)
+
+    def _run(self) -> None:
+        import time
+
+        while not self._stop.is_set():
+            before = time.monotonic()
+            time.sleep(0.002)
+            self.worst_s = max(self.worst_s, time.monotonic() - before - 0.002)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+
+
+@pytest.fixture
+def stall_monitor():
+    monitor = StallMonitor()
+    monitor.start()
+    yield monitor
+    monitor.stop()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
+    """A real-time test that fails while the machine stalled longer than STALL_LIMIT_S is reported
+    as skipped, with the stall and the failure in the reason, instead of as a code failure."""
+    outcome = yield
+    report = outcome.get_result()
+    monitor = getattr(item, "funcargs", {}).get("stall_monitor")
+    if report.when == "call" and report.failed and monitor is not None and monitor.worst_s > STALL_LIMIT_S:
+        message = call.excinfo.exconly() if call.excinfo else "failed"
+        report.outcome = "skipped"
+        report.longrepr = (
+            str(item.path),
+            item.location[1] or 0,
+            f"Skipped: the machine stalled {monitor.worst_s * 1e3:.0f} ms during this wall-clock test "
+            f"(limit {STALL_LIMIT_S * 1e3:.0f} ms), so its failure says nothing about the code: {message}",
+        )

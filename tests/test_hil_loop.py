@@ -32,10 +32,11 @@ BALANCE_SECONDS = 30.0
 
 
 @pytest.fixture(autouse=True)
-def realtime_process():
+def realtime_process(stall_monitor):
     """Freeze the heap before any device thread starts. With the suite collected (and torch
     imported) one full garbage collection of pytest's heap took 136 ms here: longer than the
-    board's 50 ms watchdog, and, run while a device thread is up, it holds the GIL that long."""
+    board's 50 ms watchdog, and, run while a device thread is up, it holds the GIL that long.
+    The stall monitor (conftest) tells a failure of the code from a machine that stopped running us."""
     prepare_process()
 
 
