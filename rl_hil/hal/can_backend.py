@@ -29,6 +29,12 @@ class CanDevice(Device):
             self.bus = can.Bus(interface=c.interface, channel=c.channel, **{"bitrate": c.bitrate, **c.options})
         except (can.CanError, OSError, ValueError) as error:
             raise HalError(f"cannot open CAN interface {c.interface!r} channel {c.channel!r}: {error}") from error
+        port = getattr(self.bus, "serialPortOrig", None)
+        if port is not None:
+            # python-can's slcan drains the serial port (tcdrain) after every frame, which blocks
+            # until the far end has read it; a write already sits in the kernel's buffer, so the
+            # drain only adds the reader's scheduling to the control loop (see _more_queued too).
+            port.flush = lambda: None
 
     def _close_backend(self) -> None:
         if self.bus is not None:
