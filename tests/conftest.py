@@ -45,6 +45,10 @@ class StallMonitor:
             time.sleep(0.002)
             self.worst_s = max(self.worst_s, time.monotonic() - before - 0.002)
 
+    def note(self, stall_s: float) -> None:
+        """Add a stall seen elsewhere (a device loop's worst tick lateness, in this or another process)."""
+        self.worst_s = max(self.worst_s, float(stall_s))
+
     def start(self) -> None:
         self._thread.start()
 

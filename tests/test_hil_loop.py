@@ -26,7 +26,7 @@ import yaml
 
 from rl_hil.control.qube_baselines import QubeLQR
 from rl_hil.hal.device import create_device
-from rl_hil.hal.errors import DeviceTimeoutError
+from rl_hil.hal.errors import DeviceTimeoutError, HalError
 from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
 from rl_hil.hal.virtual_qube import VirtualQube
 from rl_hil.plants.qube import TUTORIAL, wrap_angle
@@ -100,7 +100,7 @@ def assert_balanced(host: dict, device: dict) -> None:
     assert device["watchdog_trips"] == 0 and device["stalls"] == 0
 
 
-def test_lqr_balances_over_the_virtual_bus_in_one_process():
+def test_lqr_balances_over_the_virtual_bus_in_one_process(stall_monitor):
     channel = f"qube-{uuid.uuid4().hex}"
     model = VirtualQube({"initial_state": START})
     runner = RealTimeRunner(model, PythonCanLink("virtual", channel))
@@ -111,6 +111,7 @@ def test_lqr_balances_over_the_virtual_bus_in_one_process():
         runner.stop.set()
         thread.join(timeout=5.0)
         runner.link.close()
+        stall_monitor.note(runner.stats.lateness.max_s)
     device = model.counters.as_dict()
     report("virtual bus", host, device)
     assert_balanced(host, device)
@@ -140,10 +141,17 @@ def slcan_device(tmp_path: Path):
         process.wait(timeout=10.0)
 
 
-def test_lqr_balances_over_slcan_to_the_virtual_qube_process(slcan_device):
+def test_lqr_balances_over_slcan_to_the_virtual_qube_process(slcan_device, stall_monitor):
     port, process, stats = slcan_device
     config = {"backend": "can", "can": {"interface": "slcan", "channel": port, "options": SLCAN_BUS_KWARGS}}
-    host = balance(config, BALANCE_SECONDS)
+    try:
+        host = balance(config, BALANCE_SECONDS)
+    except HalError:
+        process.terminate()  # the board's own timing tells whether this machine kept time
+        process.wait(timeout=10.0)
+        if stats.exists():
+            stall_monitor.note(json.loads(stats.read_text())["run"]["jitter_max_us"] * 1e-6)
+        raise
     time.sleep(0.2)  # the board keeps running after the host lets go; give it the closing frame
     process.terminate()
     assert process.wait(timeout=10.0) == 0
@@ -155,7 +163,7 @@ def test_lqr_balances_over_slcan_to_the_virtual_qube_process(slcan_device):
     assert payload["applied_voltage_v"] == 0.0 and payload["amplifier_on"] is False
 
 
-def test_device_watchdog_cuts_the_voltage_within_timeout_plus_one_period():
+def test_device_watchdog_cuts_the_voltage_within_timeout_plus_one_period(stall_monitor):
     channel = f"qube-{uuid.uuid4().hex}"
     model = VirtualQube({"initial_state": (0.0, math.pi, 0.0, 0.0), "watchdog_timeout_s": 0.05})
     model.log_commands = True
@@ -199,9 +207,10 @@ def test_device_watchdog_cuts_the_voltage_within_timeout_plus_one_period():
         runner.stop.set()
         thread.join(timeout=5.0)
         runner.link.close()
+        stall_monitor.note(runner.stats.lateness.max_s)
 
 
-def test_host_times_out_when_the_device_goes_bus_off():
+def test_host_times_out_when_the_device_goes_bus_off(stall_monitor):
     channel = f"qube-{uuid.uuid4().hex}"
     model = VirtualQube({"faults": {"bus_off_after_s": 0.3}})
     runner = RealTimeRunner(model, PythonCanLink("virtual", channel))
@@ -218,4 +227,5 @@ def test_host_times_out_when_the_device_goes_bus_off():
         runner.stop.set()
         thread.join(timeout=5.0)
         runner.link.close()
+        stall_monitor.note(runner.stats.lateness.max_s)
     assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"  # the suite's network rule holds here too
