@@ -131,11 +131,24 @@ class VectorQNetwork(nn.Module):
         return self.head(self.body(obs))
 
 
-class Actor(nn.Module):
-    """Deterministic actor μ(s) = scale · tanh(fc(hidden(s))) + bias, in the env's action units."""
+class _SquashedActor(nn.Module):
+    """Shared part of both actors: action bounds as buffers, the hidden layers, tanh squashing."""
 
     action_scale: torch.Tensor
     action_bias: torch.Tensor
+
+    def __init__(self, obs_dim: int, action_low: Any, action_high: Any, layers: Any) -> None:
+        super().__init__()
+        self.action_dim = _register_action_bounds(self, action_low, action_high)
+        self.body, self.width = build_mlp(layers, obs_dim)
+
+    def squash(self, pre_activation: torch.Tensor) -> torch.Tensor:
+        """scale · tanh(x) + bias: [−1, 1] onto the env's action bounds."""
+        return torch.tanh(pre_activation) * self.action_scale + self.action_bias
+
+
+class Actor(_SquashedActor):
+    """Deterministic actor μ(s) = scale · tanh(fc(hidden(s))) + bias, in the env's action units."""
 
     def __init__(
         self,
@@ -145,15 +158,13 @@ class Actor(nn.Module):
         layers: Any,
         generator: torch.Generator | None = None,
     ) -> None:
-        super().__init__()
-        action_dim = _register_action_bounds(self, action_low, action_high)
-        self.body, width = build_mlp(layers, obs_dim)
-        self.head = nn.Linear(width, action_dim)
+        super().__init__(obs_dim, action_low, action_high, layers)
+        self.head = nn.Linear(self.width, self.action_dim)
         init_weights(self, generator)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """(B, obs_dim) → (B, action_dim) within [low, high]."""
-        return torch.tanh(self.head(self.body(obs))) * self.action_scale + self.action_bias
+        return self.squash(self.head(self.body(obs)))
 
 
 class QCritic(nn.Module):
@@ -186,7 +197,7 @@ class QCritic(nn.Module):
         return self.head(self.common_path(joined)).squeeze(-1)
 
 
-class GaussianActor(nn.Module):
+class GaussianActor(_SquashedActor):
     """Tanh-squashed Gaussian policy for SAC.
 
     u ~ N(m(s), σ(s)²), y = tanh(u), a = scale · y + bias, with
@@ -196,8 +207,6 @@ class GaussianActor(nn.Module):
     log σ is clamped to [``LOG_STD_MIN``, ``LOG_STD_MAX``].
     """
 
-    action_scale: torch.Tensor
-    action_bias: torch.Tensor
     LOG_STD_MIN = -20.0
     LOG_STD_MAX = 2.0
 
@@ -209,16 +218,14 @@ class GaussianActor(nn.Module):
         layers: Any,
         generator: torch.Generator | None = None,
     ) -> None:
-        super().__init__()
-        action_dim = _register_action_bounds(self, action_low, action_high)
-        self.body, width = build_mlp(layers, obs_dim)
-        self.mean_head = nn.Linear(width, action_dim)
-        self.log_std_head = nn.Linear(width, action_dim)
+        super().__init__(obs_dim, action_low, action_high, layers)
+        self.mean_head = nn.Linear(self.width, self.action_dim)
+        self.log_std_head = nn.Linear(self.width, self.action_dim)
         init_weights(self, generator)
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
         """The greedy action scale · tanh(m(s)) + bias."""
-        return torch.tanh(self.mean_head(self.body(obs))) * self.action_scale + self.action_bias
+        return self.squash(self.mean_head(self.body(obs)))
 
     def sample(self, obs: torch.Tensor, generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterised sample: (action in env units (B, D), log π (B,))."""
@@ -232,4 +239,4 @@ class GaussianActor(nn.Module):
         gaussian_log_prob = -0.5 * noise.pow(2) - log_std - 0.5 * math.log(2.0 * math.pi)
         log_det = 2.0 * (math.log(2.0) - u - nn.functional.softplus(-2.0 * u))
         log_prob = (gaussian_log_prob - log_det).sum(-1)
-        return torch.tanh(u) * self.action_scale + self.action_bias, log_prob
+        return self.squash(u), log_prob

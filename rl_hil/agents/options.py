@@ -394,6 +394,7 @@ def _common_agent_checks(opts: Any) -> None:
     require_int(opts, "mini_batch_size", minimum=1)
     require_int(opts, "num_steps_to_look_ahead", minimum=1)
     require_int(opts, "warmup_steps", minimum=0)
+    _require_bool(opts, "reset_experience_buffer_before_training")
     if opts.mini_batch_size > opts.experience_buffer_length:
         raise ConfigError(
             f"{type(opts).__name__}.mini_batch_size ({opts.mini_batch_size}) must be <= "
@@ -408,12 +409,47 @@ _WARMUP_DOC = (
 )
 
 
+# Fields every off-policy agent's options share, defined once (same toolbox name, default, meaning).
+def _sample_time() -> Any:
+    return _option(1.0, toolbox="SampleTime", doc=_SAMPLE_TIME_DOC)
+
+
+def _discount_factor() -> Any:
+    return _option(0.99, toolbox="DiscountFactor", doc="γ, discount of future rewards")
+
+
+def _experience_buffer_length() -> Any:
+    return _option(10000, toolbox="ExperienceBufferLength", doc="replay buffer capacity")
+
+
+def _mini_batch_size() -> Any:
+    return _option(64, toolbox="MiniBatchSize", doc="experiences per gradient step")
+
+
+def _num_steps_to_look_ahead() -> Any:
+    return _option(1, toolbox="NumStepsToLookAhead", doc="n of the n-step return used in the target")
+
+
+def _reset_experience_buffer() -> Any:
+    return _option(
+        False, toolbox="ResetExperienceBufferBeforeTraining", doc="empty the buffer when training (re)starts"
+    )
+
+
+def _actor_optimizer_options() -> Any:
+    return _option(toolbox="ActorOptimizerOptions", doc="actor optimizer", factory=OptimizerOptions)
+
+
+def _warmup_steps() -> Any:
+    return _option(0, toolbox=None, doc=_WARMUP_DOC)
+
+
 @dataclass(frozen=True)
 class DQNAgentOptions:
     """``rlDQNAgentOptions`` plus the critic network (tutorial §4)."""
 
-    sample_time: float = _option(1.0, toolbox="SampleTime", doc=_SAMPLE_TIME_DOC)
-    discount_factor: float = _option(0.99, toolbox="DiscountFactor", doc="γ, discount of future rewards")
+    sample_time: float = _sample_time()
+    discount_factor: float = _discount_factor()
     use_double_dqn: bool = _option(
         True, toolbox="UseDoubleDQN", doc="double DQN target (online net picks, target net evaluates)"
     )
@@ -428,14 +464,10 @@ class DQNAgentOptions:
         toolbox="TargetUpdateFrequency",
         doc="training steps between target updates (1 with τ<1: smoothing; >1 with τ=1: periodic; >1 with τ<1: periodic smoothing)",
     )
-    experience_buffer_length: int = _option(10000, toolbox="ExperienceBufferLength", doc="replay buffer capacity")
-    mini_batch_size: int = _option(64, toolbox="MiniBatchSize", doc="experiences per gradient step")
-    num_steps_to_look_ahead: int = _option(
-        1, toolbox="NumStepsToLookAhead", doc="n of the n-step return used in the target"
-    )
-    reset_experience_buffer_before_training: bool = _option(
-        False, toolbox="ResetExperienceBufferBeforeTraining", doc="empty the buffer when training (re)starts"
-    )
+    experience_buffer_length: int = _experience_buffer_length()
+    mini_batch_size: int = _mini_batch_size()
+    num_steps_to_look_ahead: int = _num_steps_to_look_ahead()
+    reset_experience_buffer_before_training: bool = _reset_experience_buffer()
     critic_optimizer_options: OptimizerOptions = _option(
         toolbox="CriticOptimizerOptions", doc="critic optimizer", factory=OptimizerOptions
     )
@@ -444,11 +476,11 @@ class DQNAgentOptions:
         doc="rl_hil: vector Q critic hidden layers; the output fc(n_actions) is added (default: tutorial §4 net)",
         factory=_tutorial_dqn_critic,
     )
-    warmup_steps: int = _option(0, toolbox=None, doc=_WARMUP_DOC)
+    warmup_steps: int = _warmup_steps()
 
     def __post_init__(self) -> None:
         _common_agent_checks(self)
-        _require_bool(self, "use_double_dqn", "reset_experience_buffer_before_training")
+        _require_bool(self, "use_double_dqn")
         _require_instance(self, "epsilon_greedy_exploration", EpsilonGreedyOptions)
         _require_instance(self, "critic_optimizer_options", OptimizerOptions)
         _require_instance(self, "critic", NetworkOptions)
@@ -458,28 +490,22 @@ class DQNAgentOptions:
 class DDPGAgentOptions:
     """``rlDDPGAgentOptions`` plus the actor and critic networks (tutorial §5, §6)."""
 
-    sample_time: float = _option(1.0, toolbox="SampleTime", doc=_SAMPLE_TIME_DOC)
-    discount_factor: float = _option(0.99, toolbox="DiscountFactor", doc="γ, discount of future rewards")
+    sample_time: float = _sample_time()
+    discount_factor: float = _discount_factor()
     target_smooth_factor: float = _option(
         1e-3, toolbox="TargetSmoothFactor", doc="τ: targets ← τ·online + (1 − τ)·targets at each target update"
     )
     target_update_frequency: int = _option(
         1, toolbox="TargetUpdateFrequency", doc="training steps between target updates"
     )
-    experience_buffer_length: int = _option(10000, toolbox="ExperienceBufferLength", doc="replay buffer capacity")
-    mini_batch_size: int = _option(64, toolbox="MiniBatchSize", doc="experiences per gradient step")
-    num_steps_to_look_ahead: int = _option(
-        1, toolbox="NumStepsToLookAhead", doc="n of the n-step return used in the target"
-    )
-    reset_experience_buffer_before_training: bool = _option(
-        False, toolbox="ResetExperienceBufferBeforeTraining", doc="empty the buffer when training (re)starts"
-    )
+    experience_buffer_length: int = _experience_buffer_length()
+    mini_batch_size: int = _mini_batch_size()
+    num_steps_to_look_ahead: int = _num_steps_to_look_ahead()
+    reset_experience_buffer_before_training: bool = _reset_experience_buffer()
     noise_options: OUNoiseOptions = _option(
         toolbox="NoiseOptions", doc="Ornstein–Uhlenbeck exploration noise", factory=OUNoiseOptions
     )
-    actor_optimizer_options: OptimizerOptions = _option(
-        toolbox="ActorOptimizerOptions", doc="actor optimizer", factory=OptimizerOptions
-    )
+    actor_optimizer_options: OptimizerOptions = _actor_optimizer_options()
     critic_optimizer_options: OptimizerOptions = _option(
         toolbox="CriticOptimizerOptions", doc="critic optimizer", factory=OptimizerOptions
     )
@@ -491,11 +517,10 @@ class DDPGAgentOptions:
     critic: CriticNetworkOptions = _option(
         toolbox=None, doc="rl_hil: two-path Q(s, a) critic", factory=CriticNetworkOptions
     )
-    warmup_steps: int = _option(0, toolbox=None, doc=_WARMUP_DOC)
+    warmup_steps: int = _warmup_steps()
 
     def __post_init__(self) -> None:
         _common_agent_checks(self)
-        _require_bool(self, "reset_experience_buffer_before_training")
         _require_instance(self, "noise_options", OUNoiseOptions)
         _require_instance(self, "actor_optimizer_options", OptimizerOptions)
         _require_instance(self, "critic_optimizer_options", OptimizerOptions)
@@ -510,8 +535,8 @@ class TD3AgentOptions:
     Defaults as the toolbox lists them for TD3: τ = 0.005 and target/policy updates every 2 steps.
     """
 
-    sample_time: float = _option(1.0, toolbox="SampleTime", doc=_SAMPLE_TIME_DOC)
-    discount_factor: float = _option(0.99, toolbox="DiscountFactor", doc="γ, discount of future rewards")
+    sample_time: float = _sample_time()
+    discount_factor: float = _discount_factor()
     target_smooth_factor: float = _option(
         5e-3, toolbox="TargetSmoothFactor", doc="τ: targets ← τ·online + (1 − τ)·targets at each target update"
     )
@@ -521,14 +546,10 @@ class TD3AgentOptions:
     policy_update_frequency: int = _option(
         2, toolbox="PolicyUpdateFrequency", doc="critic steps per actor step (the delayed policy update)"
     )
-    experience_buffer_length: int = _option(10000, toolbox="ExperienceBufferLength", doc="replay buffer capacity")
-    mini_batch_size: int = _option(64, toolbox="MiniBatchSize", doc="experiences per gradient step")
-    num_steps_to_look_ahead: int = _option(
-        1, toolbox="NumStepsToLookAhead", doc="n of the n-step return used in the target"
-    )
-    reset_experience_buffer_before_training: bool = _option(
-        False, toolbox="ResetExperienceBufferBeforeTraining", doc="empty the buffer when training (re)starts"
-    )
+    experience_buffer_length: int = _experience_buffer_length()
+    mini_batch_size: int = _mini_batch_size()
+    num_steps_to_look_ahead: int = _num_steps_to_look_ahead()
+    reset_experience_buffer_before_training: bool = _reset_experience_buffer()
     exploration_model: GaussianNoiseOptions = _option(
         toolbox="ExplorationModel",
         doc="Gaussian exploration noise added to the actor's action",
@@ -539,9 +560,7 @@ class TD3AgentOptions:
         doc="clipped Gaussian noise on the target action (σ 0.2, limits ±0.5)",
         factory=_td3_smoothing_noise,
     )
-    actor_optimizer_options: OptimizerOptions = _option(
-        toolbox="ActorOptimizerOptions", doc="actor optimizer", factory=OptimizerOptions
-    )
+    actor_optimizer_options: OptimizerOptions = _actor_optimizer_options()
     critic_optimizer_options: OptimizerOptions = _option(
         toolbox="CriticOptimizerOptions", doc="optimizer of each critic", factory=OptimizerOptions
     )
@@ -553,12 +572,11 @@ class TD3AgentOptions:
     critic: CriticNetworkOptions = _option(
         toolbox=None, doc="rl_hil: two-path Q(s, a) critic (both twins)", factory=CriticNetworkOptions
     )
-    warmup_steps: int = _option(0, toolbox=None, doc=_WARMUP_DOC)
+    warmup_steps: int = _warmup_steps()
 
     def __post_init__(self) -> None:
         _common_agent_checks(self)
         require_int(self, "policy_update_frequency", minimum=1)
-        _require_bool(self, "reset_experience_buffer_before_training")
         _require_instance(self, "exploration_model", GaussianNoiseOptions)
         _require_instance(self, "target_policy_smooth_model", GaussianNoiseOptions)
         _require_instance(self, "actor_optimizer_options", OptimizerOptions)
@@ -595,8 +613,8 @@ class EntropyWeightOptions:
 class SACAgentOptions:
     """``rlSACAgentOptions``: soft actor-critic with twin critics and a tanh-squashed Gaussian actor."""
 
-    sample_time: float = _option(1.0, toolbox="SampleTime", doc=_SAMPLE_TIME_DOC)
-    discount_factor: float = _option(0.99, toolbox="DiscountFactor", doc="γ, discount of future rewards")
+    sample_time: float = _sample_time()
+    discount_factor: float = _discount_factor()
     target_smooth_factor: float = _option(
         1e-3, toolbox="TargetSmoothFactor", doc="τ: target critics ← τ·online + (1 − τ)·target"
     )
@@ -607,20 +625,14 @@ class SACAgentOptions:
     critic_update_frequency: int = _option(
         1, toolbox="CriticUpdateFrequency", doc="training steps between critic steps"
     )
-    experience_buffer_length: int = _option(10000, toolbox="ExperienceBufferLength", doc="replay buffer capacity")
-    mini_batch_size: int = _option(64, toolbox="MiniBatchSize", doc="experiences per gradient step")
-    num_steps_to_look_ahead: int = _option(
-        1, toolbox="NumStepsToLookAhead", doc="n of the n-step return used in the target"
-    )
-    reset_experience_buffer_before_training: bool = _option(
-        False, toolbox="ResetExperienceBufferBeforeTraining", doc="empty the buffer when training (re)starts"
-    )
+    experience_buffer_length: int = _experience_buffer_length()
+    mini_batch_size: int = _mini_batch_size()
+    num_steps_to_look_ahead: int = _num_steps_to_look_ahead()
+    reset_experience_buffer_before_training: bool = _reset_experience_buffer()
     entropy_weight_options: EntropyWeightOptions = _option(
         toolbox="EntropyWeightOptions", doc="entropy temperature α and its tuning", factory=EntropyWeightOptions
     )
-    actor_optimizer_options: OptimizerOptions = _option(
-        toolbox="ActorOptimizerOptions", doc="actor optimizer", factory=OptimizerOptions
-    )
+    actor_optimizer_options: OptimizerOptions = _actor_optimizer_options()
     critic_optimizer_options: OptimizerOptions = _option(
         toolbox="CriticOptimizerOptions", doc="optimizer of each critic", factory=OptimizerOptions
     )
@@ -632,13 +644,12 @@ class SACAgentOptions:
     critic: CriticNetworkOptions = _option(
         toolbox=None, doc="rl_hil: two-path Q(s, a) critic (both twins)", factory=CriticNetworkOptions
     )
-    warmup_steps: int = _option(0, toolbox=None, doc=_WARMUP_DOC)
+    warmup_steps: int = _warmup_steps()
 
     def __post_init__(self) -> None:
         _common_agent_checks(self)
         require_int(self, "policy_update_frequency", minimum=1)
         require_int(self, "critic_update_frequency", minimum=1)
-        _require_bool(self, "reset_experience_buffer_before_training")
         _require_instance(self, "entropy_weight_options", EntropyWeightOptions)
         _require_instance(self, "actor_optimizer_options", OptimizerOptions)
         _require_instance(self, "critic_optimizer_options", OptimizerOptions)
