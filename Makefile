@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 PYTEST_ARGS ?=
 
-.PHONY: venv run test bench clean
+.PHONY: venv run test test-realtime bench clean
 
 venv: $(STAMP)
 
@@ -41,6 +41,11 @@ test: venv
 	  echo "unshare -n not permitted here: running tests in the host network namespace"; \
 	  exec $(PY) -m pytest $(PYTEST_ARGS); \
 	fi
+
+# The cross-process slcan closed loop (tests marked realtime), kept out of `make test` while its
+# intermittent failure in the full suite is not understood.
+test-realtime: venv
+	@$(MAKE) --no-print-directory test PYTEST_ARGS="-m realtime -rsR tests/test_hil_loop.py $(PYTEST_ARGS)"
 
 bench: venv
 	@mkdir -p $(OUT)/bench

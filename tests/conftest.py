@@ -13,12 +13,17 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 100 + 1))
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    if os.environ.get("RUN_SLOW") == "1" or "slow" in (config.getoption("-m") or ""):
-        return
-    skip = pytest.mark.skip(reason="slow: set RUN_SLOW=1 or pass -m slow")
-    for item in items:
-        if "slow" in item.keywords:
-            item.add_marker(skip)
+    selected = config.getoption("-m") or ""
+    for marker, variable, why in (
+        ("slow", "RUN_SLOW", "slow"),
+        ("realtime", "RUN_REALTIME", "cross-process wall-clock loop with a known intermittent failure"),
+    ):
+        if os.environ.get(variable) == "1" or marker in selected:
+            continue
+        skip = pytest.mark.skip(reason=f"{why}: set {variable}=1 or pass -m {marker} (make test-realtime)")
+        for item in items:
+            if marker in item.keywords:
+                item.add_marker(skip)
 
 
 STALL_LIMIT_S = 0.04

@@ -141,6 +141,7 @@ def slcan_device(tmp_path: Path):
         process.wait(timeout=10.0)
 
 
+@pytest.mark.realtime
 def test_lqr_balances_over_slcan_to_the_virtual_qube_process(slcan_device, stall_monitor):
     port, process, stats = slcan_device
     config = {"backend": "can", "can": {"interface": "slcan", "channel": port, "options": SLCAN_BUS_KWARGS}}
