@@ -157,3 +157,25 @@ def test_gradient_step_only_touches_its_parameters():
     assert all(p.grad is None for p in b.parameters())
     for p, q in zip(b.parameters(), b_before):
         assert torch.equal(p, q)
+
+
+def _resident_mb() -> float:
+    with open("/proc/self/statm") as statm:
+        return int(statm.read().split()[1]) * 4096 / 1e6
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/proc/self/statm"), reason="needs /proc (Linux)")
+def test_clipped_l2_adam_steps_do_not_grow_memory() -> None:
+    # Regression: scaling the gradients with torch._foreach_mul_ over list(scales.unbind()) leaked
+    # up to 0.7 MB per step once clipping, L2 and fused Adam ran together (a swing-up run reached
+    # 10 GB in 60 episodes). Here 1000 steps grew ~33 MB that way; ~14 MB is normal.
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Linear(6, 200), nn.ReLU(), nn.Linear(200, 200), nn.ReLU(), nn.Linear(200, 1))
+    opt = ApproximatorOptimizer(
+        net, OptimizerOptions(learn_rate=1e-4, gradient_threshold=1.0, l2_regularization_factor=1e-4)
+    )
+    x = torch.randn(128, 6)
+    before = _resident_mb()
+    for _ in range(1000):
+        gradient_step((net(x) ** 2).mean() * 100.0, opt)  # gradients far above the threshold: clipping on
+    assert _resident_mb() - before < 25.0
