@@ -291,7 +291,7 @@ QUBE_WEIGHTS = QubeRewardWeights()
 )
 def test_motor_flag_band_is_half_open(error: float, flagged: bool) -> None:
     reward = motor_reward(error, 0.0, 0.0, MOTOR_WEIGHTS)
-    assert reward == pytest.approx(-MOTOR_WEIGHTS.error * error * error + (100.0 if flagged else 0.0), abs=1e-12)
+    assert reward == pytest.approx(-MOTOR_WEIGHTS.error * error * error + (MOTOR_WEIGHTS.flag if flagged else 0.0), abs=1e-12)
 
 
 @pytest.mark.parametrize(
@@ -313,7 +313,7 @@ def test_motor_flag_band_is_half_open(error: float, flagged: bool) -> None:
 def test_qube_flag_inside_10_degrees(alpha: float, flagged: bool) -> None:
     reward = qube_reward(0.0, alpha, 0.0, 0.0, 0.0, QUBE_WEIGHTS)
     wrapped = float(wrap_angle(alpha))
-    assert reward == pytest.approx(-QUBE_WEIGHTS.alpha * wrapped**2 + (100.0 if flagged else 0.0), abs=1e-12)
+    assert reward == pytest.approx(-QUBE_WEIGHTS.alpha * wrapped**2 + (QUBE_WEIGHTS.flag if flagged else 0.0), abs=1e-12)
 
 
 @settings(max_examples=50, deadline=None)
@@ -332,7 +332,7 @@ def test_motor_cost_terms_are_quadratic(x: float) -> None:
 @settings(max_examples=50, deadline=None)
 @given(x=st.floats(-1.5, 1.5).filter(lambda v: abs(v) > 1e-3))
 def test_qube_cost_terms_are_quadratic(x: float) -> None:
-    weights = QubeRewardWeights(theta=0.3, alpha=1.1, theta_dot=0.05, alpha_dot=0.02, voltage=0.01)
+    weights = QubeRewardWeights(theta=0.3, alpha=1.1, theta_dot=0.05, alpha_dot=0.02, voltage=0.01, arm_penalty=0.0)
     for position in range(5):
         args = [0.0] * 5
         args[position] = x
@@ -340,6 +340,26 @@ def test_qube_cost_terms_are_quadratic(x: float) -> None:
         args[position] = 2 * x  # |2x| < π, so wrapping α changes nothing
         assert qube_cost(*args, weights) == pytest.approx(4 * single, rel=1e-12)
         assert single > 0
+
+
+def test_qube_arm_cost_is_bounded_and_the_limit_is_charged() -> None:
+    w = QUBE_WEIGHTS
+    limit = w.arm_limit_rad
+    just_inside = qube_cost(limit - 1e-9, 0.0, 0.0, 0.0, 0.0, w)
+    assert just_inside == pytest.approx(w.theta * (limit - 1e-9) ** 2, rel=1e-12)
+    just_outside = qube_cost(limit + 1e-9, 0.0, 0.0, 0.0, 0.0, w)
+    assert just_outside == pytest.approx(w.theta * (limit + 1e-9) ** 2 + w.arm_penalty, rel=1e-12)
+    # A spun-up arm costs no more than one at ±π plus the penalty: the critic's targets stay bounded.
+    for theta in (math.pi, -math.pi, 10.0, -250.0):
+        assert qube_cost(theta, 0.0, 0.0, 0.0, 0.0, w) == pytest.approx(w.theta * math.pi**2 + w.arm_penalty)
+
+
+def test_qube_reward_per_step_stays_within_its_documented_range() -> None:
+    # worst: hanging, arm beyond its limit, rates at the observation bounds, 12 V; best: upright at rest
+    w = QUBE_WEIGHTS
+    worst = qube_reward(4.0, math.pi, 30.0, 40.0, 12.0, w)
+    assert -1.2 < worst < -1.0
+    assert qube_reward(0.0, 0.0, 0.0, 0.0, 0.0, w) == pytest.approx(w.flag)
 
 
 def test_rewards_vectorize() -> None:
@@ -396,7 +416,7 @@ def test_qube_reward_near_upright_includes_flag() -> None:
     env = gym.make(QUBE_ID, config={"initial_alpha_rad": 0.0, "initial_noise": 0.0}).unwrapped
     env.reset(seed=0)
     _, reward, _, _, _ = env.step(np.zeros(1, np.float32))
-    assert 99.0 < reward <= 100.0
+    assert 0.99 * env.config.reward.flag < reward <= env.config.reward.flag
 
 
 # --- episode ends ----------------------------------------------------------------------------------

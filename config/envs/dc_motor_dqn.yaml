@@ -7,5 +7,5 @@ config:
   initial_speed_max_rad_s: 0.2
   actuator_noise_std_v: 0.0
   reference: {kind: step, amplitude: 1.0, time_s: 0.0}
-  reward: {error: 1.0, error_rate: 0.0, voltage: 0.001, band: 0.02, flag: 100.0}
+  reward: {error: 0.01, error_rate: 0.0, voltage: 1.0e-5, band: 0.02, flag: 1.0}
   terminate_on_safety_limits: false

@@ -8,6 +8,8 @@ config:
   initial_alpha_rad: 3.141592653589793   # hanging
   initial_noise: 0.05
   actuator_noise_std_v: 0.0
-  reward: {theta: 0.1, alpha: 1.0, theta_dot: 0.001, alpha_dot: 0.001, voltage: 0.001, upright_band_rad: 0.17453292519943295, flag: 100.0}
+  reward:                      # rl_hil/envs/qube.py explains the scale, the bounded arm term and the penalty
+    {theta: 0.001, alpha: 0.01, theta_dot: 1.0e-5, alpha_dot: 1.0e-5, voltage: 1.0e-5,
+     upright_band_rad: 0.17453292519943295, flag: 1.0, arm_limit_rad: 2.6179938779914944, arm_penalty: 1.0}
   observation: {theta_dot_max_rad_s: 30.0, alpha_dot_max_rad_s: 40.0}
   terminate_on_safety_limits: false   # true on the real rig (isDone: arm beyond 150 deg, action outside [-1, 1])

@@ -21,11 +21,11 @@ training_options:
   MaxStepsPerEpisode: 1000
   ScoreAveragingWindowLength: 5
   # The tutorial stops at EpisodeReward >= 0 and saves at >= -2.5 on its own reward scale, which was
-  # lost with its equations. On ours (+100 per step inside +-0.02 rad/s, quadratic cost otherwise)
-  # the LQ-tracking baseline scores 90,169 over these 1000 steps; stop at 90 % of it.
+  # lost with its equations. On ours (+1 per step inside +-0.02 rad/s, quadratic cost otherwise)
+  # the LQ-tracking baseline scores 901.7 over these 1000 steps; stop at 90 % of it.
   StopTrainingCriteria: EpisodeReward
-  StopTrainingValue: 81000
+  StopTrainingValue: 810
   SaveAgentCriteria: EpisodeReward
-  SaveAgentValue: 81000
+  SaveAgentValue: 810
   Verbose: false
   Plots: training-progress

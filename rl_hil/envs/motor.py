@@ -27,9 +27,13 @@ the reward at k+1 pairs the new output with the voltage that produced it)
     r_{k+1} = −(Q_e e² + Q_ė ė² + R_u V_k²) + D,   D = flag if −band < e ≤ band else 0
 
 with e = r − y, ė = ẏ_ref − ẏ (the tutorial's "extra term that penalizes oscillation"; zero weight
-in the DQN task), V_k the voltage applied over the last sample, flag = 100, band = 0.02 rad/s.
+in the DQN task), V_k the voltage applied over the last sample, flag = 1, band = 0.02 rad/s.
 The tutorial's weight values were lost with its equations; the defaults here are our choice:
-Q_e = 1 (rad/s)⁻², Q_ė = 0.01 (rad/s²)⁻² for tracking, R_u = 1e-3 V⁻².
+Q_e = 0.01 (rad/s)⁻², Q_ė = 1e-4 (rad/s²)⁻² for tracking, R_u = 1e-5 V⁻². These are 1/100 of
+the first choice (flag 100, Q_e 1): only the scale changed, so every ratio, every cost comparison
+and the LQ-tracking design are the same, but the critic's targets (flag/(1 − γ) ≤ 100 at γ = 0.99)
+now fit the tutorial's learning rates — at flag 100 the DQN critic needed millions of Adam steps
+of LearnRate 1e-4 just to reach its targets' scale (issue 4).
 
 Episodes: no termination in simulation; truncation after ``episode_steps`` (DQN 1000 = 10 s; the
 tutorial's text says 100 s but 1000 × 0.01 s is 10 s; DDPG 600 = 6 s). With
@@ -59,15 +63,15 @@ DQN_VOLTAGE_STEP_V = 0.01
 class MotorRewardWeights:
     """Weights of the negative quadratic cost plus the in-band flag (see module docstring)."""
 
-    error: float = 1.0
+    error: float = 0.01
     """Q_e, per (rad/s)²."""
-    error_rate: float = 0.01
+    error_rate: float = 1e-4
     """Q_ė, per (rad/s²)²; the tutorial's oscillation penalty of the DDPG task."""
-    voltage: float = 1e-3
+    voltage: float = 1e-5
     """R_u, per V², on the voltage applied over the last sample."""
     band: float = 0.02
     """Half-width of the error band that earns the flag, rad/s."""
-    flag: float = 100.0
+    flag: float = 1.0
     """D, reward added inside the band."""
 
     def __post_init__(self) -> None:

@@ -23,12 +23,21 @@ after optional actuator white noise, is saturated to ±12 V.
 Reward (tutorial: weighted quadratic cost of both angles, both rates and the previous action, plus
 a +100 flag upright)
 
-    r_{k+1} = −(q_θ θ² + q_α α² + q_θ̇ θ̇² + q_α̇ α̇² + r_V V_k²) + flag·[|α| < upright_band]
+    r_{k+1} = −(q_θ min(|θ|, π)² + q_α α² + q_θ̇ θ̇² + q_α̇ α̇² + r_V V_k²)
+              + flag·[|α| < upright_band] − arm_penalty·[|θ| > arm limit]
 
 with α wrapped to [−π, π) and V_k the voltage applied over the last period (the tutorial's unit
-delay). Weights are our choice (the tutorial's were lost): q_θ 0.1, q_α 1, q_θ̇ 1e-3, q_α̇ 1e-3,
-r_V 1e-3 V⁻², flag 100, band 10°.
+delay). Weights are our choice (the tutorial's were lost): q_θ 1e-3, q_α 1e-2, q_θ̇ 1e-5,
+q_α̇ 1e-5, r_V 1e-5 V⁻², flag 1, band 10°, arm penalty 1 beyond ±150°.
 
+Two deliberate departures from a plain quadratic, both found necessary in training (issue 4):
+- The θ term is bounded (θ clipped to ±π inside the cost) and the arm limit is charged by a
+  constant penalty instead: with an unbounded θ², an exploring agent that spins the arm meets costs
+  of 10³–10⁴ per step and the critic's targets never settle. Beyond ±π the observation (sin θ, cos θ)
+  cannot tell θ anyway.
+- The scale is 1/100 of the first choice (flag 100, q_α 1): rewards per step stay within about
+  [−1.2, 1], so the critic's targets at γ = 0.99 stay within ±100 and the default learning rates
+  and gradient thresholds fit. Only the scale changed; the ratios of the quadratic weights did not.
 Episodes: 2000 steps (20 s), truncated; no termination in simulation (the tutorial's isDone is 0
 for training). With ``terminate_on_safety_limits`` (the real rig's isDone): |θ| beyond the arm
 limit (±150°) or a requested action outside [−1, 1] terminates.
@@ -60,33 +69,42 @@ from rl_hil.plants.qube import QubeParameters, integrate, integrate_batch, profi
 
 @dataclass(frozen=True)
 class QubeRewardWeights:
-    theta: float = 0.1
-    """q_θ per rad²."""
-    alpha: float = 1.0
+    theta: float = 1e-3
+    """q_θ per rad² (θ clipped to ±π inside the cost)."""
+    alpha: float = 1e-2
     """q_α per rad² (α wrapped to [−π, π))."""
-    theta_dot: float = 1e-3
+    theta_dot: float = 1e-5
     """q_θ̇ per (rad/s)²."""
-    alpha_dot: float = 1e-3
+    alpha_dot: float = 1e-5
     """q_α̇ per (rad/s)²."""
-    voltage: float = 1e-3
+    voltage: float = 1e-5
     """r_V per V², on the voltage applied over the last period."""
     upright_band_rad: float = math.radians(10.0)
     """|α| below this earns the flag."""
-    flag: float = 100.0
+    flag: float = 1.0
+    arm_limit_rad: float = math.radians(150.0)
+    """|θ| beyond this costs ``arm_penalty`` per step (the rig's cutoff, :attr:`QubeParameters.arm_limit_rad`)."""
+    arm_penalty: float = 1.0
 
     def __post_init__(self) -> None:
-        require_non_negative(self, "theta", "alpha", "theta_dot", "alpha_dot", "voltage", "upright_band_rad", "flag")
+        require_non_negative(
+            self, "theta", "alpha", "theta_dot", "alpha_dot", "voltage", "upright_band_rad", "flag", "arm_penalty"
+        )
+        require_positive(self, "arm_limit_rad")
 
 
 def qube_cost(theta: Any, alpha: Any, theta_dot: Any, alpha_dot: Any, voltage: Any, weights: QubeRewardWeights) -> Any:
-    """Quadratic cost q_θ θ² + q_α α² + q_θ̇ θ̇² + q_α̇ α̇² + r_V V² with α wrapped (scalars or arrays)."""
+    """q_θ min(|θ|, π)² + q_α α² + q_θ̇ θ̇² + q_α̇ α̇² + r_V V² + penalty·[|θ| > limit], α wrapped
+    (scalars or arrays)."""
     a = wrap_angle(alpha)
+    th = np.minimum(np.abs(theta), math.pi)
     return (
-        weights.theta * theta * theta
+        weights.theta * th * th
         + weights.alpha * a * a
         + weights.theta_dot * theta_dot * theta_dot
         + weights.alpha_dot * alpha_dot * alpha_dot
         + weights.voltage * voltage * voltage
+        + weights.arm_penalty * (np.abs(theta) > weights.arm_limit_rad)
     )
 
 
