@@ -58,6 +58,8 @@ def other_value(owner: type, f: dataclasses.Field, value: Any) -> Any:
         "save_agent_criteria": "AverageReward",
         "plots": "none",
         "save_agent_directory": "elsewhere",
+        "evaluation_statistic_type": "MinEpisodeReward",
+        "env_config": {"initial_noise": 0.3},
     }
     if f.name in choices:
         return choices[f.name]

@@ -111,6 +111,12 @@ def test_cli_train_and_export(tmp_path, capsys):
     assert main(["train", str(config), "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "2 episodes" in out and (tmp_path / "out" / "policy.npz").exists()
+    shipped = load_checkpoint(tmp_path / "out" / "agent.pt")  # the saved agent: no replay memory
+    full = load_checkpoint(tmp_path / "out" / "checkpoint.pt")
+    assert shipped["agent_state"]["buffer"] is None and full["agent_state"]["buffer"] is not None
+    for name, state in full["agent_state"]["networks"].items():
+        for key, tensor in state.items():
+            assert torch.equal(shipped["agent_state"]["networks"][name][key], tensor)
     assert main(["export", str(tmp_path / "out" / "checkpoint.pt"), "--out", str(tmp_path / "p2.npz")]) == 0
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({**tiny(tmp_path), "training_options": {"MaxEpisodez": 3}}))
@@ -199,3 +205,81 @@ def test_export_carries_what_a_policy_node_checks(tmp_path):
     resolved = meta["env_config_resolved"]
     assert resolved["observation"]["theta_dot_max_rad_s"] == 30.0 and resolved["episode_steps"] == 40
     assert "voltage_limit_v" in meta["action_to_voltage"]
+
+
+# --- evaluator (rlEvaluator) -------------------------------------------------------------------------
+
+
+def with_evaluator(raw, **evaluator):
+    return {**raw, "evaluator": {"EvaluationFrequency": 2, "NumEpisodes": 3, "RandomSeeds": 50, **evaluator}}
+
+
+def test_evaluator_runs_greedy_episodes_without_changing_training(tmp_path):
+    torch.set_num_threads(1)
+    plain, _ = train(tiny(tmp_path / "a", episodes=4), tmp_path / "a")
+    raw = with_evaluator(tiny(tmp_path / "b", episodes=4), EvaluationStatisticType="MinEpisodeReward",
+                         max_steps_per_episode=25, env_config={"initial_noise": 0.3})  # fmt: skip
+    evaluated, result = train(raw, tmp_path / "b")
+    # the evaluation draws nothing from the agent and stores nothing: training is the same run
+    for a, b in zip(parameters(plain.agent), parameters(evaluated.agent), strict=True):
+        assert torch.equal(a, b)
+    assert evaluated.agent.buffer.size == plain.agent.buffer.size == 160
+    stats = [r.EvaluationStatistic for r in result.records]
+    assert stats[0] is None and stats[2] is None and stats[1] is not None and stats[3] is not None
+    # the statistic is the minimum over 3 greedy 25-step episodes from seeds 50, 51, 52 of the eval env
+    env = evaluated.eval_env
+    assert env.config.initial_noise == 0.3 and evaluated.env.config.initial_noise == 0.05
+    returns = []
+    for seed in (50, 51, 52):
+        obs, _ = env.reset(seed=seed)
+        total = 0.0
+        for _ in range(25):
+            obs, reward, *_ = env.step(evaluated.agent.act(obs, explore=False))
+            total += reward
+        returns.append(total)
+    assert stats[3] == pytest.approx(min(returns), rel=1e-9)
+    logged = [json.loads(line) for line in (tmp_path / "b" / "episodes.jsonl").read_text().splitlines()]
+    assert [row["EvaluationStatistic"] for row in logged] == stats
+
+
+def test_evaluation_statistic_stops_and_saves_only_when_an_evaluation_ran(tmp_path):
+    raw = with_evaluator(
+        tiny(tmp_path, episodes=6, StopTrainingCriteria="EvaluationStatistic", StopTrainingValue=-1e9,
+             SaveAgentCriteria="EvaluationStatistic", SaveAgentValue=-1e9),
+        EvaluationFrequency=3,
+    )  # fmt: skip
+    _, result = train(raw, tmp_path)
+    assert result.status == "stopped" and result.episodes == 3  # met at the first evaluation, not before
+    assert sorted(p.name for p in (tmp_path / "savedAgents").iterdir()) == ["agent_episode_3.pt"]
+
+
+@pytest.mark.parametrize(
+    ("kind", "expected"),
+    [("MeanEpisodeReward", 2.0), ("MedianEpisodeReward", 1.0), ("MaxEpisodeReward", 6.0), ("MinEpisodeReward", -1.0)],
+)
+def test_evaluation_statistics(kind, expected):
+    from rl_hil.agents.options import EvaluatorOptions
+
+    assert EvaluatorOptions(evaluation_statistic_type=kind).statistic([1.0, -1.0, 6.0]) == expected
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"training_options": {"StopTrainingCriteria": "EvaluationStatistic"}}, "there is no evaluator"),
+        ({"evaluator": {"NumEpisodes": 0}}, "num_episodes"),
+        ({"evaluator": {"EvaluationStatisticType": "best"}}, "evaluation_statistic_type"),
+        ({"evaluator": {"Frequency": 2}}, "has no option"),
+        ({"evaluator": {"env_config": [1]}}, "env_config"),
+    ],
+)
+def test_evaluator_config_errors_name_the_field(tmp_path, change, message):
+    from rl_hil._validation import ConfigError
+
+    raw = tiny(tmp_path)
+    if "training_options" in change:
+        raw["training_options"] = {**raw["training_options"], **change["training_options"]}
+    else:
+        raw.update(change)
+    with pytest.raises(ConfigError, match=message):
+        train_config_from_mapping(raw)

@@ -52,6 +52,7 @@ import copy
 import dataclasses
 import math
 import re
+import statistics
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -671,7 +672,15 @@ AGENT_OPTIONS: dict[str, type] = {
 # --------------------------------------------------------------------------------------------------
 # Training and simulation
 
-STOP_TRAINING_CRITERIA = ("AverageSteps", "AverageReward", "EpisodeReward", "GlobalStepCount", "EpisodeCount", "None")
+STOP_TRAINING_CRITERIA = (
+    "AverageSteps",
+    "AverageReward",
+    "EpisodeReward",
+    "GlobalStepCount",
+    "EpisodeCount",
+    "EvaluationStatistic",
+    "None",
+)
 SAVE_AGENT_CRITERIA = STOP_TRAINING_CRITERIA
 PLOTS = ("training-progress", "none")
 
@@ -690,7 +699,7 @@ class TrainingOptions:
     stop_training_criteria: str = _option(
         "AverageSteps",
         toolbox="StopTrainingCriteria",
-        doc="AverageSteps | AverageReward | EpisodeReward | GlobalStepCount | EpisodeCount | None",
+        doc="AverageSteps | AverageReward | EpisodeReward | GlobalStepCount | EpisodeCount | EvaluationStatistic | None",
     )
     stop_training_value: float = _option(
         500.0, toolbox="StopTrainingValue", doc="training stops when the criterion's statistic ≥ this"
@@ -729,6 +738,59 @@ class TrainingOptions:
         _require_bool(self, "verbose")
 
 
+EVALUATION_STATISTICS = ("MeanEpisodeReward", "MedianEpisodeReward", "MaxEpisodeReward", "MinEpisodeReward")
+
+
+@dataclass(frozen=True)
+class EvaluatorOptions:
+    """``rlEvaluator``: greedy evaluation episodes during training.
+
+    Every ``EvaluationFrequency`` training episodes the trainer runs ``NumEpisodes`` episodes of the
+    greedy policy (no exploration noise, nothing stored, no update) with env seeds ``RandomSeeds``,
+    ``RandomSeeds + 1``, …, and reduces their rewards to the EvaluationStatistic that the
+    ``EvaluationStatistic`` criteria of the training options compare. The rl_hil fields let the
+    evaluation episodes differ from training ones (longer, other starts), e.g. to match validation.
+    """
+
+    evaluation_frequency: int = _option(
+        100, toolbox="EvaluationFrequency", doc="training episodes between evaluations"
+    )
+    num_episodes: int = _option(10, toolbox="NumEpisodes", doc="greedy episodes per evaluation")
+    evaluation_statistic_type: str = _option(
+        "MeanEpisodeReward",
+        toolbox="EvaluationStatisticType",
+        doc="MeanEpisodeReward | MedianEpisodeReward | MaxEpisodeReward | MinEpisodeReward",
+    )
+    random_seeds: int = _option(
+        1000, toolbox="RandomSeeds", doc="env seed of the first evaluation episode (the others count up)"
+    )
+    max_steps_per_episode: int | None = _option(
+        None, toolbox=None, doc="rl_hil: steps per evaluation episode (null: the training MaxStepsPerEpisode)"
+    )
+    env_config: dict[str, Any] = _option(
+        toolbox=None, doc="rl_hil: env config entries that replace the training env's for evaluation", factory=dict
+    )
+
+    def __post_init__(self) -> None:
+        require_int(self, "evaluation_frequency", minimum=1)
+        require_int(self, "num_episodes", minimum=1)
+        require_int(self, "random_seeds", minimum=0)
+        if self.max_steps_per_episode is not None:
+            require_int(self, "max_steps_per_episode", minimum=1)
+        _canonical_choice(self, "evaluation_statistic_type", EVALUATION_STATISTICS)
+        if not isinstance(self.env_config, Mapping):
+            raise ConfigError(f"{_where(self, 'env_config')} must be a mapping, got {self.env_config!r}")
+        object.__setattr__(self, "env_config", copy.deepcopy(dict(self.env_config)))
+
+    def statistic(self, rewards: Sequence[float]) -> float:
+        """The EvaluationStatistic of one evaluation's episode rewards."""
+        values = [float(r) for r in rewards]
+        if not values:
+            raise ValueError("an evaluation needs at least one episode reward")
+        reduce = {"Mean": statistics.fmean, "Median": statistics.median, "Max": max, "Min": min}
+        return float(reduce[self.evaluation_statistic_type.removesuffix("EpisodeReward")](values))
+
+
 @dataclass(frozen=True)
 class SimulationOptions:
     """``rlSimulationOptions``: validation runs of a trained policy."""
@@ -747,6 +809,7 @@ OPTION_CLASSES: tuple[type, ...] = (
     TD3AgentOptions,
     SACAgentOptions,
     TrainingOptions,
+    EvaluatorOptions,
     SimulationOptions,
 )
 """Top-level option classes (their nested classes are reached through them)."""
@@ -901,6 +964,9 @@ class TrainConfig:
     simulation_options: SimulationOptions = _option(
         toolbox=None, doc="rl_hil: rlSimulationOptions for validation", factory=SimulationOptions
     )
+    evaluator: EvaluatorOptions | None = _option(
+        None, toolbox=None, doc="rl_hil: rlEvaluator options (null: no evaluation episodes)"
+    )
     seed: int = _option(0, toolbox=None, doc="rl_hil: seed of every generator of the run")
     output_dir: str = _option("runs", toolbox=None, doc="rl_hil: run directory (relative: to the working directory)")
 
@@ -921,6 +987,15 @@ class TrainConfig:
             )
         _require_instance(self, "training_options", TrainingOptions)
         _require_instance(self, "simulation_options", SimulationOptions)
+        if self.evaluator is not None:
+            _require_instance(self, "evaluator", EvaluatorOptions)
+        opts = self.training_options
+        for name in ("stop_training_criteria", "save_agent_criteria"):
+            if getattr(opts, name) == "EvaluationStatistic" and self.evaluator is None:
+                raise ConfigError(
+                    f"TrainConfig.training_options.{name} is EvaluationStatistic but there is no evaluator; "
+                    "add an evaluator: mapping (EvaluationFrequency, NumEpisodes, ...)"
+                )
         require_int(self, "seed", minimum=0)
         if not isinstance(self.output_dir, str) or not self.output_dir:
             raise ConfigError(f"{_where(self, 'output_dir')} must be a non-empty path string")
@@ -945,6 +1020,8 @@ def train_config_from_mapping(values: Any) -> TrainConfig:
         kwargs["agent_options"] = load_options(
             AGENT_OPTIONS[agent.lower()], values.get("agent_options"), where="TrainConfig.agent_options"
         )
+    if kwargs.get("evaluator") is not None:
+        kwargs["evaluator"] = load_options(EvaluatorOptions, kwargs["evaluator"], where="TrainConfig.evaluator")
     for name, cls in (("training_options", TrainingOptions), ("simulation_options", SimulationOptions)):
         if name in kwargs:
             kwargs[name] = load_options(cls, kwargs[name], where=f"TrainConfig.{name}")
@@ -1044,6 +1121,7 @@ __all__ = [
     "DQNAgentOptions",
     "EntropyWeightOptions",
     "EpsilonGreedyOptions",
+    "EvaluatorOptions",
     "GaussianNoiseOptions",
     "NetworkOptions",
     "OUNoiseOptions",

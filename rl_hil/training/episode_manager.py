@@ -2,7 +2,7 @@
 
 Per episode: EpisodeReward, AverageReward (running mean over ScoreAveragingWindowLength),
 EpisodeQ0 (the critic's estimate of the discounted return from the first observation), steps,
-global steps and wall time. The figure shows the three curves the toolbox plots; it is redrawn
+global steps, wall time and, after the episodes that ran an evaluation, EvaluationStatistic. The figure shows the three curves the toolbox plots; it is redrawn
 every ``refresh_s`` seconds during training and once at the end, written atomically so a viewer
 never reads half a PNG.
 """
@@ -28,6 +28,8 @@ class EpisodeRecord:
     AverageSteps: float
     TotalAgentSteps: int
     WallTime_s: float
+    EvaluationStatistic: float | None = None
+    """The evaluator's statistic of the greedy episodes run after this episode (None: none ran)."""
 
 
 class EpisodeManager:
@@ -89,6 +91,13 @@ class EpisodeManager:
         ax.plot(episodes, [r.EpisodeReward for r in self.records], lw=0.8, marker=".", ms=3, label="Episode reward")
         ax.plot(episodes, [r.AverageReward for r in self.records], lw=1.6, label="Average reward")
         ax.plot(episodes, [r.EpisodeQ0 for r in self.records], lw=1.0, ls="--", label="Episode Q0")
+        evaluated = [r for r in self.records if r.EvaluationStatistic is not None]
+        if evaluated:
+            ax.plot(
+                [r.episode for r in evaluated],
+                [r.EvaluationStatistic for r in evaluated],
+                ls="none", marker="D", ms=4, label="Evaluation statistic",
+            )  # fmt: skip
         ax.set_xlabel("Episode number")
         ax.set_ylabel("Episode reward")
         last = self.records[-1]

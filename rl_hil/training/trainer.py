@@ -37,11 +37,33 @@ from rl_hil._validation import ConfigError
 from rl_hil.training.episode_manager import EpisodeManager, EpisodeRecord
 
 CHECKPOINT_FORMAT = 1
-CRITERIA = ("AverageSteps", "AverageReward", "EpisodeReward", "GlobalStepCount", "EpisodeCount", "None")
+CRITERIA = (
+    "AverageSteps",
+    "AverageReward",
+    "EpisodeReward",
+    "GlobalStepCount",
+    "EpisodeCount",
+    "EvaluationStatistic",
+    "None",
+)
 
 
-def criterion_value(name: str, rewards: Sequence[float], steps: Sequence[int], window: int, total_steps: int) -> float:
-    """The quantity a StopTrainingCriteria / SaveAgentCriteria name compares with its value."""
+def criterion_value(
+    name: str,
+    rewards: Sequence[float],
+    steps: Sequence[int],
+    window: int,
+    total_steps: int,
+    evaluation: float | None = None,
+) -> float:
+    """The quantity a StopTrainingCriteria / SaveAgentCriteria name compares with its value.
+
+    ``evaluation`` is the EvaluationStatistic of an evaluation run after this episode, None when
+    none ran: the EvaluationStatistic criteria are then never met (the toolbox checks them only
+    when an evaluation happens).
+    """
+    if name == "EvaluationStatistic":
+        return -math.inf if evaluation is None else float(evaluation)
     if name == "AverageSteps":
         return float(np.mean(steps[-window:]))
     if name == "AverageReward":
@@ -157,8 +179,14 @@ class Trainer:
         progress: bool = True,
         checkpoint_every: int = 10,
     ):
+        import torch
+
         from rl_hil.agents import make_agent
 
+        # One intra-op thread: the same config then trains the same agent on any machine (a reduction
+        # split over threads sums in another order), and at these network sizes two threads were
+        # no faster here (4.9 vs 5.1 ms per DDPG update).
+        torch.set_num_threads(1)
         self.config = config
         self.raw_config = raw_config
         self.output_dir = Path(output_dir or config.output_dir)
@@ -166,6 +194,12 @@ class Trainer:
         self.checkpoint_every = max(1, int(checkpoint_every))
         """Episodes between full checkpoints (with the replay memory); the last one is always saved."""
         self.env = gym.make(config.env_id, config=config.env_config).unwrapped
+        self.evaluator = config.evaluator
+        self.eval_env = (
+            None
+            if self.evaluator is None
+            else gym.make(config.env_id, config={**config.env_config, **self.evaluator.env_config}).unwrapped
+        )
         self.agent = make_agent(
             config.agent, config.agent_options, self.env.observation_space, self.env.action_space, config.seed
         )
@@ -184,6 +218,7 @@ class Trainer:
         self.total_steps = 0
         self.wall_offset_s = 0.0
         self._interrupt = False
+        self._last_evaluation: float | None = None
 
     def resume(self, checkpoint: Path) -> None:
         payload = load_checkpoint(checkpoint)
@@ -244,6 +279,7 @@ class Trainer:
                 self.episode += 1
                 rewards.append(episode_reward)
                 steps.append(t)
+                evaluation = self._evaluate() if self._evaluation_due() else None
                 wall = time.monotonic() - start
                 record = EpisodeRecord(
                     episode=self.episode,
@@ -254,31 +290,41 @@ class Trainer:
                     AverageSteps=float(np.mean(steps[-window:])),
                     TotalAgentSteps=self.total_steps,
                     WallTime_s=wall,
+                    EvaluationStatistic=evaluation,
                 )
                 self.manager.add(record)
                 if writer is not None:
                     for key in ("EpisodeReward", "AverageReward", "EpisodeQ0", "EpisodeSteps"):
                         writer.add_scalar(key, getattr(record, key), self.episode)
+                    if evaluation is not None:
+                        writer.add_scalar("EvaluationStatistic", evaluation, self.episode)
                     for key, value in diagnostics.items():
                         writer.add_scalar(f"update/{key}", value, self.total_steps)
                 if bar is not None:
                     bar.update(1)
+                    self._last_evaluation = evaluation if evaluation is not None else self._last_evaluation
                     bar.set_postfix(
                         reward=f"{episode_reward:.1f}", avg=f"{record.AverageReward:.1f}", Q0=f"{q0:.1f}",
                         steps_per_s=f"{self.total_steps / max(wall, 1e-9):.0f}",
+                        **({} if self._last_evaluation is None else {"eval": f"{self._last_evaluation:.1f}"}),
                     )  # fmt: skip
                 elif opts.verbose:
+                    shown = "" if evaluation is None else f" evaluation {evaluation:.2f}"
                     print(f"episode {self.episode}: reward {episode_reward:.2f} average {record.AverageReward:.2f} "
-                          f"Q0 {q0:.2f} steps {t} ({self.total_steps / max(wall, 1e-9):.0f} steps/s)")  # fmt: skip
+                          f"Q0 {q0:.2f} steps {t}{shown} ({self.total_steps / max(wall, 1e-9):.0f} steps/s)")  # fmt: skip
                 if on_episode is not None:
                     on_episode(record)
-                save_value = criterion_value(opts.save_agent_criteria, rewards, steps, window, self.total_steps)
+                save_value = criterion_value(
+                    opts.save_agent_criteria, rewards, steps, window, self.total_steps, evaluation
+                )
                 if criterion_met(opts.save_agent_criteria, save_value, opts.save_agent_value):
                     best = save_checkpoint(
                         self.output_dir / opts.save_agent_directory / f"agent_episode_{self.episode}.pt",
                         agent, cfg, self.raw_config, self.episode, self.total_steps, wall, include_buffer=False,
                     )  # fmt: skip
-                stop_value = criterion_value(opts.stop_training_criteria, rewards, steps, window, self.total_steps)
+                stop_value = criterion_value(
+                    opts.stop_training_criteria, rewards, steps, window, self.total_steps, evaluation
+                )
                 stopping = criterion_met(opts.stop_training_criteria, stop_value, opts.stop_training_value)
                 if stopping or self.episode >= opts.max_episodes or self.episode % self.checkpoint_every == 0:
                     save_checkpoint(checkpoint, agent, cfg, self.raw_config, self.episode, self.total_steps, wall)
@@ -300,6 +346,27 @@ class Trainer:
         return TrainResult(
             status, self.episode, self.total_steps, time.monotonic() - start, checkpoint, best, self.manager.records
         )
+
+    def _evaluation_due(self) -> bool:
+        return self.evaluator is not None and self.episode % self.evaluator.evaluation_frequency == 0
+
+    def _evaluate(self) -> float:
+        """The evaluator's greedy episodes (rlEvaluator): no noise, nothing stored, no update, and no
+        draw from the agent's generators, so training continues exactly as without them."""
+        ev, agent, env = self.evaluator, self.agent, self.eval_env
+        assert ev is not None and env is not None
+        max_steps = ev.max_steps_per_episode or self.config.training_options.max_steps_per_episode
+        rewards = []
+        for i in range(ev.num_episodes):
+            obs, _ = env.reset(seed=ev.random_seeds + i)
+            total = 0.0
+            for _ in range(max_steps):
+                obs, reward, terminated, truncated, _ = env.step(agent.act(obs, explore=False))
+                total += float(reward)
+                if terminated or truncated:
+                    break
+            rewards.append(total)
+        return ev.statistic(rewards)
 
     def _catch_ctrl_c(self):
         """Ctrl-C (or SIGTERM from a supervisor) sets a flag the loop checks after each step, so no
