@@ -92,7 +92,7 @@ def run_validation(kind: str, out: Path, profiles: Sequence[str], seed: int, alp
 def run_train(args: argparse.Namespace) -> int:
     from rl_hil._validation import ConfigError
     from rl_hil.agents.options import load_train_config, load_yaml
-    from rl_hil.training.deploy import export_checkpoint
+    from rl_hil.training.deploy import export_checkpoint, save_agent
     from rl_hil.training.trainer import Trainer
 
     try:
@@ -114,8 +114,10 @@ def run_train(args: argparse.Namespace) -> int:
     if result.best_checkpoint:
         print(f"last agent meeting SaveAgentCriteria: {result.best_checkpoint}")
     print(f"episode log: {trainer.manager.jsonl_path}  figure: {trainer.manager.png_path}")
+    agent_file = save_agent(result.checkpoint, out / "agent.pt")
+    print(f"last agent without its replay memory (to ship, validate, fine-tune): {agent_file}")
     if config.agent in ("dqn", "ddpg", "td3"):
-        print(f"policy export (last agent): {export_checkpoint(result.checkpoint, out / 'policy.npz')}")
+        print(f"policy export (last agent): {export_checkpoint(agent_file, out / 'policy.npz')}")
         if result.best_checkpoint:
             best = export_checkpoint(result.best_checkpoint, out / "policy_saved_agent.npz")
             print(f"policy export (last agent meeting SaveAgentCriteria): {best}")

@@ -45,6 +45,21 @@ def agent_from_checkpoint(path: Path) -> tuple[Any, Any, gym.Env, dict]:
     return agent, config, env, payload
 
 
+def save_agent(checkpoint: Path, out: Path) -> Path:
+    """Write ``checkpoint`` without its replay memory (the toolbox's saved agent): everything to
+    deploy, validate or fine-tune — weights, optimizers, options, config, env, versions — in a file
+    small enough to ship (a swing-up checkpoint of 100,000 steps: 2 MB instead of 11 MB)."""
+    import torch
+
+    payload = load_checkpoint(checkpoint)
+    payload["agent_state"] = {**payload["agent_state"], "buffer": None}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(out.suffix + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(out)
+    return out
+
+
 def greedy_policy(agent: Any):
     """``obs -> action`` without exploration (what validation and deployment run)."""
 
