@@ -11,6 +11,8 @@ Tracking metrics (motor, step reference from y₀ to r):
 | overshoot_pct          | max(y − r) / |r − y₀| · 100, floored at 0                            |
 | settling_time_s        | last time y is outside r ± 2 % of |r − y₀|, from the start           |
 | steady_state_error     | |r − mean y| over the last 10 % of the run [rad/s]                   |
+| max_hold_sse           | step references: the largest |mean(r − y)| over the last 0.5 s of a hold of ≥ 2 s |
+| holds_within_0.02      | the fraction of those holds within ±0.02 rad/s (``holds``: how many) |
 | cumulative_cost        | Σ of the env's quadratic cost (the reward without its flag)          |
 | episode_return         | Σ of the env's reward (cost and flag)                                |
 
@@ -130,10 +132,36 @@ def tracking_metrics(traj: Trajectory, band_fraction: float = 0.02) -> dict[str,
         )
     tail = max(1, len(y) // 10)
     metrics["steady_state_error"] = abs(target - float(np.mean(y[-tail:])))
+    holds = hold_steady_state_errors(t, r, y)
+    if len(holds) > 1:  # a reference with steps: the per-hold figures say more than the last one
+        metrics["holds"] = float(len(holds))
+        metrics["max_hold_sse"] = float(np.max(holds))
+        metrics["holds_within_0.02"] = float(np.mean(holds <= 0.02))
     metrics["cumulative_cost"] = float(np.sum(traj.costs))
     metrics["episode_return"] = float(np.sum(traj.rewards))
     metrics["max_voltage_v"] = float(np.max(traj.voltages)) if len(traj.voltages) else 0.0
     return metrics
+
+
+def hold_steady_state_errors(
+    t: np.ndarray, reference: np.ndarray, output: np.ndarray, min_hold_s: float = 2.0, window_s: float = 0.5
+) -> np.ndarray:
+    """|mean(r − y)| over the last ``window_s`` of every stretch where the reference holds still for
+    at least ``min_hold_s`` (a step reference's steady states; 2 s leaves the motor's 1 s settling
+    time behind). Empty for a reference that never holds that long (a sine)."""
+    if len(t) < 2:
+        return np.zeros(0)
+    dt = float(t[1] - t[0])
+    changes = np.flatnonzero(np.diff(reference) != 0.0) + 1
+    starts = np.concatenate([[0], changes])
+    ends = np.concatenate([changes, [len(reference)]])
+    window = max(1, int(round(window_s / dt)))
+    errors = [
+        abs(float(np.mean(reference[end - window : end] - output[end - window : end])))
+        for start, end in zip(starts, ends, strict=True)
+        if (end - start) * dt >= min_hold_s
+    ]
+    return np.array(errors)
 
 
 def pendulum_metrics(traj: Trajectory, hold_s: float = 1.0) -> dict[str, float]:

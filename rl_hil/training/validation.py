@@ -77,7 +77,8 @@ def _baseline(env: Any) -> Any:
     return MotorPolicy(MotorLQT(env.config.motor, env.config.sample_time_s), env)
 
 
-def _success(metrics: dict[str, Any], upright_within_s: float) -> bool:
+def is_success(metrics: dict[str, Any], upright_within_s: float = UPRIGHT_WITHIN_S) -> bool:
+    """A QUBE run succeeds: upright within ``upright_within_s``, held to the end, |θ| < 150° throughout."""
     return bool(
         metrics["held_to_end"]
         and metrics["max_abs_theta_deg"] < 150.0
@@ -105,7 +106,7 @@ def validate_policy(
                 is_qube = "state" in traj.signals
                 metrics = pendulum_metrics(traj) if is_qube else tracking_metrics(traj)
                 if is_qube:
-                    metrics["success"] = _success(metrics, upright_within_s)
+                    metrics["success"] = is_success(metrics, upright_within_s)
                 per_seed.append(metrics)
                 runs.setdefault(who, traj)
             row = {"scenario": scenario.name, "controller": who, "runs": len(per_seed)}
