@@ -447,11 +447,31 @@ def test_qube_safety_limits_terminate_beyond_the_arm_limit() -> None:
             break
     assert terminated and step > 1  # it took driving to get there
     env.reset(options={"state": (-limit + math.radians(5.0), math.pi, 0.0, 0.0)})
+    assert env.config.reward.termination_penalty == 100.0
     for _ in range(200):
         _, _, terminated, _, info = env.step(-np.ones(1, np.float32))
         if terminated:
             break
     assert terminated and info["state"][0] < -limit
+
+
+def test_qube_termination_charges_its_penalty_once() -> None:
+    limit = TUTORIAL.arm_limit_rad
+    start = {"state": (limit - 1e-3, math.pi, 3.0, 0.0)}  # crossing the limit on the first step
+    ending = QubeSwingUpEnv({"terminate_on_safety_limits": True})
+    free = QubeSwingUpEnv()
+    ending.reset(options=start)
+    free.reset(options=start)
+    _, r_end, terminated, _, _ = ending.step(np.ones(1, np.float32))
+    _, r_free, free_terminated, _, _ = free.step(np.ones(1, np.float32))
+    assert terminated and not free_terminated
+    assert r_end == pytest.approx(r_free - ending.config.reward.termination_penalty, abs=1e-12)
+    vec = QubeSwingUpVectorEnv(num_envs=2, config={"terminate_on_safety_limits": True})
+    vec.reset(seed=0)
+    vec.state = np.array([[limit - 1e-3, 0.0], [math.pi, math.pi], [3.0, 0.0], [0.0, 0.0]])
+    _, rewards, terminated_vec, _, _ = vec.step(np.ones((2, 1), np.float32))
+    assert terminated_vec.tolist() == [True, False]
+    assert rewards[0] == pytest.approx(r_end, abs=1e-9) and rewards[1] > -1.0
 
 
 @pytest.mark.parametrize("action", [1.5, -1.5])

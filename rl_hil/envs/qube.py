@@ -38,9 +38,12 @@ Two deliberate departures from a plain quadratic, both found necessary in traini
 - The scale is 1/100 of the first choice (flag 100, q_α 1): rewards per step stay within about
   [−1.2, 1], so the critic's targets at γ = 0.99 stay within ±100 and the default learning rates
   and gradient thresholds fit. Only the scale changed; the ratios of the quadratic weights did not.
-Episodes: 2000 steps (20 s), truncated; no termination in simulation (the tutorial's isDone is 0
-for training). With ``terminate_on_safety_limits`` (the real rig's isDone): |θ| beyond the arm
-limit (±150°) or a requested action outside [−1, 1] terminates.
+Episodes: 2000 steps (20 s), truncated. With ``terminate_on_safety_limits`` (the real rig's
+isDone): |θ| beyond the arm limit (±150°) or a requested action outside [−1, 1] terminates, and the
+last reward is charged ``termination_penalty`` (100). The tutorial trains without termination
+(isDone = 0); ``config/train/ddpg_qube.yaml`` trains with it, because without it the agent learned to
+balance while the arm kept turning (0.5 rev/s, 3600° in 20 s): past ±180° sin θ, cos θ cannot show
+how far the arm has gone, and a bounded arm cost cannot stop it.
 
 Reset: hanging at rest plus uniform noise of ±``initial_noise`` on every state entry (rad, rad/s);
 ``initial_alpha_rad`` moves the nominal start (0 gives a balance task).
@@ -85,11 +88,16 @@ class QubeRewardWeights:
     arm_limit_rad: float = math.radians(150.0)
     """|θ| beyond this costs ``arm_penalty`` per step (the rig's cutoff, :attr:`QubeParameters.arm_limit_rad`)."""
     arm_penalty: float = 1.0
+    termination_penalty: float = 100.0
+    """Charged once when an episode ends on a safety limit (only with ``terminate_on_safety_limits``):
+    worth the flag for 1/(1 − γ) steps at γ = 0.99, so ending an episode on the arm limit is never
+    better than hanging forever (−0.1 per step → −10) nor than balancing (+1 per step → +100)."""
 
     def __post_init__(self) -> None:
         require_non_negative(
-            self, "theta", "alpha", "theta_dot", "alpha_dot", "voltage", "upright_band_rad", "flag", "arm_penalty"
-        )
+            self, "theta", "alpha", "theta_dot", "alpha_dot", "voltage", "upright_band_rad", "flag", "arm_penalty",
+            "termination_penalty",
+        )  # fmt: skip
         require_positive(self, "arm_limit_rad")
 
 
@@ -260,6 +268,8 @@ class QubeSwingUpEnv(gym.Env):
         self._step += 1
         reward = float(qube_reward(th, al, td, ad, voltage, cfg.reward))
         terminated = bool(cfg.terminate_on_safety_limits and (out_of_band or abs(th) > self.params.arm_limit_rad))
+        if terminated:
+            reward -= cfg.reward.termination_penalty
         truncated = self._step >= cfg.episode_steps
         info = {
             "voltage_v": voltage,
@@ -327,6 +337,7 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
         reward = qube_reward(th, al, td, ad, voltage, cfg.reward)
         if cfg.terminate_on_safety_limits:
             terminated = out_of_band | (np.abs(th) > self.params.arm_limit_rad)
+            reward = reward - cfg.reward.termination_penalty * terminated
         else:
             terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = self.steps >= cfg.episode_steps
