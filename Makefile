@@ -7,8 +7,9 @@ CONSTRAINTS := requirements/constraints.txt
 STAMP := $(VENV)/.installed
 OUT := out
 PYTEST_ARGS ?=
+BENCH_PEER_ARGS ?=
 
-.PHONY: venv run test test-realtime bench clean
+.PHONY: venv run test test-realtime bench bench-peer clean
 
 venv: $(STAMP)
 
@@ -51,6 +52,13 @@ bench: venv
 	@mkdir -p $(OUT)/bench
 	$(PY) bench/sim_speed.py --json $(OUT)/bench/sim_speed.json
 	$(PY) bench/hal_latency.py --json $(OUT)/bench/hal_latency.json
+
+# Our DDPG/TD3 against stable-baselines3 (the optional `bench` extra) on the QUBE swing-up: a long
+# run (5 agents x 300k steps); BENCH_PEER_ARGS="--throughput-only" measures throughput in minutes.
+bench-peer: venv
+	$(PIP) install -c $(CONSTRAINTS) -e ".[bench]"
+	@mkdir -p $(OUT)
+	$(PY) bench/peer_rl.py --json $(OUT)/bench_peer_rl.json $(BENCH_PEER_ARGS)
 
 clean:
 	rm -rf $(VENV) $(OUT) build *.egg-info .pytest_cache .hypothesis
