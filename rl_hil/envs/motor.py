@@ -4,14 +4,10 @@ Both envs step :class:`rl_hil.plants.dc_motor.DCMotorPlant` at Ts = 0.01 s with 
 over the sample (ZOH) and follow a reference from :mod:`rl_hil.signals`.
 
 ``rl_hil/DCMotorDQN-v0`` (tutorial §4)
-| obs | signal             | scaling                         | range   |
-| --- | ------------------ | ------------------------------- | ------- |
-| 0   | e_k = r_k − y_k    | e / 0.05 rad/s, clipped         | ±10     |
-| 1   | y_k = ω_k          | y / 1.2 rad/s                   | ±2      |
-The tutorial feeds [e, y] raw. We did first: the greedy policy then applied one constant voltage
-whatever the state (10.22 V, a steady-state error of 0.021 rad/s), because near the reference e is
-a few hundredths and moved the critic's features too little to tell its 1201 actions apart. In
-units of the band the error is visible.
+| obs | signal             | unit  | range          |
+| --- | ------------------ | ----- | -------------- |
+| 0   | e_k = r_k − y_k    | rad/s | ±2·max(1, speed at 12 V, step amplitude); raw, as the tutorial's DQN input layer (no normalization) |
+| 1   | y_k = ω_k          | rad/s | same bound     |
 Action: Discrete(1201); index j applies V = 0.01·j, i.e. the tutorial's set 0:0.01:12 V.
 
 ``rl_hil/DCMotorTracking-v0`` (tutorial §5)
@@ -105,13 +101,9 @@ class MotorObservationScales:
     """Upper end of y and y_ref; 0 is the lower end. 1.2 just covers the 1.199 rad/s reached at 12 V."""
     rate_max_rad_s2: float = 2.0
     """|ẏ| and |ẏ_ref| mapped to 1; the motor's fastest acceleration (12 V from rest) is 1.6 rad/s²."""
-    dqn_error_scale_rad_s: float = 0.05
-    """The DQN observation's error unit: e/0.05, so the ±0.02 rad/s band spans ±0.4."""
-    dqn_error_clip: float = 10.0
-    """|e/scale| is clipped here (|e| ≥ 0.5 rad/s: the best action is a saturated one anyway)."""
 
     def __post_init__(self) -> None:
-        require_positive(self, "speed_max_rad_s", "rate_max_rad_s2", "dqn_error_scale_rad_s", "dqn_error_clip")
+        require_positive(self, "speed_max_rad_s", "rate_max_rad_s2")
 
     @property
     def speed(self) -> MinMax:
@@ -122,10 +114,9 @@ class MotorObservationScales:
         return MinMax.symmetric(self.rate_max_rad_s2)
 
 
-def dqn_observation(speed: float, reference: float, scales: MotorObservationScales) -> np.ndarray:
-    """[clip(e / e_scale, ±clip), y / y_max], float32 (e = r − y in rad/s)."""
-    error = np.clip((reference - speed) / scales.dqn_error_scale_rad_s, -scales.dqn_error_clip, scales.dqn_error_clip)
-    return np.array([error, speed / scales.speed_max_rad_s], dtype=np.float32)
+def dqn_observation(speed: float, reference: float) -> np.ndarray:
+    """[e, y] in rad/s, float32."""
+    return np.array([reference - speed, speed], dtype=np.float32)
 
 
 def tracking_observation(
@@ -268,7 +259,7 @@ class _MotorEnv(gym.Env):
 class DCMotorDQNEnv(_MotorEnv):
     """The tutorial's DQN task: observe [e, y], choose one of 1201 voltages 0:0.01:12 V."""
 
-    observation_names = ("speed_error_scaled", "speed_norm")
+    observation_names = ("speed_error_rad_s", "speed_rad_s")
 
     default_config = staticmethod(dqn_default_config)
 
@@ -277,12 +268,8 @@ class DCMotorDQNEnv(_MotorEnv):
         m = self.config.motor
         self.voltages = np.round(np.arange(m.voltage_min_v, m.voltage_max_v + 1e-9, DQN_VOLTAGE_STEP_V), 10)
         self.action_space = gym.spaces.Discrete(len(self.voltages))
-        scales = self.config.observation
-        high = np.array(
-            [scales.dqn_error_clip, 2.0 * max(self.config.motor.max_speed_rad_s, 1.0) / scales.speed_max_rad_s],
-            dtype=np.float32,
-        )
-        self.observation_space = gym.spaces.Box(-high, high, dtype=np.float32)
+        bound = np.float32(2.0 * max(self.config.motor.max_speed_rad_s, self.config.reference.amplitude, 1.0))
+        self.observation_space = gym.spaces.Box(-bound, bound, shape=(2,), dtype=np.float32)
 
     def action_from_voltage(self, voltage: float) -> int:
         """Nearest action index for a voltage (used to run voltage controllers on this env)."""
@@ -295,8 +282,8 @@ class DCMotorDQNEnv(_MotorEnv):
         return float(self.voltages[index]), False
 
     def _observation(self, speed, reference, speed_rate, reference_rate):
-        high = self.observation_space.high
-        return np.clip(dqn_observation(speed, reference, self.config.observation), -high, high)
+        bound = float(self.observation_space.high[0])
+        return np.clip(dqn_observation(speed, reference), -bound, bound)
 
 
 class DCMotorTrackingEnv(_MotorEnv):

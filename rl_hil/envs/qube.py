@@ -38,12 +38,13 @@ Two deliberate departures from a plain quadratic, both found necessary in traini
 - The scale is 1/100 of the first choice (flag 100, q_α 1): rewards per step stay within about
   [−1.2, 1], so the critic's targets at γ = 0.99 stay within ±100 and the default learning rates
   and gradient thresholds fit. Only the scale changed; the ratios of the quadratic weights did not.
+
 Episodes: 2000 steps (20 s), truncated. With ``terminate_on_safety_limits`` (the real rig's
 isDone): |θ| beyond the arm limit (±150°) or a requested action outside [−1, 1] terminates, and the
 last reward is charged ``termination_penalty`` (100). The tutorial trains without termination
-(isDone = 0); ``config/train/ddpg_qube.yaml`` trains with it, because without it the agent learned to
-balance while the arm kept turning (0.5 rev/s, 3600° in 20 s): past ±180° sin θ, cos θ cannot show
-how far the arm has gone, and a bounded arm cost cannot stop it.
+(isDone = 0) and so does ``config/train/ddpg_qube.yaml``: trained with termination (issue 4), the
+agent learned to keep the arm inside its limit but had not learned to swing up after 75,000 steps,
+where the same config without termination swings up by 60,000.
 
 Reset: hanging at rest plus uniform noise of ±``initial_noise`` on every state entry (rad, rad/s);
 ``initial_alpha_rad`` moves the nominal start (0 gives a balance task).
