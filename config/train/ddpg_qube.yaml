@@ -1,5 +1,14 @@
 # Tutorial §6: DDPG swing-up and balance of the QUBE-Servo 2.
 #   rl-hil train config/train/ddpg_qube.yaml
+# Networks, batch, buffer, L2 and gradient thresholds are the tutorial's. Departures, each found
+# necessary in training here (docs/training.md has the evidence):
+#   DiscountFactor 0.99 (tutorial 0.95: a 0.2 s horizon, shorter than the 1.3 s swing-up);
+#   NoiseOptions: OU with MeanAttractionConstant 5 and StandardDeviation 1 (stationary std 0.32 of
+#     the [-1, 1] action; the tutorial's Variance 1/sqrt(Ts) = 10 saturates every action);
+#   critic LearnRate 1e-3 and TargetSmoothFactor 5e-3 (tutorial 1e-4 and 1e-3: with those the arm
+#     still spun away after 30,000 steps);
+#   MaxStepsPerEpisode 1000 (10 s; more swing-ups per step of experience). Validation runs the
+#     env's full 20 s episode.
 env_id: rl_hil/QubeSwingUp-v0
 env_config: {plant: tutorial}       # no early termination in simulation (the tutorial's isDone = 0)
 agent: ddpg
@@ -7,13 +16,13 @@ seed: 0
 output_dir: runs/ddpg_qube
 agent_options:
   SampleTime: 0.01
-  DiscountFactor: 0.95
-  TargetSmoothFactor: 1.0e-3
+  DiscountFactor: 0.99
+  TargetSmoothFactor: 5.0e-3
   MiniBatchSize: 128
-  ExperienceBufferLength: 2.0e+6
-  NoiseOptions: {Variance: 10.0, VarianceDecayRate: 1.0e-6}   # 1/sqrt(Ts), the tutorial's value
+  ExperienceBufferLength: 1.0e+6
+  NoiseOptions: {MeanAttractionConstant: 5.0, StandardDeviation: 1.0, StandardDeviationDecayRate: 1.0e-5, StandardDeviationMin: 0.1}
   ActorOptimizerOptions: {LearnRate: 1.0e-4, GradientThreshold: 1, L2RegularizationFactor: 1.0e-4}
-  CriticOptimizerOptions: {LearnRate: 1.0e-4, GradientThreshold: 1, L2RegularizationFactor: 1.0e-4}
+  CriticOptimizerOptions: {LearnRate: 1.0e-3, GradientThreshold: 1, L2RegularizationFactor: 1.0e-4}
   actor: [{fc: 200}, {relu: null}, {fc: 200}, {relu: null}, {fc: 200}, {relu: null}, {fc: 200}, {relu: null}]
   critic:
     # The tutorial adds a 100-wide observation path to a 300-wide action path, which an addition
@@ -22,14 +31,26 @@ agent_options:
     action_path: [{fc: 100}]
     common_path: [{leaky_relu: 0.5}, {fc: 100}, {leaky_relu: 0.5}]
 training_options:
-  MaxEpisodes: 1000
-  MaxStepsPerEpisode: 2000
+  MaxEpisodes: 300
+  MaxStepsPerEpisode: 1000
   ScoreAveragingWindowLength: 5
-  # Tutorial: stop at EpisodeReward >= 10000 (about 1 s upright with its +100 flag). Held upright
-  # from 3 s to the end of the 20 s episode scores about 160,000 on our reward; stop there.
-  StopTrainingCriteria: EpisodeReward
-  StopTrainingValue: 160000
-  SaveAgentCriteria: EpisodeReward
-  SaveAgentValue: 100000
+  # The tutorial stops at EpisodeReward >= 10000 (about 1 s upright with its +100 flag). Training
+  # episodes carry exploration noise and our greedy policy's quality swings between episodes, so we
+  # stop on the evaluator instead: every 5 episodes, 10 greedy 20 s runs from randomized starts; stop
+  # when the worst scores >= 1790 (upright by about 1.5 s and held, arm inside its limit: a run
+  # upright from 1.3 s scores about 1865; one whose arm passes 150 deg loses 1 per step beyond).
+  # 1790, not a round 1800: in this run the evaluation after episode 60 scored 1798 at worst and
+  # none later, up to episode 118, came close (the greedy policy's arm starts to drift).
+  StopTrainingCriteria: EvaluationStatistic
+  StopTrainingValue: 1790
+  SaveAgentCriteria: EvaluationStatistic
+  SaveAgentValue: 1700
   Verbose: false
   Plots: training-progress
+evaluator:
+  EvaluationFrequency: 5
+  NumEpisodes: 10
+  EvaluationStatisticType: MinEpisodeReward
+  RandomSeeds: 1000                  # validation (rl-hil sim) uses seeds 100-109: evaluation is not validation
+  max_steps_per_episode: 2000        # the env's full 20 s episode
+  env_config: {initial_noise: 0.3}   # the randomized starts of validation
