@@ -45,7 +45,7 @@ env steps/s from the first update to the end (evaluation excluded). Evaluation r
 (held upright to the end, |θ| < 150°, upright within 5 s). Evaluation time is excluded from every
 wall time and throughput.
 
-Denormals: our agents call ``torch.set_flush_denormal(True)`` (subnormal floats made training 7×
+Denormals: our trainer sets ``torch.set_flush_denormal(True)`` while it trains (subnormals made training 7×
 slower here). SB3 runs as it ships ("kept") and with the flag set ("flushed"), as two rows. SB3 is
 credited with the better of its two rows in each target.
 
@@ -546,12 +546,12 @@ def run_agent(spec: RunSpec) -> dict[str, Any]:
     import torch
 
     torch.set_num_threads(1)
-    if spec.variant == SB3_VARIANTS["flushed"]:
-        torch.set_flush_denormal(True)
+    side, algorithm = spec.agent.split("-", 1)
+    if side == "ours" or spec.variant == SB3_VARIANTS["flushed"]:
+        torch.set_flush_denormal(True)  # ours: what Trainer.run does while it trains
     settings = derive_settings(Path(spec.config))
     evaluator = Evaluator(settings.train.env_id, settings.train.env_config) if spec.eval_every > 0 else None
     tracker = Tracker(evaluator, spec.eval_every)
-    side, algorithm = spec.agent.split("-", 1)
     load_before = os.getloadavg()[0]
     train = train_ours if side == "ours" else train_sb3
     policy = train(algorithm, settings, spec.seed, spec.budget, tracker)

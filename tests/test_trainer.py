@@ -283,3 +283,14 @@ def test_evaluator_config_errors_name_the_field(tmp_path, change, message):
         raw.update(change)
     with pytest.raises(ConfigError, match=message):
         train_config_from_mapping(raw)
+
+
+def test_training_flushes_subnormals_and_clears_the_flag_after(tmp_path):
+    def flushed() -> bool:
+        return bool((torch.tensor([1e-38], dtype=torch.float32) * 0.5).item() == 0.0)
+
+    seen = []
+    trainer = Trainer(train_config_from_mapping(tiny(tmp_path, episodes=2)), {}, tmp_path, progress=False)
+    trainer.run(on_episode=lambda record: seen.append(flushed()))
+    assert seen == [True, True]  # fast arithmetic while training
+    assert not flushed()  # IEEE subnormals again for everything else in the process

@@ -23,9 +23,10 @@ global RNGs), counters and checkpoint state; an algorithm adds its networks and 
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -56,6 +57,23 @@ def polyak_update(params: Iterable[torch.Tensor], target_params: Iterable[torch.
                 target.copy_(source)
         else:
             torch._foreach_lerp_(targets, sources, tau)  # θ' + τ(θ − θ'), one pass
+
+
+@contextlib.contextmanager
+def flush_denormal() -> Iterator[None]:
+    """Flush subnormal floats to zero inside the block (x86), back to IEEE behaviour after it.
+
+    Subnormals (|x| < 1.2e-38, e.g. Adam's squared-gradient averages once rewards are small) run
+    10-100x slower on x86: a swing-up run here fell from 180 to 25 updates/s within ten episodes.
+    Flushing them changes no result that matters. The flag is process-wide, so it is set only around
+    training (other code, e.g. hypothesis, needs subnormals) and cleared after, which assumes the
+    process default (off).
+    """
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
 
 
 def make_optimizer(params: Iterable[torch.Tensor], options: Any) -> torch.optim.Optimizer:
@@ -180,10 +198,6 @@ class OffPolicyAgent:
     kind: ClassVar[str] = ""
 
     def __init__(self, options: Any, observation_space: gym.Space, action_space: gym.Space, seed: int) -> None:
-        # Subnormal floats (|x| < 1.2e-38, e.g. Adam's squared-gradient averages once rewards are
-        # small) run 10-100x slower on x86; a swing-up run here fell from 180 to 25 updates/s within
-        # ten episodes. Flushing them to zero is process-wide and changes no result that matters.
-        torch.set_flush_denormal(True)
         self.options = options
         self.observation_space = observation_space
         self.action_space = action_space

@@ -244,6 +244,13 @@ class Trainer:
         self.manager.rewrite(self.manager.records[: self.episode])
 
     def run(self, on_episode: Callable[[EpisodeRecord], None] | None = None) -> TrainResult:
+        """Train until a stop criterion, MaxEpisodes or Ctrl-C; subnormal floats flushed meanwhile."""
+        from rl_hil.agents.base import flush_denormal
+
+        with flush_denormal():
+            return self._run(on_episode)
+
+    def _run(self, on_episode: Callable[[EpisodeRecord], None] | None) -> TrainResult:
         cfg, opts, env, agent = self.config, self.config.training_options, self.env, self.agent
         start = time.monotonic() - self.wall_offset_s
         window = opts.score_averaging_window_length
