@@ -34,18 +34,11 @@ import numpy as np
 import rl_hil
 import rl_hil.envs  # noqa: F401  (registers the env ids)
 from rl_hil._validation import ConfigError
+from rl_hil.agents.options import STOP_TRAINING_CRITERIA
 from rl_hil.training.episode_manager import EpisodeManager, EpisodeRecord
 
 CHECKPOINT_FORMAT = 1
-CRITERIA = (
-    "AverageSteps",
-    "AverageReward",
-    "EpisodeReward",
-    "GlobalStepCount",
-    "EpisodeCount",
-    "EvaluationStatistic",
-    "None",
-)
+CRITERIA = STOP_TRAINING_CRITERIA
 
 
 def criterion_value(
