@@ -56,6 +56,11 @@ by median steps to success, then mean final success rate, then throughput, so wi
 ``--throughput-only`` (no evaluation, default budget 3000 steps) it is the fastest, and target (1)
 is not evaluated. Short runs never reach the late-training phase where denormals appear.
 
+Compute floor (``gemm_floor``, printed after the targets): the matrix products of one learning step
+of ours, replayed alone, plus the bare env step. No float32 one-thread implementation doing these
+updates (SB3 runs the same products) can learn faster than its inverse, so it tells how far from
+the limit each side is, and whether a throughput ratio is reachable at all.
+
 Settings that cannot be equal are listed at run time (``notes`` in the printout and the JSON).
 The JSON is written before the exit code: 1 if an evaluated target fails, 0 otherwise (also when
 the agents chosen leave nothing to compare).
@@ -570,6 +575,81 @@ def run_agent(spec: RunSpec) -> dict[str, Any]:
     return result
 
 
+GEMM_OPS = ("aten::addmm", "aten::mm", "aten::bmm", "aten::addmv", "aten::mv")
+"""The matrix-product kernels; every other op of an update is overhead some implementation could remove."""
+
+
+def gemm_floor(kind: str, config: str, steps: int = 100, repeats: int = 50) -> dict[str, Any]:
+    """The least time any implementation needs per learning step of our ``kind`` at these settings.
+
+    One learning step (act with exploration, env step, store, one update) is profiled with its
+    tensor shapes; every matrix product it ran (GEMM_OPS, with their shapes) is then replayed alone
+    on preallocated contiguous float32 tensors, warm, on one thread, ``repeats`` times, and the
+    fastest replay counts. Its time plus the bare env step is a floor: whatever else an
+    implementation does (autograd, optimizer, Python) only adds to it, and SB3 at the same networks
+    and batch runs the same products. ``ceiling_steps_s`` = 1 / floor is then an upper bound on the
+    learning throughput of any float32, one-thread implementation, ours and SB3's alike.
+    """
+    import collections
+
+    import torch
+    from torch.profiler import ProfilerActivity, profile
+
+    from rl_hil.agents import make_agent
+
+    torch.set_num_threads(1)
+    torch.set_flush_denormal(True)
+    settings = derive_settings(Path(config))
+    cfg = settings.train
+    options = settings.ddpg if kind == "ddpg" else settings.td3
+    env = gym.make(cfg.env_id, config=cfg.env_config).unwrapped
+    agent = make_agent(kind, options, env.observation_space, env.action_space, 0)
+    obs, _ = env.reset(seed=0)
+
+    def learning_step(obs: np.ndarray) -> np.ndarray:
+        action = agent.act(obs, explore=True)
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        agent.observe(obs, action, reward, next_obs, terminated, truncated)
+        agent.update()
+        return env.reset()[0] if terminated or truncated else next_obs
+
+    for _ in range(settings.learning_starts + 50):  # fill past learning_starts, then warm up
+        obs = learning_step(obs)
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        for _ in range(steps):
+            obs = learning_step(obs)
+    products: collections.Counter = collections.Counter()
+    for event in prof.events():
+        if event.name in GEMM_OPS:
+            products[(event.name, tuple(tuple(s) for s in event.input_shapes if s))] += 1
+    replay_s = 0.0
+    for (name, shapes), count in products.items():
+        tensors = [torch.randn(*shape) for shape in shapes]
+        op = {"aten::addmm": torch.addmm, "aten::mm": torch.mm, "aten::bmm": torch.bmm,
+              "aten::addmv": torch.addmv, "aten::mv": torch.mv}[name]  # fmt: skip
+        op(*tensors)
+        best = math.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            op(*tensors)
+            best = min(best, time.perf_counter() - t0)
+        replay_s += best * count / steps
+    env.reset(seed=0)
+    t0 = time.perf_counter()
+    for _ in range(1000):
+        env.step(env.action_space.sample())
+    env_step_s = (time.perf_counter() - t0) / 1000
+    floor_s = replay_s + env_step_s
+    return {
+        "agent": f"ours-{kind}",
+        "gemm_s_per_step": replay_s,
+        "env_step_s": env_step_s,
+        "floor_s_per_step": floor_s,
+        "ceiling_steps_s": 1.0 / floor_s,
+        "products_per_step": sum(products.values()) / steps,
+    }
+
+
 def run_in_subprocess(spec: RunSpec) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="peer_rl_") as tmp:
         out = Path(tmp) / "result.json"
@@ -843,6 +923,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     print("\n".join(f"  - {n}" for n in settings.notes))
     print()
     print(format_targets(report))
+    floors = [gemm_floor(a.split("-", 1)[1], str(args.config)) for a in args.agents if a.startswith("ours-")]
+    best_sb3 = max((r["throughput_steps_s"] or 0.0 for r in rows if r["agent"].startswith("sb3-")), default=0.0)
+    if floors:
+        print("\ncompute floor (matrix products of one learning step replayed alone, plus the env step; gemm_floor):")
+    for f in floors:
+        f["ceiling_over_best_sb3"] = f["ceiling_steps_s"] / best_sb3 if best_sb3 > 0 else None
+        versus = "" if not best_sb3 else f" = {f['ceiling_over_best_sb3']:.2f}x the best SB3 row"
+        print(f"  {f['agent']}: {f['products_per_step']:.0f} products {f['gemm_s_per_step'] * 1e3:.2f} ms + env step "
+              f"{f['env_step_s'] * 1e3:.2f} ms per step: no 1-thread float32 implementation exceeds "
+              f"{f['ceiling_steps_s']:,.0f} steps/s{versus}")
     decided = [t["passed"] for t in report["targets"] if t["passed"] is not None]
     passed = all(decided) if decided else None
     args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -856,6 +946,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "rows": rows,
         "summary": [dataclasses.asdict(s) for s in summarize(rows)],
         **report,
+        "compute_floor": floors,
         "passed": passed,
     }  # fmt: skip
     args.json.write_text(json.dumps(plain_json(payload), indent=2, allow_nan=False) + "\n")

@@ -142,3 +142,35 @@ def test_command_runs_each_agent_in_its_own_process(peer, tmp_path):
         ("sb3-ddpg", "+flush-denormal"): True,
     }
     assert [t["name"] for t in payload["targets"]] == ["sample_efficiency", "throughput"]
+
+
+def test_compute_floor_is_a_lower_bound_of_a_real_learning_step(peer, tmp_path):
+    """gemm_floor replays only the step's matrix products: never more than the whole step costs."""
+    import time
+
+    import gymnasium as gym
+    import torch
+
+    from rl_hil.agents import make_agent
+
+    config = tiny_config(tmp_path)
+    floor = peer.gemm_floor("ddpg", str(config), steps=20, repeats=5)
+    torch.set_flush_denormal(False)  # gemm_floor sets the process-wide flag; hypothesis needs it cleared
+    assert floor["products_per_step"] >= 6  # at least forward and backward of actor and critic
+    assert 0 < floor["gemm_s_per_step"] < floor["floor_s_per_step"] == pytest.approx(
+        floor["gemm_s_per_step"] + floor["env_step_s"]
+    )
+    settings = peer.derive_settings(config)
+    env = gym.make(settings.train.env_id, config=settings.train.env_config).unwrapped
+    agent = make_agent("ddpg", settings.ddpg, env.observation_space, env.action_space, 0)
+    obs, _ = env.reset(seed=0)
+    started = None
+    for step in range(settings.learning_starts + 120):
+        if step == settings.learning_starts + 20:
+            started = time.perf_counter()
+        action = agent.act(obs, explore=True)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        agent.observe(obs, action, reward, obs, terminated, truncated)
+        agent.update()
+    per_step = (time.perf_counter() - started) / 100
+    assert floor["floor_s_per_step"] < per_step
