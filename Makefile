@@ -24,6 +24,9 @@ $(STAMP): pyproject.toml $(CONSTRAINTS)
 	fi
 	$(PIP) install -c $(CONSTRAINTS) torch==2.13.0 "ros-jazzy-rclpy[fastrtps]" ros-jazzy-common-interfaces
 	$(PIP) install -c $(CONSTRAINTS) -e ".[test]"
+	@# editable installs skip data-files (pypa/setuptools#3399): the ament index entry, package.xml,
+	@# node parameters and lib/rl_hil/<node> launchers are copied into the venv prefix here
+	$(PY) -m rl_hil_nodes.ament
 	@touch $@
 
 run: venv

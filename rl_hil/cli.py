@@ -1,6 +1,7 @@
 """``rl-hil`` command line: run the classical baselines and validate them like an RL policy.
 
-    rl-hil swingup [--out DIR]                     main job: energy swing-up + LQR on both profiles
+    rl-hil bringup [--duration 20]                 main job: the ROS 2 loop on the virtual QUBE (docs/ros2.md)
+    rl-hil swingup [--out DIR]                     energy swing-up + LQR on both profiles
     rl-hil validate motor-lqt [--out DIR]          LQ tracking of a 1 rad/s step (the motor yardstick)
     rl-hil validate qube-lqr [--alpha0-deg 10]     LQR balance from a tilted start
     rl-hil validate qube-swingup [--profile P]     energy swing-up from hanging
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -193,13 +195,34 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("policy", type=Path, help="checkpoint.pt or policy.npz")
     sim.add_argument("--out", type=Path, default=Path("out/sim"))
 
+    bringup = sub.add_parser(
+        "bringup",
+        help="main job: virtual QUBE, plant node, policy node and recorder as processes (ROS 2), bag and figure",
+        add_help=False,
+    )
+    bringup.add_argument("bringup_args", nargs=argparse.REMAINDER, help="see rl-hil bringup --help")
+
     export = sub.add_parser("export", help="write the self-contained numpy policy of a checkpoint")
     export.add_argument("checkpoint", type=Path)
     export.add_argument("--out", type=Path, help="default: policy.npz next to the checkpoint")
     return parser
 
 
+def run_bringup(arguments: Sequence[str]) -> int:
+    """Hand over to the ROS side (``rl_hil_nodes.bringup``, which imports rclpy; this package never
+    does) in a process whose DDS discovery stays on this host, in a domain of its own."""
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_DOMAIN_ID", None)  # bringup draws a fresh one (or takes --domain-id)
+    argv = [sys.executable, "-m", "rl_hil_nodes.bringup", *arguments]
+    os.execve(sys.executable, argv, env)
+    return 0  # not reached
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["bringup"]:
+        return run_bringup(argv[1:])
     args = build_parser().parse_args(argv)
     if args.command == "train":
         return run_train(args)

@@ -139,3 +139,40 @@ def test_a_stuck_encoder_under_moderate_voltage_is_reported_as_a_stall():
         assert "stall" in caught.value.flags
         # Reported within stall_time_s (0.3 s) of the freeze, plus a control period.
         assert caught.value.sample.device_time_s <= 0.2 + 0.3 + 0.02
+
+
+def test_enable_after_seconds_of_unread_samples_over_slcan(tmp_path):
+    """A host that opened the board and then read nothing for a while (a node between configure
+    and activate) has seconds of samples queued on the adapter. enable() drains them before the
+    enabling edge: parsing them over slcan takes longer than the board's 50 ms watchdog, which
+    otherwise trips again before the board can confirm (regression: enable always failed)."""
+    import subprocess
+    import sys
+    import time
+
+    import yaml
+
+    from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
+
+    config, port_file = tmp_path / "device.yaml", tmp_path / "qube.port"
+    config.write_text(yaml.safe_dump({"state_rate_hz": 1000.0}))
+    process = subprocess.Popen(
+        [sys.executable, "-m", "rl_hil_sim_bridge.main", "--transport", "slcan", "--config", str(config),
+         "--port-file", str(port_file), "--duration", "30"],
+        stdout=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 20.0
+        while not port_file.exists():
+            assert process.poll() is None and time.monotonic() < deadline, "the virtual QUBE did not come up"
+            time.sleep(0.05)
+        bus = {"interface": "slcan", "channel": port_file.read_text().strip(), "options": SLCAN_BUS_KWARGS}
+        with create_device({"backend": "can", "can": bus}) as dev:
+            dev.read(timeout=2.0)
+            time.sleep(3.0)  # ~3000 samples and their frames queue up unread
+            sample = dev.enable()
+            assert sample.flags.amplifier_on and not sample.flags.watchdog_tripped
+            assert dev.write_voltage(1.0) == 1.0
+    finally:
+        process.terminate()
+        process.wait(timeout=10.0)

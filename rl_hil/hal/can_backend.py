@@ -63,6 +63,14 @@ class CanDevice(Device):
         queue = getattr(self.bus, "_queue", None)
         return bool(port.in_waiting) or bool(queue is not None and queue.qsize())
 
+    def _discard_backlog(self) -> None:
+        # Samples queue up on the adapter while nobody reads (e.g. between a node's configure and
+        # its activate). Over slcan, parsing seconds of them takes longer than the board's 50 ms
+        # watchdog, which then trips again between enable's edge and its confirmation (measured:
+        # 4 s of 100 Hz samples took 0.26 s to parse, and enable failed every time). Drained first.
+        if self._more_queued():
+            self._receive(time.monotonic() + 0.02)
+
     def _receive(self, deadline: float) -> DeviceSample | None:
         assert self.bus is not None
         newest = None

@@ -167,6 +167,7 @@ class Device(ABC):
         does not report the amplifier on within ``enable_timeout_s``; the host then stays disabled.
         """
         self._require_open()
+        self._discard_backlog()
         self._enabled = False
         self._command(0.0)
         self._enabled = True
@@ -290,6 +291,11 @@ class Device(ABC):
         self.counters.commands_sent += 1
         self._sent.append((self.counters.commands_sent, self._sequencer.counter, self._clock()))
         self._last_voltage = volts
+
+    def _discard_backlog(self) -> None:
+        """Drop what queued up while nobody read (before enabling). Backends with a real transport
+        override this; the in-process sim has no queue."""
+        return None
 
     def _feed(self, arbitration_id: int, data: bytes, host_time_s: float) -> DeviceSample | None:
         return self._assembler.feed(arbitration_id, data, host_time_s)

@@ -1,0 +1,27 @@
+# Parameters of rl-hil-plant-node (nodes/plant_node.py, docs/ros2.md "Plant node"):
+#   rl-hil-plant-node --ros-args --params-file config/plant_node.yaml [-p backend:=slcan -p slcan_port:=/dev/ttyACM0]
+# Doubles must be written with a decimal point (100.0, not 100): rclpy refuses an integer for a
+# double parameter. Values are read at configure and cannot change while the node is configured.
+plant_node:
+  ros__parameters:
+    backend: sim                  # sim (in-process virtual QUBE) | can (python-can) | slcan (USB-CAN adapter / pty)
+    can_interface: virtual        # backend can: any python-can interface except the IP multicast one
+    can_channel: rl_hil
+    slcan_port: ""                # backend slcan: the adapter's serial port ...
+    slcan_port_file: ""           # ... or a file holding it (rl-hil-virtual-qube --port-file); waited for
+    device_open_timeout_s: 10.0   # bound on waiting for the port file and the first sample [s]
+    control_rate_hz: 100.0        # the device's sample rate [Hz]; configure fails if it is not
+    voltage_limit_v: 12.0         # commands with |V| above this are rejected (0 V) [V]
+    command_max_age_s: 0.02       # a command may answer a sample this much device time before the newest [s]
+    # Consecutive unanswered samples before the node writes 0 V itself. Keep this many periods
+    # under the board's 50 ms watchdog, or the watchdog trips first (a fault: the node deactivates):
+    # at 100 Hz, 3 (30 ms, plus the wait for the first sample) tripped it while the policy node was
+    # still being activated.
+    missing_commands_to_zero: 1
+    read_timeout_s: 0.05          # no sample for this long is a fault [s]
+    max_sample_age_s: 0.05        # HAL limit on a sample's transport age [s]
+    diagnostics_period_s: 1.0     # also published at once on every state change [s]
+    joint_names: [arm_joint, pendulum_joint]
+    sim_initial_state: [0.0, 3.141592653589793, 0.0, 0.0]   # backend sim: [theta, alpha, theta_dot, alpha_dot]
+    sim_profile: tutorial         # backend sim: QUBE parameter profile (tutorial | courseware)
+    sim_real_style: false         # backend sim: friction, dead zone, encoder noise, transport delay

@@ -1,0 +1,22 @@
+# Parameters of rl-hil-policy-node (nodes/policy_node.py, docs/ros2.md):
+#   rl-hil-policy-node --ros-args --params-file config/policy_node.yaml
+# Doubles must be written with a decimal point (100.0, not 100): rclpy refuses an integer for a
+# double parameter. Values are read at configure.
+policy_node:
+  ros__parameters:
+    # Exported actor; a relative path is taken from the working directory.
+    policy_file: models/ddpg_qube/policy.npz
+    # Must equal 1 / the policy's sample time (the shipped swing-up actor: Ts = 0.01 s).
+    control_rate_hz: 100.0
+    # |arm angle| beyond this cuts off [deg] (the QUBE's travel is ±150°).
+    arm_limit_deg: 150.0
+    # |requested voltage| beyond this cuts off [V]; the actor maps [-1, 1] onto ±12 V.
+    voltage_band_v: 12.0
+    # Commands are clamped to ±this [V] (at most the policy's plant limit, 12 V).
+    saturation_v: 12.0
+    # Host-time gap between samples before a stale_sample cutoff [s] (5 periods at 100 Hz; the
+    # board's watchdog is 50 ms too).
+    max_sample_gap_s: 0.05
+    # Sample arrival to command publish [s].
+    deadline_s: 0.005
+    diagnostics_period_s: 1.0

@@ -1,0 +1,453 @@
+"""``rl-hil bringup``: the closed loop on the virtual QUBE, each part its own process.
+
+    rl-hil bringup [--config config/bringup.yaml] [--duration 20] [--out out/bringup]
+
+Starts, in this order: the virtual QUBE board (``rl-hil-virtual-qube`` behind an emulated USB–CAN
+adapter on a pseudo-terminal), the recorder, the plant node (slcan backend on that terminal) and the
+policy node (the shipped swing-up actor unless the config names another). Every child runs with
+localhost-only discovery and the same fresh ROS domain id, so the run sees no other ROS graph and
+no other graph sees it. Then it drives the lifecycle — configure both managed nodes, activate the
+plant node (samples flow, the plant gate holds 0 V), activate the policy node (the run starts) —
+and supervises: a child that exits ends the run at once with its name, exit code and the end of
+its log; the plant node then takes the motor to 0 V (no fresh commands), or the board's watchdog
+does (no commands at all). At the end it deactivates and cleans up both nodes (0 V, amplifier
+off), stops the recorder (which closes the bag) and the board, reads the bag back, checks that it
+holds every sample and command the nodes counted, and writes a PNG of the run (angles, voltage,
+cutoffs) and a JSON summary next to the bag.
+
+Exit code: 0 when the run completed and the bag holds every sample and command; 1 otherwise (a
+child died, a transition failed, counts differ); 2 for a bad configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from rl_hil._validation import ConfigError, from_mapping, require_positive
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_POLICY = REPO / "models/ddpg_qube/policy.npz"
+DEFAULT_PARAMS = {name: REPO / f"config/{name}.yaml" for name in ("plant_node", "policy_node", "recorder")}
+
+
+@dataclass(frozen=True)
+class BringupConfig:
+    """What ``rl-hil bringup`` runs (YAML: these fields; anything left out keeps its default)."""
+
+    duration_s: float = 20.0
+    """Length of the controlled run, from the policy node's first command [s]."""
+    control_rate_hz: float = 100.0
+    """The board's sample rate and the policy's: must match the policy file's sample time."""
+    policy_file: str = str(DEFAULT_POLICY)
+    device: dict[str, Any] = field(default_factory=dict)
+    """VirtualQubeConfig fields of the board (``state_rate_hz`` is set from ``control_rate_hz``)."""
+    plant_node: dict[str, Any] = field(default_factory=dict)
+    """Extra ROS parameters of the plant node (over config/plant_node.yaml)."""
+    policy_node: dict[str, Any] = field(default_factory=dict)
+    recorder: dict[str, Any] = field(default_factory=dict)
+    output_dir: str = "out/bringup"
+    startup_timeout_s: float = 30.0
+    """Longest wait for a child to come up (its lifecycle services, the board's terminal) [s]."""
+    domain_id: int | None = None
+    """ROS_DOMAIN_ID of the run; None draws a fresh one in 1..100."""
+
+    def __post_init__(self) -> None:
+        require_positive(self, "duration_s", "control_rate_hz", "startup_timeout_s")
+        for name in ("duration_s", "control_rate_hz", "startup_timeout_s"):
+            if not math.isfinite(getattr(self, name)):
+                raise ConfigError(f"BringupConfig.{name} must be finite, got {getattr(self, name)!r}")
+        for name in ("device", "plant_node", "policy_node", "recorder"):
+            if not isinstance(getattr(self, name), dict):
+                raise ConfigError(f"BringupConfig.{name} must be a mapping, got {getattr(self, name)!r}")
+        if self.domain_id is not None and (
+            isinstance(self.domain_id, bool) or not isinstance(self.domain_id, int) or not 0 <= self.domain_id <= 101
+        ):
+            raise ConfigError(f"BringupConfig.domain_id must be an integer in 0..101, got {self.domain_id!r}")
+        if not Path(self.policy_file).is_file():
+            raise ConfigError(f"BringupConfig.policy_file {self.policy_file!r} does not exist")
+
+
+def load_config(path: Path | None, overrides: dict[str, Any]) -> BringupConfig:
+    values: dict[str, Any] = {}
+    if path is not None:
+        loaded = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(loaded, dict):
+            raise ConfigError(f"{path}: expected a mapping of BringupConfig fields")
+        values.update(loaded)
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    policy = values.get("policy_file")
+    if isinstance(policy, str) and not Path(policy).is_absolute() and not Path(policy).exists():
+        values["policy_file"] = str(REPO / policy)  # config paths are relative to the project
+    return from_mapping(BringupConfig, values)
+
+
+def ros_environment(domain_id: int) -> dict[str, str]:
+    """This process's environment with DDS kept on this host, in the run's own domain."""
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.pop("ROS_STATIC_PEERS", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+class Child:
+    """One supervised process, its output in ``<run>/logs/<name>.log``."""
+
+    def __init__(self, name: str, argv: list[str], env: dict[str, str], log_dir: Path) -> None:
+        self.name = name
+        self.log_path = log_dir / f"{name}.log"
+        self._log = self.log_path.open("wb")
+        self.process = subprocess.Popen(argv, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+
+    def exited(self) -> int | None:
+        return self.process.poll()
+
+    def tail(self, lines: int = 15) -> str:
+        self._log.flush()
+        text = self.log_path.read_text(errors="replace").splitlines()
+        return "\n".join(f"    {line}" for line in text[-lines:])
+
+    def stop(self, sig: int = signal.SIGINT, timeout_s: float = 10.0) -> int | None:
+        """Send ``sig``, wait up to ``timeout_s``, then kill; returns the exit code."""
+        if self.process.poll() is None:
+            self.process.send_signal(sig)
+            try:
+                self.process.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(5.0)
+        self._log.close()
+        return self.process.returncode
+
+
+def _params_file(path: Path, node: str, parameters: dict[str, Any]) -> Path:
+    path.write_text(yaml.safe_dump({node: {"ros__parameters": parameters}}, sort_keys=True))
+    return path
+
+
+def _node_argv(module: str, name: str, run_dir: Path, parameters: dict[str, Any]) -> list[str]:
+    argv = [sys.executable, "-m", f"rl_hil_nodes.{module}", "--ros-args"]
+    if DEFAULT_PARAMS[name].is_file():
+        argv += ["--params-file", str(DEFAULT_PARAMS[name])]
+    wiring = _params_file(run_dir / f"{name}.params.yaml", name, parameters)
+    return [*argv, "--params-file", str(wiring)]
+
+
+class RunFailed(RuntimeError):
+    pass
+
+
+class Bringup:
+    """Starts, drives and supervises one run; ``run()`` returns the summary dict."""
+
+    def __init__(self, config: BringupConfig) -> None:
+        self.config = config
+        self.domain_id = config.domain_id if config.domain_id is not None else 1 + secrets.randbelow(100)
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        self.run_dir = Path(config.output_dir) / f"run-{stamp}"
+        self.bag_path = self.run_dir / "bag"
+        self.children: dict[str, Child] = {}
+        self.stop_requested = False
+        self.node: Any = None
+        self.started_s = math.nan
+        self.plant_fault: str | None = None
+        """The first ERROR the plant node reported on diagnostics."""
+        self.cutoffs_seen: list[str] = []
+        self.first_command_s: float | None = None
+        """time.monotonic() when the first voltage_command was seen."""
+        """time.monotonic() when the policy node became active."""
+
+    # -- processes -------------------------------------------------------------------------------
+    def _start_children(self) -> None:
+        cfg = self.config
+        logs = self.run_dir / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        env = ros_environment(self.domain_id)
+        port_file = self.run_dir / "qube.port"
+        device = {**cfg.device, "state_rate_hz": cfg.control_rate_hz}
+        device_yaml = self.run_dir / "device.yaml"
+        device_yaml.write_text(yaml.safe_dump(device))
+        self.children["virtual_qube"] = Child(
+            "virtual_qube",
+            [sys.executable, "-m", "rl_hil_sim_bridge.main", "--transport", "slcan", "--port-file", str(port_file),
+             "--config", str(device_yaml), "--stats-json", str(self.run_dir / "device.json"), "--log-commands"],
+            env,
+            logs,
+        )  # fmt: skip
+        self._wait_for(lambda: port_file.is_file(), "the virtual QUBE's terminal")
+        recorder = {**cfg.recorder, "bag_path": str(self.bag_path)}
+        self.children["recorder"] = Child("recorder", _node_argv("recorder", "recorder", self.run_dir, recorder), env, logs)
+        plant = {**cfg.plant_node, "backend": "slcan", "slcan_port_file": str(port_file),
+                 "control_rate_hz": cfg.control_rate_hz}  # fmt: skip
+        self.children["plant_node"] = Child("plant_node", _node_argv("plant_node", "plant_node", self.run_dir, plant), env, logs)
+        policy = {**cfg.policy_node, "policy_file": str(Path(cfg.policy_file).resolve()),
+                  "control_rate_hz": cfg.control_rate_hz}  # fmt: skip
+        self.children["policy_node"] = Child(
+            "policy_node", _node_argv("policy_node", "policy_node", self.run_dir, policy), env, logs
+        )
+
+    def _on_command(self, msg: Any) -> None:
+        if self.first_command_s is None:
+            self.first_command_s = time.monotonic()
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        """A plant node fault (its device loop stopped: 0 V, amplifier off) ends the run; a policy
+        cutoff does not (the motor is at 0 V by design and the run goes on to show it), but is told."""
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        for status in msg.status:
+            name = status.name.rsplit("/", 1)[-1]
+            values = {kv.key: kv.value for kv in status.values}
+            if name == "plant_node" and status.level == DiagnosticStatus.ERROR and self.plant_fault is None:
+                self.plant_fault = status.message
+            reason = values.get("latched_reason")
+            if name == "policy_node" and reason and reason not in self.cutoffs_seen:
+                self.cutoffs_seen.append(reason)
+                print(f"bringup: policy_node cut off: {reason} (0 V until ~/rearm)", flush=True)
+
+    def _check_children(self) -> None:
+        if self.plant_fault is not None:
+            raise RunFailed(f"plant_node reports a fault (0 V, amplifier off): {self.plant_fault}")
+        for child in self.children.values():
+            code = child.exited()
+            if code is not None:
+                raise RunFailed(f"{child.name} exited with code {code}; the end of {child.log_path}:\n{child.tail()}")
+
+    def _wait_for(self, condition: Any, what: str, timeout_s: float | None = None) -> None:
+        deadline = time.monotonic() + (timeout_s or self.config.startup_timeout_s)
+        while not condition():
+            self._check_children()
+            if self.stop_requested:
+                raise RunFailed(f"stopped while waiting for {what}")
+            if time.monotonic() > deadline:
+                raise RunFailed(f"timed out waiting for {what}")
+            self._spin(0.05)
+
+    def _spin(self, seconds: float) -> None:
+        if self.node is None:
+            time.sleep(seconds)
+            return
+        import rclpy
+
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            rclpy.spin_once(self.node, timeout_sec=min(left, 0.05))
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def _transition(self, target: str, transition_id: int, label: str) -> None:
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        client = self.node.create_client(ChangeState, f"/{target}/change_state")
+        try:
+            self._wait_for(client.service_is_ready, f"/{target}/change_state")
+            future = client.call_async(ChangeState.Request(transition=Transition(id=transition_id)))
+            self._wait_for(future.done, f"{target} to {label}")
+            if not future.result().success:
+                child = self.children[target]
+                raise RunFailed(f"{target} refused to {label}; the end of {child.log_path}:\n{child.tail()}")
+        finally:
+            self.node.destroy_client(client)
+        print(f"  {target}: {label} ok", flush=True)
+
+    def _subscribed(self, topic: str, node_name: str) -> bool:
+        return any(info.node_name == node_name for info in self.node.get_subscriptions_info_by_topic(topic))
+
+    # -- the run ---------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Children up, both managed nodes configured and active (the policy last): the run starts."""
+        from lifecycle_msgs.msg import Transition
+
+        os.environ.update(ros_environment(self.domain_id))  # before rclpy.init: this process too
+        import rclpy
+
+        if not rclpy.ok():
+            rclpy.init()
+        self.node = rclpy.create_node("bringup")
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import JointState
+
+        from rl_hil_nodes.messages import DIAGNOSTICS_TOPIC, LOOP_QOS, RECORD_QOS, VOLTAGE_COMMAND_TOPIC
+
+        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, RECORD_QOS)
+        self.node.create_subscription(JointState, VOLTAGE_COMMAND_TOPIC, self._on_command, LOOP_QOS)
+        self._start_children()
+        for target in ("plant_node", "policy_node"):
+            self._transition(target, Transition.TRANSITION_CONFIGURE, "configure")
+        for topic in ("/joint_states", "/voltage_command", "/diagnostics", "/policy/detail"):
+            self._wait_for(lambda t=topic: self._subscribed(t, "recorder"), f"the recorder on {topic}")
+        self._transition("plant_node", Transition.TRANSITION_ACTIVATE, "activate")
+        self._transition("policy_node", Transition.TRANSITION_ACTIVATE, "activate")
+        # The run's clock starts at the first command (the policy's first answered sample), which
+        # can come a second or two after activation while discovery matches the loop's topics.
+        self._wait_for(lambda: self.first_command_s is not None, "the policy's first command")
+        self.started_s = time.monotonic()
+
+    def supervise(self, seconds: float) -> None:
+        """Spin and watch the children for ``seconds`` (or until a stop is requested); RunFailed if one exits."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not self.stop_requested:
+            self._check_children()
+            self._spin(0.05)
+
+    def stop(self) -> None:
+        """The safe shutdown (:meth:`_shut_down`), then rclpy down."""
+        import rclpy
+
+        try:
+            self._shut_down()
+        finally:
+            if self.node is not None:
+                self.node.destroy_node()
+            self.node = None
+            rclpy.try_shutdown()
+
+    def run(self) -> dict[str, Any]:
+        """start, supervise for ``duration_s``, stop, report."""
+        print(f"bringup: run directory {self.run_dir}, ROS_DOMAIN_ID={self.domain_id}, localhost-only discovery")
+        failure: str | None = None
+        try:
+            self.start()
+            print(f"bringup: running for {self.config.duration_s:g} s (Ctrl-C stops early)", flush=True)
+            self.supervise(self.config.duration_s)
+        except RunFailed as error:
+            failure = str(error)
+            print(f"bringup: {failure}", file=sys.stderr, flush=True)
+        finally:
+            self.stop()
+        return self.report(failure)
+
+    def _shut_down(self) -> None:
+        """0 V first (policy, then plant), then the recorder closes the bag, then the board stops."""
+        from lifecycle_msgs.msg import Transition
+
+        steps = [
+            ("policy_node", Transition.TRANSITION_DEACTIVATE, "deactivate"),
+            ("plant_node", Transition.TRANSITION_DEACTIVATE, "deactivate"),
+            ("policy_node", Transition.TRANSITION_CLEANUP, "clean up"),
+            ("plant_node", Transition.TRANSITION_CLEANUP, "clean up"),
+        ]
+        for target, transition, label in steps:
+            child = self.children.get(target)
+            if self.node is None or child is None or child.exited() is not None:
+                continue
+            try:
+                self._transition_quietly(target, transition, label)
+            except RunFailed as error:
+                print(f"bringup: during shutdown: {error}", file=sys.stderr)
+        if self.node is not None:
+            self._spin(0.5)  # the nodes' last diagnostics reach the recorder before it stops
+        for name, sig in (("recorder", signal.SIGINT), ("plant_node", signal.SIGINT), ("policy_node", signal.SIGINT),
+                          ("virtual_qube", signal.SIGTERM)):  # fmt: skip
+            if name in self.children:
+                self.children[name].stop(sig)
+
+    def _transition_quietly(self, target: str, transition: int, label: str) -> None:
+        stop = self.stop_requested
+        self.stop_requested = False  # a Ctrl-C must not cut the safe shutdown short
+        try:
+            self._transition(target, transition, label)
+        finally:
+            self.stop_requested = stop
+
+    # -- after the run ---------------------------------------------------------------------------
+    def report(self, failure: str | None) -> dict[str, Any]:
+        """Read the bag back: metrics, count checks, figure; write ``bringup.json``."""
+        from rl_hil.loop_report import read_run
+
+        summary: dict[str, Any] = {
+            "run_dir": str(self.run_dir),
+            "bag": str(self.bag_path),
+            "domain_id": self.domain_id,
+            "config": asdict(self.config),
+            "failure": failure,
+            "exit_codes": {name: child.process.returncode for name, child in self.children.items()},
+        }
+        if self.bag_path.is_dir():
+            try:
+                summary |= read_run(self.bag_path, self.run_dir / "run.png")
+            except (OSError, ValueError, KeyError) as error:
+                summary["bag_error"] = f"{type(error).__name__}: {error}"
+        else:
+            summary["bag_error"] = "no bag was written"
+        (self.run_dir / "bringup.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+        return summary
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rl-hil bringup", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--config", type=Path, help="YAML of BringupConfig fields (default: config/bringup.yaml)")
+    parser.add_argument("--duration", type=float, help="controlled run length [s] (default 20)")
+    parser.add_argument("--out", help="output directory (default out/bringup)")
+    parser.add_argument("--policy", help="exported actor (default: the shipped swing-up actor)")
+    parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a fresh one)")
+    return parser
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    metrics = summary.get("metrics", {})
+    if metrics:
+        upright = metrics.get("time_to_upright_s", math.inf)
+        print(
+            f"bringup: upright at {upright:.2f} s, held to the end: {metrics.get('held_to_end')}, "
+            f"max |theta| {metrics.get('max_abs_theta_deg', math.nan):.1f} deg, "
+            f"cutoffs: {', '.join(metrics.get('cutoffs', [])) or 'none'}"
+        )
+    for line in summary.get("count_checks", []):
+        print(f"  {line}")
+    if "bag_error" in summary:
+        print(f"bringup: the bag could not be read: {summary['bag_error']}", file=sys.stderr)
+    print(f"bag: {summary['bag']}")
+    if summary.get("figure"):
+        print(f"figure: {summary['figure']}")
+    print(f"summary: {summary['run_dir']}/bringup.json")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    config_path = args.config
+    if config_path is None and (REPO / "config/bringup.yaml").is_file():
+        config_path = REPO / "config/bringup.yaml"
+    try:
+        config = load_config(
+            config_path,
+            {"duration_s": args.duration, "output_dir": args.out, "policy_file": args.policy, "domain_id": args.domain_id},
+        )
+    except (ConfigError, OSError, yaml.YAMLError) as error:
+        print(f"rl-hil bringup: bad configuration: {error}", file=sys.stderr)
+        return 2
+    bringup = Bringup(config)
+
+    def request_stop(*_: Any) -> None:
+        bringup.stop_requested = True
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    summary = bringup.run()
+    print_summary(summary)
+    ok = summary["failure"] is None and "bag_error" not in summary and summary.get("counts_match", False)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,93 @@
+"""Message conventions of the loop (docs/ros2.md): stamps, joint names, QoS, and the conversions
+between HAL samples / voltages and common_interfaces messages. No decisions live here.
+
+Stamps are device time: ``joint_states.header.stamp`` is the sample's ``device_time_s`` and a
+``voltage_command`` copies the stamp of the sample it answers, so a stamp identifies a sample
+anywhere in the loop (and in the bag).
+"""
+
+from __future__ import annotations
+
+import math
+
+from builtin_interfaces.msg import Time
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from rl_hil.hal.sample import DeviceSample
+
+ARM_JOINT = "arm_joint"
+PENDULUM_JOINT = "pendulum_joint"
+JOINT_NAMES = (ARM_JOINT, PENDULUM_JOINT)
+
+JOINT_STATES_TOPIC = "joint_states"
+VOLTAGE_COMMAND_TOPIC = "voltage_command"
+POLICY_DETAIL_TOPIC = "policy/detail"
+DIAGNOSTICS_TOPIC = "diagnostics"
+
+POLICY_DETAIL_FIELDS = ("sample_stamp_s", "raw_action", "requested_v", "command_v", "cutoff_code")
+"""Layout of one ``policy/detail`` message (``data``), also spelled in ``layout.dim[0].label``."""
+
+# A late sample or command is worth nothing (freshness checks drop it), so the loop topics keep only
+# the newest and never retransmit; diagnostics and detail are for the record and must not be lost.
+LOOP_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+RECORD_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+
+def stamp_from_seconds(seconds: float) -> Time:
+    """builtin_interfaces/Time of a non-negative time in seconds (rounded to the nanosecond)."""
+    if not math.isfinite(seconds) or seconds < 0.0:
+        raise ValueError(f"a stamp must be a finite time >= 0 s, got {seconds!r}")
+    nanoseconds = round(seconds * 1e9)
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def stamp_nanoseconds(stamp: Time) -> int:
+    """A stamp as integer nanoseconds (exact; compare these, not floats)."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def seconds_from_stamp(stamp: Time) -> float:
+    return stamp_nanoseconds(stamp) * 1e-9
+
+
+def joint_state_from_sample(sample: DeviceSample, names: tuple[str, str] = JOINT_NAMES) -> JointState:
+    """``joint_states`` message of one HAL sample (positions rad, velocities rad/s, effort = [A, 0])."""
+    msg = JointState()
+    msg.header.stamp = stamp_from_seconds(sample.device_time_s)
+    msg.header.frame_id = str(sample.sequence)
+    msg.name = list(names)
+    msg.position = [float(sample.arm_angle_rad), float(sample.pendulum_angle_rad)]
+    msg.velocity = [float(sample.arm_velocity_rad_s), float(sample.pendulum_velocity_rad_s)]
+    msg.effort = [float(sample.motor_current_a), 0.0]
+    return msg
+
+
+def voltage_command(stamp: Time, volts: float, joint: str = ARM_JOINT) -> JointState:
+    """``voltage_command`` answering the sample stamped ``stamp``: ``effort = [volts]``."""
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = [joint]
+    msg.effort = [float(volts)]
+    return msg
+
+
+def policy_detail(sample_stamp_s: float, raw_action: float, requested_v: float, command_v: float, cutoff_code: int):
+    """``policy/detail`` message: what the policy computed for one sample (POLICY_DETAIL_FIELDS)."""
+    msg = Float64MultiArray()
+    msg.layout.dim = [
+        MultiArrayDimension(label=",".join(POLICY_DETAIL_FIELDS), size=len(POLICY_DETAIL_FIELDS), stride=len(POLICY_DETAIL_FIELDS))
+    ]
+    msg.data = [float(sample_stamp_s), float(raw_action), float(requested_v), float(command_v), float(cutoff_code)]
+    return msg

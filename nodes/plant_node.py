@@ -1,0 +1,635 @@
+"""``rl-hil-plant-node``: the managed node in front of the QUBE (docs/ros2.md, "Plant node").
+
+    rl-hil-plant-node --ros-args --params-file config/plant_node.yaml [-p backend:=slcan ...]
+    ros2 run rl_hil plant_node --ros-args ...          # in a sourced ROS 2 install (see docs/ros2.md)
+
+Lifecycle (the node starts unconfigured; a lifecycle client drives ``~/change_state``):
+
+- configure: read and check the parameters, open the HAL device (``rl_hil.hal.device.create_device``),
+  read its first samples and check that ``control_rate_hz`` is the device's sample rate. A bad
+  parameter or an unreachable device fails the transition with a message naming the cause; the node
+  stays unconfigured with nothing open.
+- activate: amplifier on at 0 V (``Device.enable``), then the device thread runs: ``read()`` →
+  ``CommandGate.on_sample`` → publish ``joint_states`` → 0 V if the gate says so → serve commands
+  until the next sample is due.
+- ``voltage_command`` (executor thread): the gate (:mod:`rl_hil.safety.command_gate`) decides; the
+  decided voltage (0 V for a rejected command) is handed to the device thread, which writes it at
+  once. Only the device thread touches the device while active: the HAL device is not thread-safe,
+  and a lock held across the blocking ``read()`` would delay every command to the next sample.
+- deactivate: stop the thread, 0 V, amplifier off. cleanup: close the device (0 V, amplifier off).
+- a fault (any exception in the device thread: HAL timeout, device fault, transport error) → the
+  thread itself commands 0 V with the amplifier off and publishes an ERROR diagnostic at once; then
+  the node deactivates itself (executor thread, within 50 ms), so it ends **inactive** with the
+  device still open and the fault latched in ``diagnostics`` (level ERROR) until it is activated
+  again or cleaned up. Runtime faults do not use lifecycle error processing: rclpy enters that only
+  from a failing transition callback.
+
+Executor: single-threaded. The device thread publishes ``joint_states`` itself (no hand-off latency),
+and with rclpy 7.1's EventsExecutor spinning, a publish from another thread blocks forever and guard
+conditions are refused (measured here), so this node does not use it.
+
+Parameters (all read at configure; changes are refused while the node is configured):
+
+========================  ========  ==================================================================
+name                      type      meaning
+========================  ========  ==================================================================
+backend                   string    ``sim`` (in-process virtual QUBE), ``can`` (python-can
+                                    interface), ``slcan`` (USB–CAN adapter or the virtual QUBE's pty)
+can_interface             string    python-can interface for ``can`` (not the IP multicast one)
+can_channel               string    python-can channel for ``can``
+slcan_port                string    serial port for ``slcan`` (or use ``slcan_port_file``)
+slcan_port_file           string    file holding the port path (``rl-hil-virtual-qube --port-file``);
+                                    configure waits up to ``device_open_timeout_s`` for it
+device_open_timeout_s     double    bound on waiting for the port file and the first sample [s]
+control_rate_hz           double    the device's sample rate [Hz] (1..1000); checked at configure
+voltage_limit_v           double    largest |V| a command may ask for, and the HAL clamp [V] (0..12]
+command_max_age_s         double    a command may answer a sample this much device time older than
+                                    the newest one [s] (0..1)
+missing_commands_to_zero  integer   consecutive unanswered samples after which the node writes 0 V
+                                    on every sample (1..1000)
+read_timeout_s            double    HAL read timeout [s]; no sample for this long is a fault
+max_sample_age_s          double    HAL limit on a sample's transport age [s]
+diagnostics_period_s      double    period of the ``diagnostics`` message [s] (also sent on change)
+joint_names               string[]  ``[arm, pendulum]`` joint names in ``joint_states``
+sim_initial_state         double[]  ``sim``: [θ, α, θ̇, α̇] at open (rad, rad/s); α = π hanging
+sim_profile               string    ``sim``: QUBE parameter profile (``tutorial``, ``courseware``)
+sim_real_style            bool      ``sim``: the real-style mismatches (friction, dead zone, noise,
+                                    delay) of ``rl_hil.hal.virtual_qube.RealStyleConfig``
+========================  ========  ==================================================================
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from rl_hil import __version__
+from rl_hil._validation import ConfigError
+from rl_hil.hal.device import CanConfig, Device, DeviceConfig, create_device
+from rl_hil.hal.errors import HalError
+from rl_hil.hal.sample import StatusFlags
+from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
+from rl_hil.realtime import freeze_heap, request_realtime
+from rl_hil.safety.command_gate import CommandGate, CommandGateConfig
+from rl_hil_nodes.messages import (
+    ARM_JOINT,
+    DIAGNOSTICS_TOPIC,
+    JOINT_NAMES,
+    JOINT_STATES_TOPIC,
+    LOOP_QOS,
+    RECORD_QOS,
+    VOLTAGE_COMMAND_TOPIC,
+    joint_state_from_sample,
+    stamp_nanoseconds,
+)
+from rl_hil_nodes.spinning import spin_until
+
+NODE_NAME = "plant_node"
+BACKENDS = ("sim", "can", "slcan")
+SUPERVISE_PERIOD_S = 0.05
+"""How often the executor looks for a fault to act on and for a status change to report [s]."""
+RATE_CHECK_SAMPLES = 5
+"""Samples read at configure; the smallest gap between them must be one control period."""
+RATE_TOLERANCE = 0.25
+"""Relative mismatch between that gap and 1 / control_rate_hz that fails configure."""
+COMMAND_WAIT_FRACTION = 0.75
+"""On a device that paces itself, serve commands for this fraction of a period after a sample,
+then block in ``read()`` for the next one (a command arriving later is written right after it)."""
+
+
+def _float_range(low: float, high: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+
+
+def _descriptor(description: str, **kwargs: Any) -> ParameterDescriptor:
+    return ParameterDescriptor(description=description, **kwargs)
+
+
+PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
+    "backend": ("sim", _descriptor("HAL backend: sim | can | slcan")),
+    "can_interface": ("virtual", _descriptor("python-can interface (backend can)")),
+    "can_channel": ("rl_hil", _descriptor("python-can channel (backend can)")),
+    "slcan_port": ("", _descriptor("serial port of the slcan adapter (backend slcan)")),
+    "slcan_port_file": ("", _descriptor("file holding the slcan port path; configure waits for it")),
+    "device_open_timeout_s": (10.0, _descriptor("wait for the port file and first sample [s]", floating_point_range=_float_range(0.1, 120.0))),
+    "control_rate_hz": (100.0, _descriptor("device sample rate [Hz]", floating_point_range=_float_range(1.0, 1000.0))),
+    "voltage_limit_v": (12.0, _descriptor("largest |command| [V]", floating_point_range=_float_range(0.0, 12.0))),
+    "command_max_age_s": (0.02, _descriptor("max device-time age of the answered sample [s]", floating_point_range=_float_range(0.0, 1.0))),
+    "missing_commands_to_zero": (1, _descriptor("unanswered samples before the node writes 0 V", integer_range=[IntegerRange(from_value=1, to_value=1000, step=1)])),
+    "read_timeout_s": (0.05, _descriptor("HAL read timeout [s]", floating_point_range=_float_range(0.001, 1.0))),
+    "max_sample_age_s": (0.05, _descriptor("HAL transport-age limit of a sample [s]", floating_point_range=_float_range(0.001, 1.0))),
+    "diagnostics_period_s": (1.0, _descriptor("diagnostics period [s]", floating_point_range=_float_range(0.05, 60.0))),
+    "joint_names": (list(JOINT_NAMES), _descriptor("[arm, pendulum] joint names")),
+    "sim_initial_state": ([0.0, math.pi, 0.0, 0.0], _descriptor("sim: [theta, alpha, theta_dot, alpha_dot] (rad, rad/s)")),
+    "sim_profile": ("tutorial", _descriptor("sim: QUBE parameter profile")),
+    "sim_real_style": (False, _descriptor("sim: real-style plant mismatches")),
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """The checked parameters: what configure opens and how the loop runs."""
+
+    device: DeviceConfig
+    gate: CommandGateConfig
+    control_rate_hz: float
+    joint_names: tuple[str, str]
+    hardware_id: str
+    open_timeout_s: float
+    diagnostics_period_s: float
+    slcan_port_file: str = ""
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.control_rate_hz
+
+
+def settings_from_parameters(values: dict[str, Any], slcan_port: str = "") -> PlantSettings:
+    """Check the parameter values and build the device and gate configurations. Raises ConfigError
+    naming the parameter. For backend slcan the port is ``slcan_port`` (the argument: what the
+    caller read from ``slcan_port_file``), else the parameter ``slcan_port``."""
+    backend = values["backend"]
+    if backend not in BACKENDS:
+        raise ConfigError(f"parameter backend must be one of {BACKENDS}, got {backend!r}")
+    names = tuple(values["joint_names"])
+    if len(names) != 2 or not all(isinstance(n, str) and n for n in names) or names[0] == names[1]:
+        raise ConfigError(f"parameter joint_names must be two distinct names [arm, pendulum], got {list(names)!r}")
+    rate = float(values["control_rate_hz"])
+    common = {
+        "voltage_limit_v": values["voltage_limit_v"],
+        "read_timeout_s": values["read_timeout_s"],
+        "max_sample_age_s": values["max_sample_age_s"],
+    }
+    if not values["voltage_limit_v"] > 0.0:
+        raise ConfigError(f"parameter voltage_limit_v must be > 0 V, got {values['voltage_limit_v']!r}")
+    try:
+        if backend == "sim":
+            state = list(values["sim_initial_state"])
+            if len(state) != 4 or not all(math.isfinite(x) for x in state):
+                raise ConfigError(f"parameter sim_initial_state must be 4 finite numbers, got {state!r}")
+            sim = {
+                "step_s": 1.0 / rate,
+                "state_rate_hz": rate,
+                "initial_state": tuple(state),
+                "profile": values["sim_profile"],
+                "voltage_limit_v": 12.0,
+                "real_style": {"enabled": bool(values["sim_real_style"])},
+            }
+            device = DeviceConfig(backend="sim", sim=sim, **common)
+            hardware_id = "sim"
+        elif backend == "can":
+            can = CanConfig(interface=values["can_interface"], channel=values["can_channel"])
+            device = DeviceConfig(backend="can", can=can, **common)
+            hardware_id = f"can:{can.interface}:{can.channel}"
+        else:
+            port = slcan_port or values["slcan_port"]
+            if not port and not values["slcan_port_file"]:
+                raise ConfigError("backend slcan needs parameter slcan_port or slcan_port_file")
+            # Until the port file appears the port is unknown; the other checks still run now.
+            port = port or "(from slcan_port_file)"
+            can = CanConfig(interface="slcan", channel=port, options=dict(SLCAN_BUS_KWARGS))
+            device = DeviceConfig(backend="can", can=can, **common)
+            hardware_id = f"slcan:{port}"
+        # The sim backend checks its plant options when made, not when opened.
+        if backend == "sim":
+            create_device(device)
+        gate = CommandGateConfig(
+            voltage_limit_v=float(values["voltage_limit_v"]),
+            command_max_age_s=float(values["command_max_age_s"]),
+            missing_commands_to_zero=int(values["missing_commands_to_zero"]),
+        )
+    except ConfigError as error:
+        raise ConfigError(f"bad parameters for backend {backend}: {error}") from None
+    return PlantSettings(
+        device=device,
+        gate=gate,
+        control_rate_hz=rate,
+        joint_names=names,  # type: ignore[arg-type]
+        hardware_id=hardware_id,
+        open_timeout_s=float(values["device_open_timeout_s"]),
+        diagnostics_period_s=float(values["diagnostics_period_s"]),
+        slcan_port_file=values["slcan_port_file"] if backend == "slcan" else "",
+    )
+
+
+def wait_for_port_file(path: Path, timeout_s: float) -> str:
+    """The port path written in ``path`` once it exists and is non-empty (bounded wait)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if path.is_file():
+            port = path.read_text().strip()
+            if port:
+                return port
+        if time.monotonic() >= deadline:
+            raise ConfigError(f"parameter slcan_port_file: {str(path)!r} did not appear within {timeout_s:.1f} s")
+        time.sleep(0.02)
+
+
+DEVICE_THREAD_PRIORITY = 20
+"""SCHED_FIFO priority of the device thread (above the virtual board's 10: the host must answer)."""
+
+
+class PlantNode(LifecycleNode):
+    """The plant side of the loop; see the module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        for name, (default, descriptor) in PARAMETERS.items():
+            self.declare_parameter(name, default, descriptor)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.settings: PlantSettings | None = None
+        self.device: Device | None = None
+        self.gate: CommandGate | None = None
+        self.last_error = ""
+        """Why the last transition failed or the loop stopped (empty if none)."""
+        self.fault = ""
+        """The latched fault of the device thread (empty if none); cleared by activate and cleanup."""
+        self.state_label = "unconfigured"
+        self.samples_published = 0
+        self.commands_received = 0
+        self.commands_ignored_inactive = 0
+        self.commands_written = 0
+        self.zeros_written = 0
+        self._cond = threading.Condition()
+        self._pending_volts: float | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._active = False
+        self._fault_pending = False
+        self._board_flags = StatusFlags()
+        self._joint_pub = None
+        self._command_sub = None
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, RECORD_QOS)
+        self._last_reported: tuple | None = None
+        self._next_periodic_s = 0.0
+        self._supervisor = self.create_timer(SUPERVISE_PERIOD_S, self._supervise)
+
+    # -- parameters ------------------------------------------------------------------------------
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        if self.state_label != "unconfigured":
+            names = ", ".join(p.name for p in parameters)
+            return SetParametersResult(
+                successful=False, reason=f"{names}: parameters are read at configure; clean up the node to change them"
+            )
+        return SetParametersResult(successful=True)
+
+    def _parameter_values(self) -> dict[str, Any]:
+        return {name: self.get_parameter(name).value for name in PARAMETERS}
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            values = self._parameter_values()
+            settings = settings_from_parameters(values)  # every check before any wait
+            if settings.slcan_port_file and not values["slcan_port"]:
+                port = wait_for_port_file(Path(settings.slcan_port_file), settings.open_timeout_s)
+                settings = settings_from_parameters(values, slcan_port=port)
+            device = self._open_device(settings)
+        except (ConfigError, HalError, OSError) as error:
+            return self._fail("configure", error)
+        self.settings, self.device = settings, device
+        self.gate = CommandGate(settings.gate)
+        self._joint_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, LOOP_QOS)
+        self._command_sub = self.create_subscription(JointState, VOLTAGE_COMMAND_TOPIC, self._on_command, LOOP_QOS)
+        self.last_error = self.fault = ""
+        self.state_label = "inactive"
+        self.get_logger().info(f"configured: {settings.hardware_id} at {settings.control_rate_hz:g} Hz")
+        self._report_now()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _open_device(self, settings: PlantSettings) -> Device:
+        """Open the device, read its first samples and check the sample rate; close on failure."""
+        device = create_device(settings.device)
+        try:
+            device.open()
+            previous = device.read(timeout=settings.open_timeout_s)
+            gaps = []
+            for _ in range(RATE_CHECK_SAMPLES):
+                sample = device.read(timeout=max(settings.device.read_timeout_s, 5 * settings.period_s))
+                gaps.append(sample.device_time_s - previous.device_time_s)
+                previous = sample
+            gap = min(gaps)
+            if abs(gap - settings.period_s) > RATE_TOLERANCE * settings.period_s:
+                raise ConfigError(
+                    f"parameter control_rate_hz ({settings.control_rate_hz:g} Hz) does not match the device's "
+                    f"sample period ({gap * 1e3:.2f} ms, {1.0 / gap if gap > 0 else math.inf:.1f} Hz)"
+                )
+        except BaseException:
+            device.close()
+            raise
+        return device
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        assert self.device is not None and self.gate is not None
+        # Everything allocated so far is long-lived: moved out of the collector's reach, so a full
+        # collection (tens of ms with rclpy and numpy loaded) never stalls the device loop past the
+        # board's watchdog. Done before enable: nothing is being commanded yet.
+        freeze_heap()
+        try:
+            self.device.enable()
+        except HalError as error:
+            self._make_safe()
+            return self._fail("activate", error)
+        self.gate.reset()
+        self.fault = self.last_error = ""
+        self._fault_pending = False
+        self._pending_volts = None
+        self._stop.clear()
+        self._active = True
+        self.state_label = "active"
+        self._thread = threading.Thread(target=self._device_loop, name="plant-device", daemon=True)
+        self._thread.start()
+        self._report_now()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_loop()
+        self._make_safe()
+        self.state_label = "inactive"
+        self._report_now()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        self.fault = ""
+        self.state_label = "unconfigured"
+        self._report_now()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.shutdown_device()
+        self.state_label = "finalized"
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        # A transition callback raised: take the motor to 0 V, release everything, end unconfigured.
+        self.shutdown_device()
+        self.state_label = "unconfigured"
+        self.get_logger().error(f"error processing: device closed ({self.last_error or 'unexpected exception'})")
+        return TransitionCallbackReturn.SUCCESS
+
+    def shutdown_device(self) -> None:
+        """Stop the loop and close the device (0 V, amplifier off). Safe to call in any state."""
+        self._stop_loop()
+        self._release()
+
+    def _release(self) -> None:
+        if self.device is not None:
+            self.device.close()  # 0 V with the amplifier off first, always
+        self.device = None
+        if self._command_sub is not None:
+            self.destroy_subscription(self._command_sub)
+        if self._joint_pub is not None:
+            self.destroy_publisher(self._joint_pub)
+        self._command_sub = self._joint_pub = None
+
+    def _fail(self, transition: str, error: BaseException) -> TransitionCallbackReturn:
+        self.last_error = f"{transition} failed: {error}"
+        self.get_logger().error(self.last_error)
+        self._report_now()
+        return TransitionCallbackReturn.FAILURE
+
+    def _stop_loop(self) -> None:
+        self._active = False
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        thread, self._thread = self._thread, None
+        if thread is not None and thread is not threading.current_thread():
+            assert self.settings is not None
+            thread.join(timeout=self.settings.device.read_timeout_s + self.settings.open_timeout_s + 1.0)
+            if thread.is_alive():
+                self.get_logger().error("device thread did not stop; commanding 0 V anyway")
+
+    def _make_safe(self) -> None:
+        """0 V, amplifier off. Never raises: the board's watchdog is the backstop if this fails."""
+        device = self.device
+        if device is None or not device.is_open:
+            return
+        try:
+            device.write_voltage(0.0)
+            device.disable()
+        except Exception as error:  # noqa: BLE001 - the caller is already on an error or stop path
+            self.get_logger().error(f"could not command 0 V: {error}; the board's watchdog will")
+
+    # -- the loop --------------------------------------------------------------------------------
+    def _on_command(self, msg: JointState) -> None:
+        """Executor thread: the gate decides, the device thread writes."""
+        self.commands_received += 1
+        if not self._active:
+            self.commands_ignored_inactive += 1
+            return
+        well_formed = len(msg.effort) == 1 and list(msg.name) in ([], [self._arm_joint()])
+        with self._cond:
+            gate = self.gate
+            if gate is None:
+                return
+            if well_formed:
+                decision = gate.on_command(stamp_nanoseconds(msg.header.stamp), msg.effort[0])
+            else:
+                decision = gate.on_malformed()
+            self._pending_volts = decision.volts
+            self._cond.notify_all()
+
+    def _arm_joint(self) -> str:
+        return self.settings.joint_names[0] if self.settings is not None else ARM_JOINT
+
+    def _device_loop(self) -> None:
+        """Device thread: read → gate → publish → serve commands, until stopped or a fault."""
+        settings, device, gate, publisher = self.settings, self.device, self.gate, self._joint_pub
+        assert settings is not None and device is not None and gate is not None and publisher is not None
+        period = settings.period_s
+        # The sim backend returns at once (simulated clock): pace it on the wall clock. A real or
+        # virtual board paces itself: read() blocks until its next sample.
+        paced_here = settings.device.backend == "sim"
+        # This thread alone meets the board's 50 ms watchdog; on a loaded machine (training on both
+        # cores) normal scheduling let it stall 54 ms and the watchdog tripped. SCHED_FIFO where
+        # permitted: the loop blocks on the transport between samples, so it leaves the core to others.
+        self.realtime = request_realtime(DEVICE_THREAD_PRIORITY)
+        next_tick = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                sample = device.read()
+                self._write_pending(device)  # a command decided while read() waited: apply it now
+                message = joint_state_from_sample(sample, settings.joint_names)
+                with self._cond:
+                    gate.on_sample(stamp_nanoseconds(message.header.stamp))
+                    zero = gate.should_zero()
+                publisher.publish(message)
+                self.samples_published += 1
+                self._board_flags = sample.flags
+                if zero:
+                    device.write_voltage(0.0)
+                    self.zeros_written += 1
+                if paced_here:
+                    next_tick += period
+                    if next_tick < time.monotonic() - period:
+                        next_tick = time.monotonic()  # fell behind (machine stalled): restart the grid
+                    deadline = next_tick
+                else:
+                    deadline = sample.host_time_s + COMMAND_WAIT_FRACTION * period
+                self._serve_commands(device, deadline)
+        except Exception as error:  # noqa: BLE001 - any fault ends at 0 V, reported, never a crash
+            self._on_fault(error)
+
+    def _write_pending(self, device: Device) -> None:
+        with self._cond:
+            volts, self._pending_volts = self._pending_volts, None
+        if volts is not None:
+            device.write_voltage(volts)
+            self.commands_written += 1
+
+    def _serve_commands(self, device: Device, deadline: float) -> None:
+        """Write each decided command as it comes until ``deadline`` (time.monotonic) or stop."""
+        for _ in range(10_000):  # bounded: each pass waits for a command or ends at the deadline
+            with self._cond:
+                remaining = deadline - time.monotonic()
+                if self._pending_volts is None and remaining > 0.0 and not self._stop.is_set():
+                    self._cond.wait(timeout=remaining)
+            self._write_pending(device)
+            if time.monotonic() >= deadline or self._stop.is_set():
+                return
+
+    def _on_fault(self, error: BaseException) -> None:
+        """Device thread: 0 V and amplifier off first, then report; the executor deactivates."""
+        self._make_safe()
+        self._active = False
+        self.fault = f"{type(error).__name__}: {error}"
+        self.last_error = f"device loop stopped: {self.fault}"
+        sample = getattr(error, "sample", None)
+        if sample is not None:
+            self._board_flags = sample.flags
+        self.get_logger().error(f"{self.last_error}; 0 V, amplifier off, deactivating")
+        self._fault_pending = True
+        try:
+            self._report_now()
+        except Exception:  # noqa: BLE001 - e.g. the context is shutting down; the state is safe
+            pass
+
+    # -- supervision and diagnostics (executor thread) --------------------------------------------
+    def _supervise(self) -> None:
+        if self._fault_pending and self.state_label == "active":
+            self._fault_pending = False
+            self.trigger_deactivate()
+        status_key = self._status_key()
+        now = time.monotonic()
+        if status_key != self._last_reported or now >= self._next_periodic_s:
+            self._report_now()
+
+    def _status_key(self) -> tuple:
+        zeroing = self.gate.should_zero() if self.gate is not None and self._active else False
+        flags = self._board_flags
+        return (self.state_label, bool(self.fault), zeroing, flags.amplifier_on, flags.faults())
+
+    def _report_now(self) -> None:
+        """Publish one DiagnosticArray now (any thread)."""
+        self._last_reported = self._status_key()
+        period = self.settings.diagnostics_period_s if self.settings is not None else PARAMETERS["diagnostics_period_s"][0]
+        self._next_periodic_s = time.monotonic() + period
+        self._diagnostics_pub.publish(self.diagnostics())
+
+    def diagnostics(self) -> DiagnosticArray:
+        """The node's health as one DiagnosticStatus (name = node name, hardware_id = backend)."""
+        state, faulted, zeroing, amplifier_on, board_faults = self._status_key()
+        status = DiagnosticStatus()
+        status.name = self.get_name()
+        status.hardware_id = self.settings.hardware_id if self.settings is not None else ""
+        if self.fault or board_faults:
+            status.level = DiagnosticStatus.ERROR
+            status.message = self.fault or f"device reports {', '.join(board_faults)}"
+        elif self.last_error:
+            status.level = DiagnosticStatus.ERROR
+            status.message = self.last_error
+        elif zeroing:
+            status.level = DiagnosticStatus.WARN
+            status.message = "no fresh commands: writing 0 V"
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = state
+        values: dict[str, Any] = {
+            "lifecycle_state": state,
+            "fault": self.fault,
+            "last_error": self.last_error,
+            "amplifier_on": amplifier_on,
+            "board_faults": ",".join(board_faults),
+            "zeroing": zeroing,
+            "samples_published": self.samples_published,
+            "commands_received": self.commands_received,
+            "commands_ignored_inactive": self.commands_ignored_inactive,
+            "commands_written": self.commands_written,
+            "zeros_written": self.zeros_written,
+        }
+        if self.gate is not None:
+            values.update({f"gate_{key}": value for key, value in self.gate.counters.as_dict().items()})
+        device = self.device
+        if device is not None:
+            values.update({f"link_{key}": value for key, value in device.counters.as_dict().items()})
+        status.values = [KeyValue(key=key, value=str(value)) for key, value in values.items()]
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [status]
+        return msg
+
+
+def _parse_command_line(argv: list[str]) -> None:
+    """``--help`` and ``--version`` (outside ``--ros-args``) answer without starting ROS."""
+    from rclpy.utilities import remove_ros_args
+
+    parser = argparse.ArgumentParser(
+        prog=NODE_NAME,
+        description="rl_hil plant node (lifecycle): the QUBE behind the HAL, joint_states out, voltage_command in. "
+        "ROS arguments follow --ros-args (e.g. --params-file config/plant_node.yaml, -p backend:=slcan).",
+    )
+    parser.add_argument("--version", action="version", version=f"rl_hil {__version__} {NODE_NAME}")
+    parser.parse_args(remove_ros_args(args=argv)[1:])
+
+
+def main(args: list[str] | None = None) -> int:
+    """``rl-hil-plant-node [--version] [--ros-args ...]``; ``args`` is a full argv (default sys.argv).
+
+    The node starts unconfigured and runs until SIGINT/SIGTERM; on the way out the device is
+    closed (0 V, amplifier off) whatever state the node is in.
+    """
+    argv = list(sys.argv if args is None else args)
+    _parse_command_line(argv)
+    # A busy pure-Python thread otherwise holds the GIL for 5 ms, far beyond a 1 kHz period.
+    sys.setswitchinterval(0.0005)
+    rclpy.init(args=argv)
+    node = None
+    try:
+        try:
+            node = PlantNode()
+        except ParameterException as error:
+            print(f"{NODE_NAME}: bad parameter: {error}", file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        node.get_logger().info("ready (unconfigured); drive it with the lifecycle services")
+        spin_until(executor, node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass  # SIGINT / SIGTERM, at any point after init: a normal stop
+    finally:
+        if node is not None:
+            node.shutdown_device()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

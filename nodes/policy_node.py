@@ -1,0 +1,437 @@
+"""Policy node (``rl-hil-policy-node``, lifecycle): runs an exported actor on ``joint_states`` and
+answers every sample on ``voltage_command``, behind the isDone cutoffs (docs/ros2.md).
+
+The node converts messages and calls :class:`rl_hil.policy_runtime.PolicyRuntime` (observation with
+the training code, actor, action → volts) and :class:`rl_hil.safety.cutoffs.SafetyMonitor` (order,
+repetition, arm limit, finiteness, voltage band, deadline, staleness, latching, rearm); it decides
+nothing itself.
+
+Lifecycle
+- configure: read and check the parameters, load and check the policy file, create the publishers
+  (``voltage_command``, ``policy/detail``, ``diagnostics``) so they are discovered before samples
+  flow. Any problem is logged and fails the transition (the node stays unconfigured).
+- activate: subscribe to ``joint_states``, start the stale-check and diagnostics timers, offer
+  ``~/rearm`` (std_srvs/Trigger). A latch survives deactivate/activate; cleanup drops it.
+- deactivate: publish 0 V once (answering the last sample), stop. cleanup: drop the runtime.
+
+Parameters (read at configure; changes take effect at the next configure)
+| name                 | type   | default | meaning                                                        |
+| -------------------- | ------ | ------- | -------------------------------------------------------------- |
+| policy_file          | string | ""      | exported actor (``.npz``), relative paths from the working dir |
+| control_rate_hz      | double | 100.0   | must equal 1 / the policy's sample time                        |
+| arm_limit_deg        | double | 150.0   | \\|θ\\| beyond it cuts off [deg]                                  |
+| voltage_band_v       | double | 12.0    | \\|requested V\\| beyond it cuts off [V]                          |
+| saturation_v         | double | 12.0    | commands clamped to ±this [V]; at most the plant profile's limit |
+| max_sample_gap_s     | double | 0.05    | host-time gap between samples before ``stale_sample`` [s]       |
+| deadline_s           | double | 0.005   | sample arrival → command publish limit [s]                      |
+| diagnostics_period_s | double | 1.0     | period of the diagnostics message [s]                           |
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+from rclpy.executors import ExternalShutdownException
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from rl_hil.policy_runtime import PolicyRuntime
+from rl_hil.realtime import freeze_heap, request_realtime
+from rl_hil.safety.cutoffs import Decision, SafetyLimits, SafetyMonitor, cutoff_code
+from rl_hil_nodes.messages import (
+    DIAGNOSTICS_TOPIC,
+    JOINT_NAMES,
+    JOINT_STATES_TOPIC,
+    LOOP_QOS,
+    POLICY_DETAIL_TOPIC,
+    RECORD_QOS,
+    VOLTAGE_COMMAND_TOPIC,
+    policy_detail,
+    stamp_nanoseconds,
+    voltage_command,
+)
+from rl_hil_nodes.spinning import spin_until
+
+NODE_NAME = "policy_node"
+
+# (name, default, low, high, description) of the double parameters; ranges are enforced by rclpy
+# when a value is set, and again by SafetyLimits / PolicyRuntime at configure.
+_DOUBLE_PARAMETERS = (
+    ("control_rate_hz", 100.0, 1.0, 2000.0, "loop rate [Hz]; must equal 1 / the policy's sample time"),
+    ("arm_limit_deg", 150.0, 1.0, 180.0, "|arm angle| beyond this cuts off [deg]"),
+    ("voltage_band_v", 12.0, 0.1, 24.0, "|requested voltage| beyond this cuts off [V]"),
+    ("saturation_v", 12.0, 0.1, 24.0, "commands are clamped to +-this [V] (at most the policy's plant limit)"),
+    ("max_sample_gap_s", 0.05, 0.001, 10.0, "host-time gap between samples before a stale_sample cutoff [s]"),
+    ("deadline_s", 0.005, 0.0001, 1.0, "sample arrival to command publish limit [s]"),
+    ("diagnostics_period_s", 1.0, 0.01, 60.0, "period of the diagnostics message [s]"),
+)
+
+
+def _stamp_from_nanoseconds(nanoseconds: int) -> Time:
+    """A stamp from integer nanoseconds (exact, unlike going through float seconds)."""
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+EXECUTOR_PRIORITY = 15
+"""SCHED_FIFO priority of the executor thread (between the board's 10 and the plant's 20)."""
+
+FIRST_SAMPLE_GRACE_S = 5.0
+"""Longest wait for the first sample after activation before the stale cutoff [s]."""
+
+
+class PolicyNode(LifecycleNode):
+    """The managed policy node; ``PolicyNode(**node_kwargs)`` (e.g. ``parameter_overrides``)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self.declare_parameter(
+            "policy_file",
+            "",
+            ParameterDescriptor(
+                type=ParameterType.PARAMETER_STRING, description="exported actor (.npz) to run"
+            ),
+        )
+        for name, default, low, high, description in _DOUBLE_PARAMETERS:
+            self.declare_parameter(
+                name,
+                default,
+                ParameterDescriptor(
+                    type=ParameterType.PARAMETER_DOUBLE,
+                    description=description,
+                    floating_point_range=[FloatingPointRange(from_value=low, to_value=high, step=0.0)],
+                ),
+            )
+        self.runtime: PolicyRuntime | None = None
+        self.monitor: SafetyMonitor | None = None
+        self.malformed_messages = 0
+        self.commands_published = 0
+        self.details_published = 0
+        self.action_errors = 0
+        self._joint_names = list(JOINT_NAMES)
+        self._worst_latency_s = 0.0
+        self._diagnostics_period_s = 1.0
+        self._command_pub = None
+        self._detail_pub = None
+        self._diagnostics_pub = None
+        self._subscription = None
+        self._active = False
+        """True between activate and deactivate: only then are samples answered."""
+        self._stale_timer = None
+        self._diagnostics_timer = None
+        self._rearm_service = None
+
+    @property
+    def state_label(self) -> str:
+        """The lifecycle state's label (``unconfigured``, ``inactive``, ``active``, ``finalized``)."""
+        return self._state_machine.current_state[1]
+
+    # -- lifecycle -----------------------------------------------------------------------------
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            values = {name: self.get_parameter(name).value for name, *_ in _DOUBLE_PARAMETERS}
+            policy_file = self.get_parameter("policy_file").value
+            if not policy_file:
+                raise ValueError("parameter policy_file is empty: give the exported policy (.npz) to run")
+            limits = SafetyLimits(
+                arm_limit_rad=math.radians(values["arm_limit_deg"]),
+                voltage_band_v=values["voltage_band_v"],
+                saturation_v=values["saturation_v"],
+                max_sample_gap_s=values["max_sample_gap_s"],
+                deadline_s=values["deadline_s"],
+            )
+            runtime = PolicyRuntime.load(
+                Path(policy_file), control_rate_hz=values["control_rate_hz"], joint_names=JOINT_NAMES
+            )
+            if limits.saturation_v > runtime.voltage_limit_v:
+                raise ValueError(
+                    f"parameter saturation_v {limits.saturation_v} V exceeds the policy's plant limit "
+                    f"{runtime.voltage_limit_v} V"
+                )
+        except (ValueError, TypeError) as error:  # ConfigError is a ValueError
+            self.get_logger().error(f"configure failed: {error}")
+            return TransitionCallbackReturn.FAILURE
+        runtime.act(0.0, math.pi, 0.0, 0.0)  # warm up: the first call pays numpy's lazy set-up
+        self.runtime = runtime
+        self.monitor = SafetyMonitor(limits)
+        self.malformed_messages = 0
+        self.commands_published = 0
+        self.details_published = 0
+        self.action_errors = 0
+        self._diagnostics_period_s = values["diagnostics_period_s"]
+        self._command_pub = self.create_publisher(JointState, VOLTAGE_COMMAND_TOPIC, LOOP_QOS)
+        self._detail_pub = self.create_publisher(Float64MultiArray, POLICY_DETAIL_TOPIC, RECORD_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, RECORD_QOS)
+        # Subscribed here, not at activate: discovery takes tens to hundreds of ms under load, and a
+        # subscription made at activate saw no sample within max_sample_gap_s and cut off as stale.
+        # Samples are ignored until the node is active.
+        self._subscription = self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_state, LOOP_QOS)
+        self.get_logger().info(f"configured: {runtime.describe()}; limits {limits}")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        monitor = self.monitor
+        # Four checks per allowed gap: a stale loop is caught within 1.25 gaps.
+        self._stale_timer = self.create_timer(monitor.limits.max_sample_gap_s / 4.0, self._on_stale_timer)
+        self._diagnostics_timer = self.create_timer(self._diagnostics_period_s, self._publish_diagnostics)
+        self._rearm_service = self.create_service(Trigger, "~/rearm", self._on_rearm)
+        # Everything allocated so far is long-lived: moved out of the collector's reach, so a full
+        # collection (tens of ms with rclpy and numpy loaded) never runs over the loop.
+        freeze_heap()
+        # The stale clock starts FIRST_SAMPLE_GRACE_S after activation: the plant's publisher may
+        # not have matched our subscription yet (discovery took 2 s here under load).
+        monitor.start(time.monotonic() + FIRST_SAMPLE_GRACE_S)
+        self._active = True
+        self.get_logger().info("active" + (f" (latched on {monitor.latched})" if monitor.latched else ""))
+        self._publish_diagnostics("activated")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_loop()
+        self._publish_zero()
+        self._publish_diagnostics("deactivated: 0 V")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self._active:
+            self._stop_loop()
+            self._publish_zero()
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.get_logger().error("error in a transition: 0 V, back to unconfigured")
+        self._stop_loop()
+        self._publish_zero()
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _stop_loop(self) -> None:
+        self._active = False
+        for name, destroy in (
+            ("_stale_timer", self.destroy_timer),
+            ("_diagnostics_timer", self.destroy_timer),
+            ("_rearm_service", self.destroy_service),
+        ):
+            entity = getattr(self, name)
+            if entity is not None:
+                destroy(entity)
+                setattr(self, name, None)
+
+    def _release(self) -> None:
+        if self._subscription is not None:
+            self.destroy_subscription(self._subscription)
+            self._subscription = None
+        for name in ("_command_pub", "_detail_pub", "_diagnostics_pub"):
+            publisher = getattr(self, name)
+            if publisher is not None:
+                self.destroy_publisher(publisher)
+                setattr(self, name, None)
+        self.runtime = None
+        self.monitor = None
+
+    # -- the loop ------------------------------------------------------------------------------
+
+    def _decode(self, msg: JointState) -> tuple[float, float, float, float] | None:
+        """(θ, α, θ̇, α̇) from a joint_states message, or None if it is malformed."""
+        names = msg.name
+        position, velocity = msg.position, msg.velocity
+        if len(position) != len(names) or len(velocity) != len(names):
+            return None
+        if list(names) == self._joint_names:
+            arm, pendulum = 0, 1
+        else:
+            try:
+                arm, pendulum = names.index(self._joint_names[0]), names.index(self._joint_names[1])
+            except ValueError:
+                return None
+        return float(position[arm]), float(position[pendulum]), float(velocity[arm]), float(velocity[pendulum])
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        arrival = time.monotonic()
+        monitor, runtime = self.monitor, self.runtime
+        if not self._active or monitor is None or runtime is None or self._command_pub is None:
+            return  # not active (configured, or a callback queued when the node left the active state)
+        stamp = msg.header.stamp
+        stamp_ns = stamp_nanoseconds(stamp)
+        monitor.begin_sample(stamp_ns, arrival)
+        try:
+            state = self._decode(msg)
+        except (TypeError, ValueError):
+            state = None
+        raw = requested = math.nan
+        if state is None:
+            self.malformed_messages += 1
+            # A malformed sample counts as a non-finite observation.
+            monitor.check_state(math.nan, math.nan, math.nan, math.nan)
+        elif monitor.check_state(*state):
+            try:
+                raw, requested = runtime.act(*state)
+            except Exception:  # noqa: BLE001 - whatever the actor does, the loop answers (with 0 V)
+                self.action_errors += 1  # left NaN: finish_sample cuts off on non_finite_action
+        now = time.monotonic()
+        decision = monitor.finish_sample(raw, requested, now)
+        self._command_pub.publish(voltage_command(stamp, decision.command_v))
+        self.commands_published += 1
+        latency = time.monotonic() - arrival
+        if latency > self._worst_latency_s:
+            self._worst_latency_s = latency
+        self._detail_pub.publish(
+            policy_detail(stamp_ns * 1e-9, raw, requested, decision.command_v, cutoff_code(decision.cutoff))
+        )
+        self.details_published += 1
+        if decision.newly_latched:
+            self._report_cutoff(decision, f"sample {stamp_ns * 1e-9:.6f} s")
+
+    def _report_cutoff(self, decision: Decision, where: str) -> None:
+        self.get_logger().error(f"CUTOFF {decision.cutoff} at {where}: 0 V until ~/rearm")
+        self._publish_diagnostics(f"cutoff: {decision.cutoff}")
+
+    def _on_stale_timer(self) -> None:
+        monitor = self.monitor
+        if monitor is None:
+            return
+        now = time.monotonic()
+        decision = monitor.check_stale(now)
+        if decision.newly_latched:
+            gap = now - monitor.last_arrival_s
+            self._report_cutoff(decision, f"host time {now:.3f} s, {gap:.3f} s after the last sample")
+        if monitor.is_stale(now):
+            self._publish_zero()
+
+    def _publish_zero(self) -> None:
+        """0 V answering the newest sample (nothing to answer before the first sample)."""
+        monitor = self.monitor
+        if self._command_pub is None or monitor is None or monitor.last_stamp_ns is None:
+            return
+        self._command_pub.publish(voltage_command(_stamp_from_nanoseconds(monitor.last_stamp_ns), 0.0))
+        self.commands_published += 1
+
+    def _on_rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        monitor = self.monitor
+        if monitor is None:
+            response.success, response.message = False, "refused: the node is not configured"
+            return response
+        ok, message = monitor.rearm(time.monotonic())
+        response.success, response.message = ok, message
+        # Two call sites: rclpy's logger refuses one call site logging at two severities.
+        if ok:
+            self.get_logger().info(f"rearm: {message}")
+        else:
+            self.get_logger().warning(f"rearm: {message}")
+        self._publish_diagnostics(f"rearm: {message}")
+        return response
+
+    # -- diagnostics ---------------------------------------------------------------------------
+
+    def _publish_diagnostics(self, event: str | None = None) -> None:
+        if self._diagnostics_pub is None or self.monitor is None:
+            return
+        monitor = self.monitor
+        status = DiagnosticStatus()
+        status.name = self.get_name()
+        status.hardware_id = str(self.runtime.path) if self.runtime is not None else ""
+        active = self._active
+        if monitor.latched is not None:
+            status.level = DiagnosticStatus.ERROR
+            status.message = f"latched: {monitor.latched} (0 V until ~/rearm)"
+        elif active:
+            status.level = DiagnosticStatus.OK
+            status.message = "running"
+        else:
+            status.level = DiagnosticStatus.WARN
+            status.message = "inactive"
+        if event:
+            status.message += f"; {event}"
+        values = {
+            "state": "active" if active else "inactive",
+            "latched_reason": monitor.latched or "",
+            "malformed_messages": self.malformed_messages,
+            "commands_published": self.commands_published,
+            "details_published": self.details_published,
+            "action_errors": self.action_errors,
+            "worst_latency_s": f"{self._worst_latency_s:.6f}",
+            "last_stamp_s": "" if monitor.last_stamp_ns is None else f"{monitor.last_stamp_ns * 1e-9:.9f}",
+            **monitor.counters(),
+        }
+        status.values = [KeyValue(key=key, value=str(value)) for key, value in values.items()]
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [status]
+        self._diagnostics_pub.publish(msg)
+
+
+def make_executor(context=None):
+    """EventsExecutor where rclpy has it (fewer Python layers per callback), else single-threaded.
+
+    Drive it with ``spin_once(timeout_sec=...)`` in a loop: its ``spin()`` busy-waits and ignores
+    signals in the rclpy installed here (measured: ~1.4 s of CPU per 3 s idle, SIGINT not honoured).
+    """
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
+
+
+def main(args: list[str] | None = None) -> int:
+    """``rl-hil-policy-node [--ros-args -p name:=value | --params-file file.yaml]``.
+
+    The node starts unconfigured; bringup (or any lifecycle client) drives ``~/change_state``.
+    """
+    # A busy pure-Python thread otherwise holds the GIL for 5 ms, far beyond a 1 kHz period.
+    sys.setswitchinterval(0.0005)
+    # Our own SIGINT/SIGTERM handling: rclpy's would shut the context down at once, before the
+    # node could publish its 0 V; here the loop ends, the node deactivates (0 V), then shutdown.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    try:
+        try:
+            node = PolicyNode()
+        except Exception as error:  # noqa: BLE001 - a parameter of the wrong type or out of range
+            print(f"{NODE_NAME}: bad parameters: {error}", file=sys.stderr)
+            return 2
+        executor = make_executor()
+        executor.add_node(node)
+        # The executor thread answers every sample: SCHED_FIFO where permitted (it blocks between
+        # samples), so a loaded machine does not delay it past max_sample_gap_s.
+        request_realtime(EXECUTOR_PRIORITY)
+        try:
+            spin_until(executor, node, stop)
+        except ExternalShutdownException:
+            pass
+        finally:
+            if rclpy.ok() and node.state_label == "active":
+                node.trigger_deactivate()  # 0 V before leaving
+        return 0
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

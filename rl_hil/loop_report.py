@@ -1,0 +1,219 @@
+"""What a closed-loop run did, from its log: the swing-up metrics and the figure of ``rl-hil bringup``.
+
+Input is plain arrays (read from the rosbag2 bag by the caller), all on the device clock:
+
+| array              | shape   | content                                                             |
+| ------------------ | ------- | ------------------------------------------------------------------- |
+| ``sample_time_s``  | (N,)    | stamp of each ``joint_states`` sample [s], increasing                |
+| ``states``         | (N, 4)  | [θ, α, θ̇, α̇] of each sample (rad, rad/s; α = 0 upright)            |
+| ``command_time_s`` | (M,)    | stamp of the sample each ``voltage_command`` answers [s]             |
+| ``command_v``      | (M,)    | the commanded voltage [V]                                           |
+| ``cutoff_time_s``  | (K,)    | sample stamps at which the policy reported a cutoff [s]             |
+| ``cutoff_reasons`` | (K,)    | the cutoff names (``rl_hil.safety.CUTOFF_REASONS``)                  |
+
+The metrics are :func:`rl_hil.validate.pendulum_metrics` (the ones simulation validation reports),
+on the samples from the first one the policy answered, with time counted from it; each sample's
+voltage is the command that answered it (0 V for a sample no command answered).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rl_hil.validate import Trajectory, pendulum_metrics
+
+
+@dataclass
+class LoopRecord:
+    sample_time_s: np.ndarray
+    states: np.ndarray
+    command_time_s: np.ndarray
+    command_v: np.ndarray
+    cutoff_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    cutoff_reasons: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.sample_time_s = np.asarray(self.sample_time_s, dtype=float).reshape(-1)
+        self.states = np.asarray(self.states, dtype=float).reshape(-1, 4)
+        self.command_time_s = np.asarray(self.command_time_s, dtype=float).reshape(-1)
+        self.command_v = np.asarray(self.command_v, dtype=float).reshape(-1)
+        self.cutoff_time_s = np.asarray(self.cutoff_time_s, dtype=float).reshape(-1)
+        if len(self.states) != len(self.sample_time_s):
+            raise ValueError(f"{len(self.sample_time_s)} sample stamps but {len(self.states)} states")
+        if len(self.command_v) != len(self.command_time_s):
+            raise ValueError(f"{len(self.command_time_s)} command stamps but {len(self.command_v)} voltages")
+        if len(self.cutoff_reasons) != len(self.cutoff_time_s):
+            raise ValueError(f"{len(self.cutoff_time_s)} cutoff stamps but {len(self.cutoff_reasons)} reasons")
+
+    def voltage_per_sample(self) -> np.ndarray:
+        """The voltage commanded for each sample (the last command stamped with it; 0 V if none)."""
+        volts = np.zeros(len(self.sample_time_s))
+        if len(self.command_time_s) == 0 or len(self.sample_time_s) == 0:
+            return volts
+        index = np.searchsorted(self.sample_time_s, self.command_time_s)
+        # a command answers the sample with exactly its stamp; anything else answers no sample
+        hit = (index < len(self.sample_time_s)) & (
+            np.abs(self.sample_time_s[np.minimum(index, len(self.sample_time_s) - 1)] - self.command_time_s) < 1e-6
+        )
+        volts[index[hit]] = self.command_v[hit]
+        return volts
+
+    def answered_from_s(self) -> float:
+        """Stamp of the first sample a command answered (the start of the controlled run) [s]."""
+        return float(self.command_time_s.min()) if len(self.command_time_s) else math.inf
+
+
+def loop_trajectory(record: LoopRecord, start_s: float | None = None) -> Trajectory:
+    """The run as a :class:`rl_hil.validate.Trajectory` from ``start_s`` (default: the first answered sample)."""
+    start = record.answered_from_s() if start_s is None else start_s
+    keep = record.sample_time_s >= start - 1e-9
+    t = record.sample_time_s[keep] - start
+    volts = record.voltage_per_sample()[keep]
+    n = len(t)
+    return Trajectory(
+        time_s=t,
+        observations=np.zeros((n, 0)),
+        actions=volts[:, None],
+        rewards=np.zeros(n),
+        costs=np.zeros(n),
+        voltages=volts,
+        signals={"state": record.states[keep]},
+    )
+
+
+def loop_metrics(record: LoopRecord, hold_s: float = 1.0) -> dict[str, Any]:
+    """pendulum_metrics of the controlled part of the run, plus its counts and cutoffs."""
+    traj = loop_trajectory(record)
+    metrics: dict[str, Any] = {"samples": int(len(record.sample_time_s)), "commands": int(len(record.command_v))}
+    if len(traj.time_s) < 2:
+        return {**metrics, "controlled_s": 0.0, "time_to_upright_s": math.inf, "held_to_end": False}
+    metrics["controlled_s"] = float(traj.time_s[-1])
+    metrics |= pendulum_metrics(traj, hold_s=hold_s)
+    for key in ("cumulative_cost", "episode_return"):  # no reward model on the rig
+        metrics.pop(key, None)
+    metrics["cutoffs"] = sorted(set(record.cutoff_reasons))
+    return metrics
+
+
+def plot_loop(record: LoopRecord, path: Path, title: str = "closed loop") -> Path:
+    """θ and α [deg], the commanded voltage [V] and cutoff marks against device time; PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    start = record.answered_from_s()
+    origin = start if math.isfinite(start) else (record.sample_time_s[0] if len(record.sample_time_s) else 0.0)
+    t = record.sample_time_s - origin
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    theta, alpha = np.degrees(record.states[:, 0]), np.degrees(np.angle(np.exp(1j * record.states[:, 1])))
+    axes[0].plot(t, theta, lw=1)
+    axes[0].axhline(150, color="r", ls=":", lw=0.8)
+    axes[0].axhline(-150, color="r", ls=":", lw=0.8)
+    axes[0].set_ylabel("arm θ [deg]")
+    axes[1].plot(t, alpha, lw=1)
+    for y in (-10, 10):
+        axes[1].axhline(y, color="g", ls=":", lw=0.8)
+    axes[1].set_ylabel("pendulum α [deg]\n(0 upright)")
+    axes[2].step(record.command_time_s - origin, record.command_v, where="post", lw=1)
+    axes[2].set_ylabel("command [V]")
+    axes[2].set_xlabel("time from the first answered sample [s] (device clock)")
+    for ct, reason in zip(record.cutoff_time_s, record.cutoff_reasons):
+        for ax in axes:
+            ax.axvline(ct - origin, color="r", lw=1)
+        axes[2].annotate(reason, (ct - origin, 0), color="r", fontsize=8, rotation=90, va="bottom")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# -- from a bag ----------------------------------------------------------------------------------
+
+COUNTERS_IN_DIAGNOSTICS = {
+    "/joint_states": ("plant_node", "samples_published"),
+    "/voltage_command": ("policy_node", "commands_published"),
+    "/policy/detail": ("policy_node", "details_published"),
+}
+"""Topic → (node, diagnostics key) of the counter the node keeps of what it published there."""
+
+
+def _seconds(stamp: Any) -> float:
+    return int(stamp.sec) + int(stamp.nanosec) * 1e-9
+
+
+def record_from_bag(path: Path) -> tuple[LoopRecord, dict[str, dict[str, str]]]:
+    """The run in a bag (docs/ros2.md topics) and the last diagnostics values of each node."""
+    from rl_hil.bag.reader import read_messages
+    from rl_hil.safety import CUTOFF_REASONS
+
+    samples_t, states, command_t, command_v, cutoff_t, cutoff_names = [], [], [], [], [], []
+    last_diagnostics: dict[str, dict[str, str]] = {}
+    for topic, _, msg in read_messages(path):
+        if topic == "/joint_states":
+            samples_t.append(_seconds(msg.header.stamp))
+            states.append([msg.position[0], msg.position[1], msg.velocity[0], msg.velocity[1]])
+        elif topic == "/voltage_command":
+            command_t.append(_seconds(msg.header.stamp))
+            command_v.append(float(msg.effort[0]))
+        elif topic == "/policy/detail":
+            code = int(round(msg.data[4]))
+            if 1 <= code <= len(CUTOFF_REASONS) and (not cutoff_names or cutoff_names[-1] != CUTOFF_REASONS[code - 1]):
+                cutoff_t.append(float(msg.data[0]))
+                cutoff_names.append(CUTOFF_REASONS[code - 1])
+        elif topic == "/diagnostics":
+            for status in msg.status:
+                last_diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
+    order = np.argsort(samples_t, kind="stable")
+    record = LoopRecord(
+        sample_time_s=np.asarray(samples_t)[order],
+        states=np.asarray(states).reshape(-1, 4)[order],
+        command_time_s=np.asarray(command_t),
+        command_v=np.asarray(command_v),
+        cutoff_time_s=np.asarray(cutoff_t),
+        cutoff_reasons=cutoff_names,
+    )
+    return record, last_diagnostics
+
+
+def count_checks(counts: dict[str, int], diagnostics: dict[str, dict[str, str]]) -> tuple[bool, list[str]]:
+    """Does the bag hold every message the nodes say they published? (all checks, and a line each)"""
+    ok, lines = True, []
+    for topic, (node, key) in COUNTERS_IN_DIAGNOSTICS.items():
+        status = next((values for name, values in diagnostics.items() if name.split("/")[-1].endswith(node)), None)
+        if status is None or key not in status:
+            ok = False
+            lines.append(f"{topic}: {node} reported no '{key}' on /diagnostics")
+            continue
+        published = int(status[key])
+        in_bag = counts.get(topic, 0)
+        ok &= in_bag == published
+        lines.append(f"{topic}: {in_bag} in the bag, {published} published by {node}: {'match' if in_bag == published else 'MISMATCH'}")
+    return ok, lines
+
+
+def read_run(bag_path: Path, figure_path: Path, title: str = "rl-hil bringup") -> dict[str, Any]:
+    """Metrics, count checks and the figure of the run in ``bag_path``."""
+    from rl_hil.bag.reader import message_counts
+
+    record, diagnostics = record_from_bag(bag_path)
+    counts = message_counts(bag_path)
+    ok, lines = count_checks(counts, diagnostics)
+    plot_loop(record, figure_path, title)
+    return {
+        "metrics": loop_metrics(record),
+        "bag_counts": counts,
+        "counts_match": ok,
+        "count_checks": lines,
+        "node_diagnostics": diagnostics,
+        "figure": str(figure_path),
+    }

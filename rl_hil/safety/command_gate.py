@@ -1,0 +1,214 @@
+"""Plant-side acceptance of voltage commands (docs/ros2.md, "Plant node"). Pure: no ROS, no clock.
+
+The plant node tells the gate of every sample it publishes (``on_sample(stamp_ns)``) and of every
+command it receives (``on_command(stamp_ns, volts)``); stamps are the device time of a sample in
+integer nanoseconds, and a command carries the stamp of the sample it answers. Freshness is decided
+by stamps against stamps, never against a host clock.
+
+A command is **accepted** only if all of these hold; otherwise it is **rejected** for the first
+reason that applies (:data:`REJECT_REASONS`):
+
+==================  ===============================================================================
+reason              the command ...
+==================  ===============================================================================
+``malformed``       has a stamp that is not an integer >= 0 or a voltage that is not a real number
+                    (the node also reports messages of the wrong shape here, ``on_malformed``)
+``non_finite``      asks for NaN or ±inf volts
+``over_limit``      asks for |V| > ``voltage_limit_v`` (never clamped: the policy clamps, so a
+                    larger value means a misconfigured or broken sender)
+``late``            answers a sample more than ``command_max_age_s`` of device time older than the
+                    newest published sample (or one that old that the gate no longer tracks)
+``unknown_stamp``   answers no sample the gate was told of (a future stamp, or none published yet)
+``duplicate``       answers a sample that already had a command (accepted or rejected)
+``out_of_order``    answers a sample older than the one the last accepted command answered (applying
+                    it would put an older decision on the motor after a newer one)
+==================  ===============================================================================
+
+**A rejected command applies 0 V.** The last accepted voltage was chosen for an older state, and a
+sender that now sends garbage is not to be trusted with it either; 0 V is the state every other
+layer falls back to (policy cutoffs, the board's watchdog).
+
+Missing commands: when a sample arrives and the previous newest sample got no command, that sample
+counts as missing. After ``missing_commands_to_zero`` consecutive missing samples (reset by the next
+accepted command) :meth:`CommandGate.should_zero` is true: the node writes 0 V itself on every
+sample, which also keeps feeding the board's watchdog, until a fresh command is accepted.
+
+Every voltage the gate returns is finite, within ±``voltage_limit_v``, and 0 unless the command was
+accepted. The gate is not thread-safe; the node serializes calls.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+from rl_hil._validation import ConfigError, require_in_range, require_int
+
+REJECT_REASONS = ("malformed", "non_finite", "over_limit", "late", "unknown_stamp", "duplicate", "out_of_order")
+"""Why a command was rejected, in the order the checks run."""
+
+ACCEPTED = "accepted"
+
+MAX_COMMAND_AGE_S = 1.0
+"""Upper bound of ``command_max_age_s``: a command answering a sample older than this is never
+worth applying, and the bound keeps the set of tracked samples small (1000 at 1 kHz)."""
+
+
+@dataclass(frozen=True)
+class CommandGateConfig:
+    voltage_limit_v: float = 12.0
+    """Largest |V| a command may ask for [V]; (0, 12]."""
+    command_max_age_s: float = 0.02
+    """A command may answer a sample at most this much device time older than the newest
+    published sample [s]; [0, 1]. 0 accepts only commands answering the newest sample."""
+    missing_commands_to_zero: int = 1
+    """Consecutive samples without a command after which the node writes 0 V itself (>= 1)."""
+
+    def __post_init__(self) -> None:
+        require_in_range(self, "voltage_limit_v", 0.0, 12.0)
+        if self.voltage_limit_v <= 0.0:
+            raise ConfigError(f"CommandGateConfig.voltage_limit_v must be > 0, got {self.voltage_limit_v!r}")
+        require_in_range(self, "command_max_age_s", 0.0, MAX_COMMAND_AGE_S)
+        require_int(self, "missing_commands_to_zero", minimum=1)
+
+
+class GateDecision(NamedTuple):
+    """What to do with one command: ``volts`` is what the node writes to the device [V]."""
+
+    accepted: bool
+    volts: float
+    reason: str
+    """``"accepted"`` or one of :data:`REJECT_REASONS`."""
+
+
+@dataclass
+class GateCounters:
+    """Counts since the gate was made (or :meth:`CommandGate.reset`)."""
+
+    samples: int = 0
+    """Samples the gate was told of (in order)."""
+    samples_out_of_order: int = 0
+    """``on_sample`` calls whose stamp was not newer than the newest (ignored)."""
+    accepted: int = 0
+    rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REJECT_REASONS, 0))
+    missing: int = 0
+    """Samples that had no command by the time the next sample arrived."""
+    consecutive_missing: int = 0
+    """Missing samples since the last accepted command."""
+
+    @property
+    def late(self) -> int:
+        return self.rejected["late"]
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
+
+    def as_dict(self) -> dict[str, int]:
+        """Flat counters (``rejected_<reason>`` per reason), e.g. for diagnostics key/values."""
+        flat = {
+            "samples": self.samples,
+            "samples_out_of_order": self.samples_out_of_order,
+            "accepted": self.accepted,
+            "rejected": self.rejected_total,
+            "late": self.late,
+            "missing": self.missing,
+            "consecutive_missing": self.consecutive_missing,
+        }
+        flat.update({f"rejected_{reason}": count for reason, count in self.rejected.items()})
+        return flat
+
+
+class CommandGate:
+    """Decides which voltage commands reach the motor. See the module docstring for the rules."""
+
+    def __init__(self, config: CommandGateConfig | None = None):
+        self.config = config if config is not None else CommandGateConfig()
+        if not isinstance(self.config, CommandGateConfig):
+            raise ConfigError("CommandGate config must be a CommandGateConfig")
+        self._max_age_ns = round(self.config.command_max_age_s * 1e9)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget samples and counters (a new session: the node re-activates)."""
+        self.counters = GateCounters()
+        self._answered: OrderedDict[int, bool] = OrderedDict()
+        """Tracked samples (stamp ns → has had a command), oldest first, within the age window."""
+        self._newest_ns: int | None = None
+        self._last_accepted_ns: int | None = None
+
+    @property
+    def newest_stamp_ns(self) -> int | None:
+        return self._newest_ns
+
+    def on_sample(self, stamp_ns: int) -> bool:
+        """A sample stamped ``stamp_ns`` was published. Returns False (and ignores it) if the stamp
+        is not newer than the newest one: the HAL's stamps increase strictly, so that is a bug."""
+        if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, numbers.Integral) or stamp_ns < 0:
+            raise ValueError(f"a sample stamp must be an integer number of nanoseconds >= 0, got {stamp_ns!r}")
+        stamp_ns = int(stamp_ns)
+        c = self.counters
+        if self._newest_ns is not None and stamp_ns <= self._newest_ns:
+            c.samples_out_of_order += 1
+            return False
+        if self._newest_ns is not None and not self._answered.get(self._newest_ns, True):
+            c.missing += 1
+            c.consecutive_missing += 1
+        c.samples += 1
+        self._newest_ns = stamp_ns
+        self._answered[stamp_ns] = False
+        oldest_allowed = stamp_ns - self._max_age_ns
+        while self._answered:
+            first = next(iter(self._answered))
+            if first >= oldest_allowed:
+                break
+            del self._answered[first]
+        return True
+
+    def on_command(self, stamp_ns: object, volts: object) -> GateDecision:
+        """A command answering the sample stamped ``stamp_ns`` [ns] asks for ``volts`` [V]."""
+        if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, numbers.Integral) or stamp_ns < 0:
+            return self._reject("malformed")
+        if isinstance(volts, bool) or not isinstance(volts, numbers.Real):
+            return self._reject("malformed")
+        stamp_ns = int(stamp_ns)
+        v = float(volts)
+        # A command naming a tracked sample uses up that sample's one answer, whatever its fate,
+        # so a second command for it is a duplicate even when the first was rejected.
+        tracked = stamp_ns in self._answered
+        duplicate = tracked and self._answered[stamp_ns]
+        if tracked:
+            self._answered[stamp_ns] = True
+        if not math.isfinite(v):
+            return self._reject("non_finite")
+        if abs(v) > self.config.voltage_limit_v:
+            return self._reject("over_limit")
+        newest = self._newest_ns
+        if newest is not None and stamp_ns <= newest and newest - stamp_ns > self._max_age_ns:
+            return self._reject("late")
+        if not tracked:
+            # Within the window (or newer than the newest) yet never published: not ours.
+            return self._reject("unknown_stamp")
+        if duplicate:
+            return self._reject("duplicate")
+        if self._last_accepted_ns is not None and stamp_ns < self._last_accepted_ns:
+            return self._reject("out_of_order")
+        self._last_accepted_ns = stamp_ns
+        self.counters.accepted += 1
+        self.counters.consecutive_missing = 0
+        return GateDecision(True, v, ACCEPTED)
+
+    def on_malformed(self) -> GateDecision:
+        """A command message the node could not read (wrong shape, wrong joint): rejected, 0 V."""
+        return self._reject("malformed")
+
+    def should_zero(self) -> bool:
+        """Whether the node must write 0 V itself now (too many consecutive missing commands)."""
+        return self.counters.consecutive_missing >= self.config.missing_commands_to_zero
+
+    def _reject(self, reason: str) -> GateDecision:
+        self.counters.rejected[reason] += 1
+        return GateDecision(False, 0.0, reason)

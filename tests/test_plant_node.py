@@ -1,0 +1,355 @@
+"""The plant node in this process: lifecycle, joint_states, the command gate acting on the device,
+faults ending at 0 V. The ``sim`` backend runs the virtual QUBE in the node (fast); one test runs the
+``can`` backend against the virtual QUBE on python-can's virtual bus in a thread.
+
+Voltages are checked on the device side: the board model's ``applied_voltage_v`` and amplifier.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import uuid
+
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.context import Context
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import TransitionCallbackReturn
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from rl_hil.hal.virtual_qube import VirtualQube
+from rl_hil_nodes.messages import (
+    DIAGNOSTICS_TOPIC,
+    JOINT_STATES_TOPIC,
+    LOOP_QOS,
+    RECORD_QOS,
+    VOLTAGE_COMMAND_TOPIC,
+    stamp_from_seconds,
+    stamp_nanoseconds,
+    voltage_command,
+)
+from rl_hil_nodes.plant_node import PlantNode
+from rl_hil_sim_bridge.links import PythonCanLink
+from rl_hil_sim_bridge.runner import RealTimeRunner
+
+SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
+
+
+@pytest.fixture(scope="module")
+def context():
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.shutdown(context=ctx)
+
+
+def wait_for(predicate, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out after {timeout_s} s waiting for {what}"
+        time.sleep(0.005)
+
+
+class Harness:
+    """A plant node and a probe node (subscribes joint_states and diagnostics, publishes commands,
+    optionally answering every sample like a policy) spun by one executor in a thread."""
+
+    def __init__(self, context: Context, **parameters):
+        self.node = PlantNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()])
+        self.probe = Node(f"probe_{uuid.uuid4().hex[:8]}", context=context)
+        self.samples: list[JointState] = []
+        self.diagnostics: list[DiagnosticStatus] = []
+        self.answer_volts: float | None = None
+        """When set, every joint_states sample is answered with this voltage (stamp copied)."""
+        self.answer_once = None
+        """When set, the next sample is answered with ``answer_once(stamp)`` instead (then cleared)."""
+        self._lock = threading.Lock()
+        self.probe.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_sample, LOOP_QOS)
+        self.probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, RECORD_QOS)
+        self.commands = self.probe.create_publisher(JointState, VOLTAGE_COMMAND_TOPIC, LOOP_QOS)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.probe)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def _on_sample(self, msg: JointState) -> None:
+        with self._lock:
+            self.samples.append(msg)
+        make, self.answer_once = self.answer_once, None
+        if make is not None:
+            self.commands.publish(make(msg.header.stamp))
+        elif self.answer_volts is not None:
+            self.commands.publish(voltage_command(msg.header.stamp, self.answer_volts))
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        with self._lock:
+            self.diagnostics.extend(s for s in msg.status if s.name == "plant_node")
+
+    def configure_and_activate(self) -> None:
+        assert self.node.trigger_configure() == SUCCESS, self.node.last_error
+        wait_for(lambda: self.commands.get_subscription_count() > 0, 10.0, "the command subscription to match")
+        wait_for(lambda: self.node._joint_pub.get_subscription_count() > 0, 10.0, "the probe to match joint_states")
+        assert self.node.trigger_activate() == SUCCESS, self.node.last_error
+
+    def sample_count(self) -> int:
+        with self._lock:
+            return len(self.samples)
+
+    def latest_sample(self) -> JointState:
+        with self._lock:
+            return self.samples[-1]
+
+    def wait_samples(self, count: int, timeout_s: float = 10.0) -> None:
+        start = self.sample_count()
+        wait_for(lambda: self.sample_count() >= start + count, timeout_s, f"{count} joint_states")
+
+    def close(self) -> None:
+        self.node.shutdown_device()
+        self.executor.shutdown(timeout_sec=2.0)
+        self.thread.join(timeout=5.0)
+        self.node.destroy_node()
+        self.probe.destroy_node()
+
+
+@pytest.fixture
+def harness(context):
+    made: list[Harness] = []
+
+    def make(**parameters) -> Harness:
+        h = Harness(context, **parameters)
+        made.append(h)
+        return h
+
+    yield make
+    for h in made:
+        h.close()
+
+
+def board(h: Harness) -> VirtualQube:
+    """The sim backend's board model (device side)."""
+    return h.node.device.device
+
+
+def gate_counts(h: Harness) -> dict[str, int]:
+    return h.node.gate.counters.as_dict()
+
+
+# -- configure ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("parameters", "named"),
+    [
+        ({"backend": "usb"}, "backend"),
+        ({"backend": "slcan"}, "slcan_port"),
+        ({"backend": "can", "can_interface": "udp_multicast"}, "udp_multicast"),
+        ({"joint_names": ["arm_joint"]}, "joint_names"),
+        ({"sim_initial_state": [0.0, 3.1]}, "sim_initial_state"),
+        ({"sim_profile": "no_such_rig"}, "profile"),
+        ({"voltage_limit_v": 0.0}, "voltage_limit_v"),
+        ({"control_rate_hz": 300.0}, "state_rate_hz"),  # the sim board's rate must divide 1 kHz
+        ({"backend": "slcan", "slcan_port_file": "/nonexistent/qube.port", "device_open_timeout_s": 0.2}, "slcan_port_file"),
+        ({"backend": "slcan", "slcan_port": "/nonexistent/ttyQUBE"}, "cannot open"),
+        ({"backend": "can", "can_channel": "no-board-here", "device_open_timeout_s": 0.3}, "no sample"),
+    ],
+)
+def test_bad_parameters_or_an_unreachable_device_fail_configure_and_leave_it_unconfigured(harness, parameters, named):
+    h = harness(**parameters)
+    assert h.node.trigger_configure() == FAILURE
+    assert named in h.node.last_error
+    assert h.node.state_label == "unconfigured" and h.node.device is None
+    assert h.node._state_machine.current_state[1] == "unconfigured"
+
+
+def test_out_of_range_parameter_is_refused_when_declared(context):
+    with pytest.raises(InvalidParameterValueException, match="voltage_limit_v"):
+        PlantNode(context=context, parameter_overrides=[Parameter("voltage_limit_v", value=20.0)])
+
+
+def test_control_rate_that_is_not_the_devices_fails_configure(harness):
+    channel = f"plant-{uuid.uuid4().hex}"
+    model = VirtualQube({"state_rate_hz": 200.0})
+    runner = RealTimeRunner(model, PythonCanLink("virtual", channel))
+    thread = runner.start_thread(20.0)
+    try:
+        h = harness(backend="can", can_channel=channel, control_rate_hz=100.0)
+        assert h.node.trigger_configure() == FAILURE
+        assert "control_rate_hz" in h.node.last_error and "200" in h.node.last_error
+    finally:
+        runner.stop.set()
+        thread.join(timeout=5.0)
+        runner.link.close()
+
+
+def test_parameters_cannot_change_while_configured(harness):
+    h = harness()
+    assert h.node.trigger_configure() == SUCCESS
+    result = h.node.set_parameters([Parameter("voltage_limit_v", value=5.0)])[0]
+    assert not result.successful and "voltage_limit_v" in result.reason
+    assert h.node.trigger_cleanup() == SUCCESS
+    assert h.node.set_parameters([Parameter("voltage_limit_v", value=5.0)])[0].successful
+
+
+# -- the loop ----------------------------------------------------------------------------------------
+
+
+def test_active_node_publishes_the_hanging_pendulum_with_increasing_stamps(harness):
+    h = harness()
+    h.configure_and_activate()
+    h.wait_samples(20)
+    with h._lock:
+        samples = list(h.samples)
+    stamps = [stamp_nanoseconds(s.header.stamp) for s in samples]
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
+    assert all(int(b.header.frame_id) > int(a.header.frame_id) for a, b in zip(samples, samples[1:]))
+    last = samples[-1]
+    assert list(last.name) == ["arm_joint", "pendulum_joint"]
+    assert last.position[1] == pytest.approx(math.pi, abs=0.01) and abs(last.position[0]) < 0.01
+    assert board(h).amplifier_on
+
+
+def test_commands_answering_the_latest_sample_are_applied_on_the_device(harness):
+    h = harness()
+    h.configure_and_activate()
+    h.answer_volts = 1.5
+    wait_for(lambda: board(h).applied_voltage_v == pytest.approx(1.5), 5.0, "the board to apply 1.5 V")
+    h.wait_samples(10)
+    counts = gate_counts(h)
+    assert counts["accepted"] >= 5 and counts["rejected"] == 0
+    assert board(h).amplifier_on and h.node.commands_written >= counts["accepted"]
+
+
+@pytest.mark.parametrize(
+    ("make_command", "reason"),
+    [
+        (lambda latest: voltage_command(latest, math.nan), "non_finite"),
+        (lambda latest: voltage_command(stamp_from_seconds(max(0.0, stamp_nanoseconds(latest) * 1e-9 - 0.5)), 1.0), "late"),
+        (lambda latest: voltage_command(stamp_from_seconds(stamp_nanoseconds(latest) * 1e-9 + 60.0), 1.0), "unknown_stamp"),
+        (lambda latest: voltage_command(latest, 20.0), "over_limit"),
+        (lambda latest: JointState(header=voltage_command(latest, 1.0).header, name=["arm_joint"], effort=[1.0, 2.0]), "malformed"),
+    ],
+)
+def test_stale_or_invalid_command_is_rejected_counted_and_zeroes_the_device(harness, make_command, reason):
+    h = harness(voltage_limit_v=6.0)
+    h.configure_and_activate()
+    model = board(h)
+    model.log_commands = True
+    h.answer_volts = 2.0
+    wait_for(lambda: model.applied_voltage_v == pytest.approx(2.0), 5.0, "the board to apply 2 V")
+    h.answer_once = make_command  # one sample gets the bad command instead of its 2 V
+    wait_for(lambda: gate_counts(h)[f"rejected_{reason}"] == 1, 5.0, f"a {reason} rejection")
+    h.wait_samples(3)
+    latched = [volts for _, _, volts in model.command_log]
+    first = latched.index(2.0)
+    assert 0.0 in latched[first:], "the rejection did not put 0 V on the board"
+    assert gate_counts(h)["rejected"] == 1 and model.amplifier_on and model.applied_voltage_v == pytest.approx(2.0)
+
+
+def test_without_commands_missing_samples_are_counted_and_the_node_feeds_the_board_zeros(harness):
+    h = harness(missing_commands_to_zero=3)
+    h.configure_and_activate()
+    h.wait_samples(30)  # 300 ms of device time: six watchdog periods without a policy
+    counts = gate_counts(h)
+    assert counts["missing"] >= 25 and counts["consecutive_missing"] >= 25 and counts["accepted"] == 0
+    assert h.node.zeros_written >= counts["missing"] - 3
+    model = board(h)
+    assert model.applied_voltage_v == 0.0
+    assert model.amplifier_on and model.counters.watchdog_trips == 0  # the zeros kept the watchdog fed
+    wait_for(lambda: any(s.level == DiagnosticStatus.WARN for s in h.diagnostics), 2.0, "a WARN diagnostic")
+
+
+def test_deactivate_commands_zero_volts_and_turns_the_amplifier_off(harness):
+    h = harness()
+    h.configure_and_activate()
+    h.answer_volts = 3.0
+    wait_for(lambda: board(h).applied_voltage_v == pytest.approx(3.0), 5.0, "the board to apply 3 V")
+    assert h.node.trigger_deactivate() == SUCCESS
+    model = board(h)
+    assert not model.amplifier_on
+    count = h.sample_count()
+    h.node.device.read()  # the board keeps running: its next physics step has 0 V
+    assert model.applied_voltage_v == 0.0
+    time.sleep(0.1)
+    assert h.sample_count() <= count + 1  # no samples from an inactive node (one may be in flight)
+    assert h.node.trigger_cleanup() == SUCCESS and h.node.device is None
+
+
+def test_a_device_fault_ends_at_zero_volts_with_an_error_diagnostic_and_the_node_inactive(harness):
+    h = harness()
+    h.configure_and_activate()
+    h.answer_volts = 2.0
+    model = board(h)
+    wait_for(lambda: model.applied_voltage_v == pytest.approx(2.0), 5.0, "the board to apply 2 V")
+    model.advance = lambda now_s: []  # the board falls silent (bus-off): the next read times out
+    wait_for(lambda: h.node.state_label == "inactive", 5.0, "the node to deactivate itself")
+    assert "DeviceTimeoutError" in h.node.fault
+    assert not model.amplifier_on and model._latched_voltage == 0.0
+    wait_for(lambda: any(s.level == DiagnosticStatus.ERROR for s in h.diagnostics), 2.0, "an ERROR diagnostic")
+    error = next(s for s in h.diagnostics if s.level == DiagnosticStatus.ERROR)
+    assert "DeviceTimeoutError" in error.message
+    assert h.node._state_machine.current_state[1] == "inactive"
+
+
+def test_diagnostics_carry_the_gate_and_link_counters(harness):
+    h = harness(diagnostics_period_s=0.1)
+    h.configure_and_activate()
+    h.answer_volts = 0.5
+    h.wait_samples(20)
+    wait_for(lambda: any(dict((v.key, v.value) for v in s.values).get("lifecycle_state") == "active"
+                         and int(dict((v.key, v.value) for v in s.values)["gate_accepted"]) > 0 for s in h.diagnostics),
+             3.0, "a diagnostic with accepted commands")  # fmt: skip
+    status = h.diagnostics[-1]
+    values = {v.key: v.value for v in status.values}
+    assert status.hardware_id == "sim"
+    for key in ("gate_rejected", "gate_late", "gate_missing", "link_commands_sent", "link_timeouts", "amplifier_on"):
+        assert key in values
+
+
+@pytest.mark.flaky(reruns=1)
+def test_the_loop_runs_near_1_khz_with_the_board_simulated_in_this_process(harness, stall_monitor):
+    """The sim board's physics (about 0.25 ms per sample here) and the probe answering every sample
+    share this process and its GIL with the node, on a machine that runs other jobs, so the bounds
+    are loose; the node's own work per sample is a small part of the period."""
+    h = harness(control_rate_hz=1000.0, command_max_age_s=0.005, missing_commands_to_zero=20)
+    h.configure_and_activate()
+    h.answer_volts = 0.2
+    start, published = time.monotonic(), h.node.samples_published
+    time.sleep(2.0)
+    rate = (h.node.samples_published - published) / (time.monotonic() - start)
+    counts = gate_counts(h)
+    print(f"\n1 kHz: {rate:.0f} samples/s published, {counts['accepted']} of {counts['samples']} answered and applied")
+    assert h.node.state_label == "active" and not h.node.fault
+    assert rate > 600.0
+    assert counts["accepted"] > 0.25 * counts["samples"] and counts["rejected"] == 0
+
+
+# -- the can backend against the virtual QUBE in real time ---------------------------------------------
+
+
+def test_can_backend_against_the_virtual_qube_applies_commands_and_deactivates_to_zero(harness):
+    channel = f"plant-{uuid.uuid4().hex}"
+    model = VirtualQube({"state_rate_hz": 250.0})
+    runner = RealTimeRunner(model, PythonCanLink("virtual", channel))
+    thread = runner.start_thread(30.0)
+    try:
+        h = harness(backend="can", can_interface="virtual", can_channel=channel, control_rate_hz=250.0)
+        h.configure_and_activate()
+        h.wait_samples(20)
+        assert h.latest_sample().position[1] == pytest.approx(math.pi, abs=0.01)
+        h.answer_volts = 1.0
+        wait_for(lambda: model.applied_voltage_v == pytest.approx(1.0), 5.0, "the board to apply 1 V")
+        assert model.amplifier_on and gate_counts(h)["accepted"] > 0
+        assert h.node.trigger_deactivate() == SUCCESS
+        wait_for(lambda: not model.amplifier_on and model.applied_voltage_v == 0.0, 1.0, "0 V, amplifier off")
+        assert model.counters.watchdog_trips == 0
+    finally:
+        runner.stop.set()
+        thread.join(timeout=5.0)
+        runner.link.close()

@@ -1,0 +1,198 @@
+"""rl_hil.safety.cutoffs: every isDone reason cuts to 0 V, latches its first reason, and only a rearm
+whose condition is gone clears it; whatever the inputs, the command is finite and within saturation."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rl_hil._validation import ConfigError
+from rl_hil.safety import CUTOFF_REASONS, SafetyLimits, SafetyMonitor, cutoff_code
+
+MS = 1_000_000  # ns
+GOOD_STATE = (0.1, math.pi, 0.0, 0.0)
+
+
+def monitor(**limits) -> SafetyMonitor:
+    m = SafetyMonitor(SafetyLimits(**limits))
+    m.start(0.0)
+    return m
+
+
+def feed(m: SafetyMonitor, stamp_ns: int, t_s: float, state=GOOD_STATE, action=(0.5, 6.0), latency_s=0.0001):
+    m.begin_sample(stamp_ns, t_s)
+    finite = m.check_state(*state)
+    raw, requested = action if finite else (math.nan, math.nan)
+    return m.finish_sample(raw, requested, t_s + latency_s)
+
+
+def test_reasons_and_codes_follow_the_doc():
+    assert CUTOFF_REASONS == (
+        "arm_limit", "voltage_band", "non_finite_observation", "non_finite_action", "stale_sample",
+        "repeated_sample", "out_of_order_sample", "missed_deadline",
+    )  # fmt: skip
+    assert cutoff_code(None) == 0
+    assert [cutoff_code(r) for r in CUTOFF_REASONS] == list(range(1, 9))
+
+
+def test_limits_defaults_and_validation():
+    limits = SafetyLimits()
+    assert limits.arm_limit_rad == pytest.approx(math.radians(150.0))
+    assert (limits.voltage_band_v, limits.saturation_v) == (12.0, 12.0)
+    bad = (("deadline_s", 0.0), ("saturation_v", -1.0), ("max_sample_gap_s", math.nan), ("arm_limit_rad", "2"))
+    for field, value in bad:
+        with pytest.raises(ConfigError, match=f"SafetyLimits.{field}"):
+            SafetyLimits(**{field: value})
+
+
+def test_good_samples_pass_clamped():
+    m = monitor(saturation_v=5.0)
+    d = feed(m, 1 * MS, 0.001, action=(0.5, 6.0))
+    assert (d.command_v, d.cutoff, d.newly_latched) == (5.0, None, False)
+    d = feed(m, 2 * MS, 0.002, action=(-0.1, -1.2))
+    assert d.command_v == -1.2 and d.cutoff is None
+    assert m.samples == 2 and m.rejected_samples == 0
+
+
+@pytest.mark.parametrize(
+    ("reason", "state", "action", "latency_s"),
+    [
+        ("arm_limit", (math.radians(151.0), math.pi, 0.0, 0.0), (0.1, 1.2), 0.0001),
+        ("arm_limit", (-math.radians(151.0), math.pi, 0.0, 0.0), (0.1, 1.2), 0.0001),
+        ("voltage_band", GOOD_STATE, (1.01, 12.12), 0.0001),
+        ("non_finite_observation", (0.0, math.nan, 0.0, 0.0), None, 0.0001),
+        ("non_finite_observation", (0.0, 0.0, math.inf, 0.0), None, 0.0001),
+        ("non_finite_action", GOOD_STATE, (math.nan, math.nan), 0.0001),
+        ("non_finite_action", GOOD_STATE, (0.3, -math.inf), 0.0001),
+        ("missed_deadline", GOOD_STATE, (0.1, 1.2), 0.006),
+    ],
+)
+def test_each_sample_fault_latches_zero_volts(reason, state, action, latency_s):
+    m = monitor()
+    assert feed(m, 1 * MS, 0.001).cutoff is None
+    d = feed(m, 2 * MS, 0.002, state=state, action=action or (0.0, 0.0), latency_s=latency_s)
+    assert (d.command_v, d.cutoff, d.newly_latched) == (0.0, reason, True)
+    assert m.cutoff_counts[reason] == 1 and m.rejected_samples == 1
+    # Later good samples stay at 0 V, the first reason kept, counted once.
+    for k in range(3, 6):
+        d = feed(m, k * MS, k * 0.001)
+        assert (d.command_v, d.cutoff, d.newly_latched) == (0.0, reason, False)
+    assert m.cutoff_counts[reason] == 1 and m.rejected_samples == 4
+    assert m.rearm(0.006) == (True, f"rearmed (was latched on {reason})")
+    assert feed(m, 7 * MS, 0.007).command_v == 6.0
+
+
+def test_repeated_and_out_of_order_stamps():
+    m = monitor()
+    feed(m, 5 * MS, 0.001)
+    d = feed(m, 5 * MS, 0.002)
+    assert (d.command_v, d.cutoff, d.newly_latched) == (0.0, "repeated_sample", True)
+    assert m.rearm(0.002)[0] is False  # the last sample is the repeated one
+    feed(m, 6 * MS, 0.003)
+    assert m.rearm(0.003)[0] is True
+    d = feed(m, 4 * MS, 0.004)
+    assert d.cutoff == "out_of_order_sample" and d.command_v == 0.0
+    assert m.last_stamp_ns == 6 * MS  # an old sample does not move the reference back
+    d = feed(m, 6 * MS + 1, 0.005)  # one nanosecond newer is a new sample
+    assert d.cutoff == "out_of_order_sample"
+    assert m.rearm(0.005)[0] is True
+    assert feed(m, 7 * MS, 0.006).command_v == 6.0
+
+
+def test_first_reason_is_kept_when_several_faults_hit_one_sample():
+    m = monitor()
+    feed(m, 2 * MS, 0.001)
+    d = feed(m, 1 * MS, 0.002, state=(4.0, 0.0, 0.0, 0.0), action=(5.0, 60.0), latency_s=1.0)
+    assert d.cutoff == "out_of_order_sample"
+    assert sum(m.cutoff_counts.values()) == 1
+
+
+def test_stale_latches_without_samples_and_rearm_needs_fresh_ones():
+    m = monitor(max_sample_gap_s=0.05)
+    assert m.check_stale(0.04).cutoff is None
+    d = m.check_stale(0.051)
+    assert (d.command_v, d.cutoff, d.newly_latched) == (0.0, "stale_sample", True)
+    assert m.check_stale(0.06) == d.__class__(0.0, "stale_sample", False)
+    ok, message = m.rearm(0.07)
+    assert not ok and "no sample has arrived" in message
+    assert feed(m, 1 * MS, 0.08).command_v == 0.0  # samples back: still latched
+    ok, message = m.rearm(0.2)
+    assert not ok and "no sample for" in message
+    feed(m, 2 * MS, 0.21)
+    assert m.rearm(0.22)[0] is True
+    assert m.cutoff_counts["stale_sample"] == 1
+
+
+def test_arm_rearm_refused_while_beyond_limit():
+    m = monitor()
+    out = (math.radians(155.0), math.pi, 0.0, 0.0)
+    assert feed(m, 1 * MS, 0.001, state=out).cutoff == "arm_limit"
+    ok, message = m.rearm(0.002)
+    assert not ok and "arm_limit" in message and "155.0°" in message
+    assert m.latched == "arm_limit"
+    assert feed(m, 2 * MS, 0.003).command_v == 0.0  # back inside: still 0 V until rearm
+    assert m.rearm(0.004)[0] is True
+    assert feed(m, 3 * MS, 0.005).command_v == 6.0
+    assert m.rearms == 1
+
+
+def test_rearm_when_not_latched_is_harmless_and_finish_needs_begin():
+    m = monitor()
+    assert m.rearm(0.0) == (True, "not latched: nothing to clear")
+    with pytest.raises(RuntimeError):
+        m.finish_sample(0.0, 0.0, 0.0)
+
+
+def test_counters_are_flat_for_diagnostics():
+    m = monitor()
+    feed(m, 1 * MS, 0.001, state=(math.nan, 0.0, 0.0, 0.0))
+    counters = m.counters()
+    assert counters["cutoff_non_finite_observation"] == 1
+    assert counters["samples"] == 1 and counters["rejected_samples"] == 1 and counters["rearms"] == 0
+    assert m.cutoff_counts["non_finite_action"] == 0  # no action is computed for a bad observation
+
+
+wild = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0.0, 1e308, -1e308, math.nan, math.inf, 2.6, -2.7, 11.99, 12.0, 12.01]),
+)
+step = st.tuples(
+    st.sampled_from(["sample", "stale", "rearm"]),
+    st.integers(min_value=-3, max_value=5),  # stamp increment in ms (≤ 0: repeated / out of order)
+    st.floats(min_value=0.0, max_value=0.08),  # host time advance [s]
+    st.tuples(wild, wild, wild, wild),
+    st.tuples(wild, wild),
+    st.floats(min_value=0.0, max_value=0.01),  # latency [s]
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(steps=st.lists(step, max_size=40), saturation_v=st.floats(min_value=0.1, max_value=24.0))
+def test_any_inputs_give_a_bounded_command_and_latch_holds(steps, saturation_v):
+    m = monitor(saturation_v=saturation_v)
+    stamp, now = 1_000 * MS, 0.0
+    for kind, stamp_step, dt, state, action, latency in steps:
+        now += dt
+        before = m.latched
+        if kind == "rearm":
+            ok, _ = m.rearm(now)
+            assert ok == (m.latched is None)
+            continue
+        if kind == "stale":
+            d = m.check_stale(now)
+            assert d.command_v == 0.0
+        else:
+            stamp += stamp_step * MS
+            m.begin_sample(stamp, now)
+            finite = m.check_state(*state)
+            d = m.finish_sample(*(action if finite else (math.nan, math.nan)), now + latency)
+            assert math.isfinite(d.command_v) and abs(d.command_v) <= saturation_v
+        if before is not None:  # nothing but rearm un-latches, and the first reason stays
+            assert d.cutoff == before and d.command_v == 0.0 and not d.newly_latched
+        if d.cutoff is not None:
+            assert d.command_v == 0.0 and d.cutoff in CUTOFF_REASONS
+        assert d.cutoff == m.latched
+    assert sum(m.cutoff_counts.values()) >= (m.latched is not None)
