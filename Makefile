@@ -1,4 +1,4 @@
-# rl_hil — make run (main job), make test, make bench. Everything runs from the local .venv.
+# rl_hil — make run (main job: rl-hil bringup), make test, make bench. Everything runs from the local .venv.
 SHELL := /bin/sh
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -29,8 +29,10 @@ $(STAMP): pyproject.toml $(CONSTRAINTS)
 	$(PY) -m rl_hil_nodes.ament
 	@touch $@
 
+# The main job: the closed ROS 2 loop on the virtual QUBE with the shipped swing-up actor
+# (localhost-only discovery and a fresh ROS domain id are set by rl-hil bringup itself).
 run: venv
-	$(VENV)/bin/rl-hil swingup --out $(OUT)/
+	$(VENV)/bin/rl-hil bringup --duration 20 --out $(OUT)/bringup
 
 # Tests keep DDS on this host: localhost-only discovery, a domain id of their own (1..100, from the
 # shell's PID), and a private network namespace (only loopback) when unshare is permitted.

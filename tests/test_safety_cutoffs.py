@@ -196,3 +196,29 @@ def test_any_inputs_give_a_bounded_command_and_latch_holds(steps, saturation_v):
             assert d.command_v == 0.0 and d.cutoff in CUTOFF_REASONS
         assert d.cutoff == m.latched
     assert sum(m.cutoff_counts.values()) >= (m.latched is not None)
+
+
+def test_a_latch_carried_into_a_new_monitor_holds_until_rearm():
+    """A node that is cleaned up and configured again builds a new monitor: it starts latched."""
+    m = SafetyMonitor(SafetyLimits(max_sample_gap_s=0.05), latched="arm_limit")
+    m.start(0.0)
+    assert m.latched == "arm_limit"
+    assert feed(m, 1 * MS, 0.001).command_v == 0.0
+    assert m.rearm(0.002)[0] is True
+    assert feed(m, 2 * MS, 0.003).command_v == 6.0
+    with pytest.raises(ValueError, match="latched"):
+        SafetyMonitor(latched="no_such_reason")
+
+
+def test_rearm_needs_a_sample_after_the_latch_and_after_the_restart():
+    m = monitor()
+    m.start(0.0)
+    assert feed(m, 1 * MS, 0.001).cutoff is None
+    assert m.check_stale(1.0).newly_latched  # the plant went away
+    m.start(2.0, grace_s=5.0)  # deactivate, activate: the old samples must not count
+    ok, message = m.rearm(2.001)
+    assert not ok and "no sample has arrived since" in message
+    assert not m.is_stale(6.0)  # inside the grace for the first sample
+    assert m.is_stale(2.0 + 5.0 + 0.06)  # grace and gap over, still no sample
+    assert feed(m, 2 * MS, 7.1).command_v == 0.0  # a live sample again: still latched
+    assert m.rearm(7.101)[0] is True

@@ -99,15 +99,24 @@ class SafetyMonitor:
     of their own or the latch); ``rearms`` successful rearms.
     """
 
-    def __init__(self, limits: SafetyLimits | None = None) -> None:
+    def __init__(self, limits: SafetyLimits | None = None, latched: str | None = None) -> None:
+        """``latched``: start latched on this reason (a node that is reconfigured carries its latch
+        over, so that only :meth:`rearm` ever clears a cutoff)."""
+        if latched is not None and latched not in CUTOFF_REASONS:
+            raise ValueError(f"latched must be one of {CUTOFF_REASONS} or None, got {latched!r}")
         self.limits = limits if limits is not None else SafetyLimits()
         self.cutoff_counts: dict[str, int] = dict.fromkeys(CUTOFF_REASONS, 0)
         self.samples = 0
         self.rejected_samples = 0
         self.rearms = 0
-        self._latched: str | None = None
+        self._latched: str | None = latched
+        self._latched_at_sample = 0
+        """``samples`` when the latch was set: rearm needs a sample seen after it."""
         self._last_stamp_ns: int | None = None
         self._last_arrival_s: float | None = None
+        self._started_s: float | None = None
+        self._grace_s = 0.0
+        self._arrived_since_start = False
         # Faults seen on the most recent sample: what rearm checks ("is the condition gone?").
         self._sample_faults: list[str] = []
         self._last_theta = math.nan
@@ -128,7 +137,7 @@ class SafetyMonitor:
 
     @property
     def last_arrival_s(self) -> float | None:
-        """Host time of the last sample's arrival (or of :meth:`start`) [s]."""
+        """Host time of the last sample's arrival [s] (None before the first)."""
         return self._last_arrival_s
 
     def counters(self) -> dict[str, int]:
@@ -141,14 +150,18 @@ class SafetyMonitor:
         self._sample_faults.append(reason)
         if self._latched is None:
             self._latched = reason
+            self._latched_at_sample = self.samples
             self.cutoff_counts[reason] += 1
             self._latched_this_sample = True
 
     # -- per sample ----------------------------------------------------------------------------
 
-    def start(self, now_s: float) -> None:
-        """The loop starts at host time ``now_s`` [s]: the stale clock runs from here. Keeps a latch."""
-        self._last_arrival_s = float(now_s)
+    def start(self, now_s: float, grace_s: float = 0.0) -> None:
+        """The loop starts at host time ``now_s`` [s]: the stale clock runs from here, and the first
+        sample may take ``grace_s`` [s] longer than ``max_sample_gap_s`` (discovery). Keeps a latch."""
+        self._started_s = float(now_s)
+        self._grace_s = max(0.0, float(grace_s))
+        self._arrived_since_start = False
 
     def begin_sample(self, stamp_ns: int, arrival_s: float) -> None:
         """A sample stamped ``stamp_ns`` (device time, integer ns) arrived at host time ``arrival_s``."""
@@ -158,6 +171,7 @@ class SafetyMonitor:
         self._last_theta = math.nan
         self.samples += 1
         self._last_arrival_s = float(arrival_s)
+        self._arrived_since_start = True
         stamp_ns = int(stamp_ns)
         previous = self._last_stamp_ns
         if previous is not None and stamp_ns == previous:
@@ -205,15 +219,21 @@ class SafetyMonitor:
             newly = self._latched is None
             if newly:
                 self._latched = "stale_sample"
+                self._latched_at_sample = self.samples
                 self.cutoff_counts["stale_sample"] += 1
             return Decision(0.0, self._latched, newly)
         return Decision(0.0, self._latched, False) if self._latched is not None else _ZERO_NOT_LATCHED
 
     def is_stale(self, now_s: float) -> bool:
-        """True when the last arrival (or :meth:`start`) is more than ``max_sample_gap_s`` before ``now_s``."""
-        if self._last_arrival_s is None:
+        """True when the last arrival since :meth:`start` is more than ``max_sample_gap_s`` before
+        ``now_s`` (before the first one: :meth:`start` plus its grace plus ``max_sample_gap_s``)."""
+        if self._started_s is None:
             return False  # not started: nothing is expected yet
-        return not (_finite(now_s) and now_s - self._last_arrival_s <= self.limits.max_sample_gap_s)
+        if not _finite(now_s):
+            return True
+        if not self._arrived_since_start or self._last_arrival_s is None:
+            return now_s - self._started_s > self._grace_s + self.limits.max_sample_gap_s
+        return now_s - self._last_arrival_s > self.limits.max_sample_gap_s
 
     # -- rearm ---------------------------------------------------------------------------------
 
@@ -221,20 +241,20 @@ class SafetyMonitor:
         """Clear the latch if its condition is gone; (ok, message for the user)."""
         if self._latched is None:
             return True, "not latched: nothing to clear"
-        if self._last_arrival_s is None or self._last_stamp_ns is None:
-            return False, f"refused: latched on {self._latched} and no sample has arrived yet"
-        if self.is_stale(now_s):
-            gap = now_s - self._last_arrival_s if _finite(now_s) else math.inf
-            return False, (
-                f"refused: latched on {self._latched}; no sample for {gap:.3f} s "
-                f"(> max_sample_gap_s {self.limits.max_sample_gap_s} s)"
-            )
         if self._sample_faults:
             detail = ", ".join(dict.fromkeys(self._sample_faults))
             if "arm_limit" in self._sample_faults:
                 theta_deg, limit_deg = math.degrees(abs(self._last_theta)), math.degrees(self.limits.arm_limit_rad)
                 detail += f" (|θ| = {theta_deg:.1f}° > {limit_deg:.1f}°)"
             return False, f"refused: latched on {self._latched}; the last sample still shows {detail}"
+        if not self._arrived_since_start or self._last_stamp_ns is None or self.samples <= self._latched_at_sample:
+            return False, f"refused: latched on {self._latched} and no sample has arrived since"
+        if self.is_stale(now_s):
+            gap = now_s - self._last_arrival_s if _finite(now_s) and self._last_arrival_s is not None else math.inf
+            return False, (
+                f"refused: latched on {self._latched}; no sample for {gap:.3f} s "
+                f"(> max_sample_gap_s {self.limits.max_sample_gap_s} s)"
+            )
         reason = self._latched
         self._latched = None
         self.rearms += 1
