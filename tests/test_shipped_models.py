@@ -24,7 +24,7 @@ from rl_hil.training.validation import is_success, scenarios
 from rl_hil.validate import pendulum_metrics, simulate, tracking_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
-MODELS = ("ddpg_motor", "ddpg_qube")  # no DQN agent ships yet (docs/training.md)
+MODELS = ("ddpg_motor", "ddpg_qube", "dqn_motor")
 
 
 def shipped(name: str) -> Path:
@@ -78,7 +78,7 @@ def test_the_swing_up_policy_from_randomized_starts():
     assert all(m["held_to_end"] and m["max_abs_theta_deg"] < 150.0 for m in runs), runs
 
 
-@pytest.mark.parametrize("name", ["ddpg_motor"])
+@pytest.mark.parametrize("name", ["ddpg_motor", "dqn_motor"])
 def test_the_motor_policies_hold_the_reference_within_the_band(name):
     policy = load_policy(shipped(name) / "policy.npz")
     header = policy.metadata
@@ -88,6 +88,22 @@ def test_the_motor_policies_hold_the_reference_within_the_band(name):
         metrics = tracking_metrics(simulate(env, policy, seed=seed, options=first.options))
         # a random-step reference: every hold's steady state; a single step: the end of the run
         assert metrics.get("max_hold_sse", metrics["steady_state_error"]) <= 0.02, (seed, metrics)
+
+
+def test_the_dqn_policy_holds_the_step_from_both_starts_with_a_voltage_that_follows_the_state():
+    policy = load_policy(shipped("dqn_motor") / "policy.npz")
+    header = policy.metadata
+    by_name = {s.name: s for s in scenarios(header["env_id"], header["env_config"])}
+    for name in ("nominal", "start at 0.5 rad/s"):  # the trained 1 rad/s step, from rest and from 0.5
+        scenario = by_name[name]
+        env = gym.make(header["env_id"], config=scenario.env_config).unwrapped
+        traj = simulate(env, policy, seed=scenario.seeds[0], options=scenario.options)
+        metrics = tracking_metrics(traj)
+        assert metrics["steady_state_error"] <= 0.02, (name, metrics)
+        volts = np.asarray(traj.voltages)
+        # not one constant voltage: near full voltage while far below the reference, less once there
+        assert volts[0] >= 11.0 and np.mean(volts[-100:]) < volts[0] - 0.5, (name, volts[:3], volts[-3:])
+        assert len(np.unique(volts)) > 5, (name, np.unique(volts))
 
 
 @pytest.mark.slow
