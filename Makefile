@@ -57,6 +57,7 @@ bench: venv
 	@mkdir -p $(OUT)/bench
 	$(PY) bench/sim_speed.py --json $(OUT)/bench/sim_speed.json
 	$(PY) bench/hal_latency.py --json $(OUT)/bench/hal_latency.json
+	$(PY) bench/loop_latency.py --json $(OUT)/bench/loop_latency.json
 
 # Our DDPG/TD3 against stable-baselines3 (the optional `bench` extra) on the QUBE swing-up: a long
 # run (5 agents x 300k steps); BENCH_PEER_ARGS="--throughput-only" measures throughput in minutes.

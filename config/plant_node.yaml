@@ -25,3 +25,6 @@ plant_node:
     sim_initial_state: [0.0, 3.141592653589793, 0.0, 0.0]   # backend sim: [theta, alpha, theta_dot, alpha_dot]
     sim_profile: tutorial         # backend sim: QUBE parameter profile (tutorial | courseware)
     sim_real_style: false         # backend sim: friction, dead zone, encoder noise, transport delay
+    # Optional JSON log of every voltage the node writes (sample stamp, command counter, host time),
+    # written at deactivate/cleanup; "" records nothing. bench/loop_latency.py sets it.
+    command_log_file: ""

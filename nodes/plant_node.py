@@ -13,9 +13,15 @@ Lifecycle (the node starts unconfigured; a lifecycle client drives ``~/change_st
   ``CommandGate.on_sample`` → publish ``joint_states`` → 0 V if the gate says so → serve commands
   until the next sample is due.
 - ``voltage_command`` (executor thread): the gate (:mod:`rl_hil.safety.command_gate`) decides; the
-  decided voltage (0 V for a rejected command) is handed to the device thread, which writes it at
-  once. Only the device thread touches the device while active: the HAL device is not thread-safe,
-  and a lock held across the blocking ``read()`` would delay every command to the next sample.
+  decided voltage (0 V for a rejected command) is written at once. The HAL device is not
+  thread-safe, so one thread at a time uses it: over slcan the device thread waits for the next
+  sample in ``select()`` on the serial port and a wake pipe, holding the device lock only while it
+  reads a sample whose bytes have arrived and while it writes; the callback writes itself when the
+  lock is free, else hands the voltage over (the device thread writes it right after its read).
+  Other transports (sim, python-can virtual bus) have no descriptor to wait on: the device thread
+  alone uses the device, waits on a condition for commands until most of the period has passed,
+  then blocks in ``read()``; a lock held across that read would delay every command to the next
+  sample.
 - deactivate: stop the thread, 0 V, amplifier off. cleanup: close the device (0 V, amplifier off).
 - a fault (any exception in the device thread: HAL timeout, device fault, transport error) → the
   thread itself commands 0 V with the amplifier off and publishes an ERROR diagnostic at once; then
@@ -26,7 +32,8 @@ Lifecycle (the node starts unconfigured; a lifecycle client drives ``~/change_st
 
 Executor: single-threaded. The device thread publishes ``joint_states`` itself (no hand-off latency),
 and with rclpy 7.1's EventsExecutor spinning, a publish from another thread blocks forever and guard
-conditions are refused (measured here), so this node does not use it.
+conditions are refused (measured here), so this node does not use it. The executor thread asks for
+SCHED_FIFO (``EXECUTOR_PRIORITY``) before ``rclpy.init``, so the DDS threads made from it inherit it.
 
 Parameters (all read at configure; changes are refused while the node is configured):
 
@@ -55,16 +62,24 @@ sim_initial_state         double[]  ``sim``: [θ, α, θ̇, α̇] at open (rad, 
 sim_profile               string    ``sim``: QUBE parameter profile (``tutorial``, ``courseware``)
 sim_real_style            bool      ``sim``: the real-style mismatches (friction, dead zone, noise,
                                     delay) of ``rl_hil.hal.virtual_qube.RealStyleConfig``
+command_log_file          string    optional: JSON file of every voltage the device thread wrote
+                                    (:class:`CommandLog`), written at deactivate, cleanup and shutdown;
+                                    empty (default) records nothing
 ========================  ========  ==================================================================
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import math
+import os
+import select
 import sys
 import threading
 import time
+from array import array
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -81,7 +96,7 @@ from sensor_msgs.msg import JointState
 from rl_hil import __version__
 from rl_hil._validation import ConfigError
 from rl_hil.hal.device import CanConfig, Device, DeviceConfig, create_device
-from rl_hil.hal.errors import HalError
+from rl_hil.hal.errors import DeviceTimeoutError, HalError, ProtocolError
 from rl_hil.hal.sample import StatusFlags
 from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
 from rl_hil.realtime import freeze_heap, request_realtime
@@ -138,6 +153,7 @@ PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
     "sim_initial_state": ([0.0, math.pi, 0.0, 0.0], _descriptor("sim: [theta, alpha, theta_dot, alpha_dot] (rad, rad/s)")),
     "sim_profile": ("tutorial", _descriptor("sim: QUBE parameter profile")),
     "sim_real_style": (False, _descriptor("sim: real-style plant mismatches")),
+    "command_log_file": ("", _descriptor("JSON log of every written command (empty: none)")),
 }  # fmt: skip
 
 
@@ -153,6 +169,7 @@ class PlantSettings:
     open_timeout_s: float
     diagnostics_period_s: float
     slcan_port_file: str = ""
+    command_log_file: str = ""
 
     @property
     def period_s(self) -> float:
@@ -224,6 +241,7 @@ def settings_from_parameters(values: dict[str, Any], slcan_port: str = "") -> Pl
         open_timeout_s=float(values["device_open_timeout_s"]),
         diagnostics_period_s=float(values["diagnostics_period_s"]),
         slcan_port_file=values["slcan_port_file"] if backend == "slcan" else "",
+        command_log_file=str(values.get("command_log_file", "")),
     )
 
 
@@ -240,8 +258,98 @@ def wait_for_port_file(path: Path, timeout_s: float) -> str:
         time.sleep(0.02)
 
 
+COMMAND_LOG_CAPACITY = 1_000_000
+"""Most rows a :class:`CommandLog` keeps (about 17 min at 1 kHz, 40 MB); later writes are counted
+as dropped, so a forgotten log never grows without bound."""
+
+
+class CommandLog:
+    """Every voltage the device thread wrote, for measuring the loop (``bench/loop_latency.py``).
+
+    One row per write: ``kind`` (:data:`KINDS` index), ``stamp_ns`` (device time of the sample
+    the write answers, the ``voltage_command`` stamp; for the node's own 0 V, the newest sample's;
+    -1 for a malformed command), ``number`` (the HAL's ``commands_sent`` after the write: the
+    board's 8-bit command counter unwrapped from the device's first command, number 1),
+    ``counter`` (that 8-bit counter), ``host_ns`` (``time.monotonic_ns()`` after the write).
+    Appends cost a few array stores (no allocation but the arrays' occasional growth); the file
+    is written by the executor thread while the device thread is stopped.
+    """
+
+    COLUMNS = ("kind", "stamp_ns", "number", "counter", "host_ns")
+    KINDS = ("accepted", "rejected", "zero")
+    """accepted: a policy command the gate accepted; rejected: a command the gate refused (0 V
+    written); zero: the node's own 0 V (no fresh command, ``missing_commands_to_zero``)."""
+    ACCEPTED, REJECTED, ZERO = 0, 1, 2
+
+    def __init__(self, capacity: int = COMMAND_LOG_CAPACITY) -> None:
+        self.capacity = capacity
+        self._columns = tuple(array("q") for _ in self.COLUMNS)
+        self.dropped = 0
+        self.saved: tuple[int, int] | None = None
+        """(rows, dropped) at the last :meth:`write`."""
+
+    def __len__(self) -> int:
+        return len(self._columns[0])
+
+    def append(self, kind: int, stamp_ns: int, number: int, counter: int, host_ns: int) -> None:
+        columns = self._columns
+        if len(columns[0]) >= self.capacity:
+            self.dropped += 1
+            return
+        columns[0].append(kind)
+        columns[1].append(stamp_ns)
+        columns[2].append(number)
+        columns[3].append(counter)
+        columns[4].append(host_ns)
+
+    def rows(self) -> list[tuple[int, ...]]:
+        return list(zip(*self._columns, strict=True))
+
+    def write(self, path: Path, **extra: Any) -> None:
+        """Replace ``path`` atomically with ``{"columns", "kinds", "rows", "dropped", **extra}``."""
+        payload = {"columns": list(self.COLUMNS), "kinds": list(self.KINDS), "dropped": self.dropped, **extra}
+        payload["rows"] = [list(row) for row in self.rows()]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(payload, separators=(",", ":")))
+        os.replace(tmp, path)
+        self.saved = (len(self), self.dropped)
+
+
+SELECT_WAIT_PERIODS = 1.5
+"""A device thread waiting for the next sample's bytes gives up after this many periods from the
+last sample and calls read(), which then waits up to read_timeout_s (frames already parsed into
+python-can's own buffer, should there be any, are picked up there)."""
+
+
+def _describe(error: BaseException) -> str:
+    """``Type: message`` of ``error`` and of up to two causes (python-can hides the serial error there)."""
+    parts, seen = [], 0
+    current: BaseException | None = error
+    while current is not None and seen < 3:
+        parts.append(f"{type(current).__name__}: {current}")
+        current, seen = current.__cause__ or current.__context__, seen + 1
+    return " <- ".join(parts)
+
+
+def _transport_fd(device: Device) -> int | None:
+    """The file descriptor the device's frames arrive on, when select() can wait on it (slcan: its
+    serial port), else None (the in-process sim, python-can's virtual bus)."""
+    bus = getattr(device, "bus", None)
+    if bus is None or getattr(bus, "serialPortOrig", None) is None:
+        return None
+    try:
+        return int(bus.fileno())
+    except (NotImplementedError, OSError, ValueError, TypeError):
+        return None
+
+
 DEVICE_THREAD_PRIORITY = 20
 """SCHED_FIFO priority of the device thread (above the virtual board's 10: the host must answer)."""
+EXECUTOR_PRIORITY = 16
+"""SCHED_FIFO priority of the executor thread, requested before ``rclpy.init`` so that the DDS
+threads created from it (the shared-memory and UDP receivers that wake the executor for each
+``voltage_command``) inherit it too. Below the device thread, above the policy node's 15."""
 
 
 class PlantNode(LifecycleNode):
@@ -266,7 +374,19 @@ class PlantNode(LifecycleNode):
         self.commands_written = 0
         self.zeros_written = 0
         self._cond = threading.Condition()
-        self._pending_volts: float | None = None
+        self._pending: tuple[float, int, int] | None = None
+        """(volts, stamp ns of the answered sample or -1, CommandLog kind) decided for the device thread."""
+        self.command_log: CommandLog | None = None
+        """Every write of the device thread, when parameter ``command_log_file`` is set."""
+        # Wakes the device thread out of select() when a command is decided (see _serve_until_readable).
+        # Made once and kept for the node's life: a command callback may still write to it while
+        # the loop stops, and a closed (or reused) descriptor must never be written.
+        self._wake_r, self._wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+        self._device_lock = threading.Lock()
+        """Held by whichever thread touches the device, when ``_direct_writes``."""
+        self._direct_writes = False
+        """True while the device thread waits in select() (slcan): the command callback then writes
+        the decided voltage itself when the device is free (see _on_command)."""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._active = False
@@ -304,6 +424,7 @@ class PlantNode(LifecycleNode):
             return self._fail("configure", error)
         self.settings, self.device = settings, device
         self.gate = CommandGate(settings.gate)
+        self.command_log = CommandLog() if settings.command_log_file else None
         self._joint_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, LOOP_QOS)
         self._command_sub = self.create_subscription(JointState, VOLTAGE_COMMAND_TOPIC, self._on_command, LOOP_QOS)
         self.last_error = self.fault = ""
@@ -341,6 +462,7 @@ class PlantNode(LifecycleNode):
         # board's watchdog. Done before enable: nothing is being commanded yet.
         freeze_heap()
         try:
+            self._catch_up(self.device)
             self.device.enable()
         except HalError as error:
             self._make_safe()
@@ -348,7 +470,7 @@ class PlantNode(LifecycleNode):
         self.gate.reset()
         self.fault = self.last_error = ""
         self._fault_pending = False
-        self._pending_volts = None
+        self._pending = None
         self._stop.clear()
         self._active = True
         self.state_label = "active"
@@ -357,14 +479,47 @@ class PlantNode(LifecycleNode):
         self._report_now()
         return TransitionCallbackReturn.SUCCESS
 
+    def _catch_up(self, device: Device) -> None:
+        """Read until the newest sample is fresh (bounded by ``device_open_timeout_s``).
+
+        Between configure and activate nobody reads: the adapter's buffer fills with old samples
+        (at 1 kHz the pty holds ~1 s of them, and the board drops the rest). Parsing that backlog
+        over python-can's slcan takes hundreds of ms, longer than the board's 50 ms watchdog, so
+        ``enable`` doing it (it drains only 20 ms) saw the watchdog trip again or its own write time
+        out (measured: one activation in four failed at 1 kHz). Done here, with the amplifier off;
+        over slcan the backlog is dropped, not parsed.
+        """
+        assert self.settings is not None
+        bus = getattr(device, "bus", None)
+        if bus is not None and getattr(bus, "serialPortOrig", None) is not None:
+            # slcan: drop the queued bytes instead of parsing them. Parsing a second of 1 kHz samples
+            # keeps this (SCHED_FIFO) thread busy for most of a second, and the kernel's real-time
+            # throttling then stalls every real-time thread on the machine (seen: "RT throttling
+            # activated", then write timeouts and late samples). A frame cut in half by the flush is
+            # rejected (counted) by the HAL's parser.
+            try:
+                bus.flush()
+            except Exception as error:  # noqa: BLE001 - python-can wraps serial errors variously
+                raise HalError(f"cannot drop the adapter's queued frames: {error}") from error
+        deadline = time.monotonic() + self.settings.open_timeout_s
+        for _ in range(10_000):  # bounded: each pass parses what is queued, or waits one read timeout
+            try:
+                device.read()  # parses everything queued; raises while the newest sample is stale
+                return
+            except (DeviceTimeoutError, ProtocolError):
+                if time.monotonic() > deadline:
+                    raise
+
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._stop_loop()
         self._make_safe()
+        self._write_command_log()
         self.state_label = "inactive"
         self._report_now()
         return TransitionCallbackReturn.SUCCESS
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._write_command_log()
         self._release()
         self.fault = ""
         self.state_label = "unconfigured"
@@ -387,6 +542,18 @@ class PlantNode(LifecycleNode):
         """Stop the loop and close the device (0 V, amplifier off). Safe to call in any state."""
         self._stop_loop()
         self._release()
+        self._write_command_log()
+
+    def _write_command_log(self) -> None:
+        """Write the command log (if any) to ``command_log_file``; an error is logged, never raised."""
+        log, settings = self.command_log, self.settings
+        if log is None or settings is None or not settings.command_log_file or log.saved == (len(log), log.dropped):
+            return  # nothing new since the last write (deactivate, then cleanup, then shutdown)
+        try:
+            log.write(Path(settings.command_log_file), control_rate_hz=settings.control_rate_hz,
+                      hardware_id=settings.hardware_id)  # fmt: skip
+        except (OSError, ValueError) as error:
+            self.get_logger().error(f"could not write command_log_file {settings.command_log_file!r}: {error}")
 
     def _release(self) -> None:
         if self.device is not None:
@@ -409,6 +576,7 @@ class PlantNode(LifecycleNode):
         self._stop.set()
         with self._cond:
             self._cond.notify_all()
+        self._wake()
         thread, self._thread = self._thread, None
         if thread is not None and thread is not threading.current_thread():
             assert self.settings is not None
@@ -421,15 +589,22 @@ class PlantNode(LifecycleNode):
         device = self.device
         if device is None or not device.is_open:
             return
+        self._direct_writes = False
+        # A command callback writing at this moment holds the lock for tens of µs; never wait longer.
+        locked = self._device_lock.acquire(timeout=0.05)
         try:
             device.write_voltage(0.0)
             device.disable()
         except Exception as error:  # noqa: BLE001 - the caller is already on an error or stop path
             self.get_logger().error(f"could not command 0 V: {error}; the board's watchdog will")
+        finally:
+            if locked:
+                self._device_lock.release()
 
     # -- the loop --------------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:
-        """Executor thread: the gate decides, the device thread writes."""
+        """Executor thread: the gate decides; the voltage is written here when the device is free
+        (slcan: the device thread waits in select()), else handed to the device thread."""
         self.commands_received += 1
         if not self._active:
             self.commands_ignored_inactive += 1
@@ -440,11 +615,45 @@ class PlantNode(LifecycleNode):
             if gate is None:
                 return
             if well_formed:
-                decision = gate.on_command(stamp_nanoseconds(msg.header.stamp), msg.effort[0])
+                stamp_ns = stamp_nanoseconds(msg.header.stamp)
+                decision = gate.on_command(stamp_ns, msg.effort[0])
             else:
-                decision = gate.on_malformed()
-            self._pending_volts = decision.volts
+                stamp_ns, decision = -1, gate.on_malformed()
+            kind = CommandLog.ACCEPTED if decision.accepted else CommandLog.REJECTED
+        pending = (decision.volts, stamp_ns, kind)
+        # The device is free (the device thread is waiting in select()): write now, from this
+        # thread. A hand-off costs the device thread's wake-up plus the GIL, which the executor
+        # holds for its own bookkeeping after this callback: measured 0.4 ms p50 from decision to
+        # write at 1 kHz; written here, 0.1 ms p50 (the serial write itself) at 500 Hz.
+        if self._direct_writes and self._device_lock.acquire(blocking=False):
+            written, error = False, None
+            try:
+                device = self.device
+                if self._active and device is not None and device.is_open:
+                    with self._cond:
+                        self._pending = None  # superseded: never put an older decision after this one
+                    written = True
+                    try:
+                        self._apply(device, pending)
+                    except Exception as caught:  # noqa: BLE001 - a transport fault here is the loop's fault
+                        error = caught
+            finally:
+                self._device_lock.release()
+            if error is not None:
+                self._stop.set()  # the device thread leaves its loop; the executor then deactivates
+                self._on_fault(error, "command write")  # 0 V, amplifier off, ERROR diagnostic
+            if written:
+                return
+        with self._cond:
+            self._pending = pending
             self._cond.notify_all()
+        self._wake()
+
+    def _wake(self) -> None:
+        try:
+            os.write(self._wake_w, b"x")
+        except (BlockingIOError, OSError):
+            pass  # the pipe is full: the device thread has a wake-up waiting already
 
     def _arm_joint(self) -> str:
         return self.settings.joint_names[0] if self.settings is not None else ARM_JOINT
@@ -461,21 +670,36 @@ class PlantNode(LifecycleNode):
         # cores) normal scheduling let it stall 54 ms and the watchdog tripped. SCHED_FIFO where
         # permitted: the loop blocks on the transport between samples, so it leaves the core to others.
         self.realtime = request_realtime(DEVICE_THREAD_PRIORITY)
+        log = self.command_log
+        readable_fd = None if paced_here else _transport_fd(device)
+        # select() path: the device lock is held while this thread uses the device, released while
+        # it waits; the command callback may write in between. Otherwise this thread alone writes.
+        lock = self._device_lock if readable_fd is not None else contextlib.nullcontext()
+        self._direct_writes = readable_fd is not None
         next_tick = time.monotonic()
         try:
             while not self._stop.is_set():
-                sample = device.read()
-                self._write_pending(device)  # a command decided while read() waited: apply it now
+                with lock:
+                    sample = device.read()
+                    self._write_pending(device)  # a command decided while read() waited: apply it now
                 message = joint_state_from_sample(sample, settings.joint_names)
+                stamp_ns = stamp_nanoseconds(message.header.stamp)
                 with self._cond:
-                    gate.on_sample(stamp_nanoseconds(message.header.stamp))
+                    gate.on_sample(stamp_ns)
                     zero = gate.should_zero()
                 publisher.publish(message)
                 self.samples_published += 1
                 self._board_flags = sample.flags
                 if zero:
-                    device.write_voltage(0.0)
-                    self.zeros_written += 1
+                    with lock:
+                        device.write_voltage(0.0)
+                        self.zeros_written += 1
+                        if log is not None:
+                            log.append(CommandLog.ZERO, stamp_ns, device.counters.commands_sent,
+                                       device.command_counter, time.monotonic_ns())  # fmt: skip
+                if readable_fd is not None:
+                    self._serve_until_readable(device, readable_fd, sample.host_time_s + SELECT_WAIT_PERIODS * period)
+                    continue
                 if paced_here:
                     next_tick += period
                     if next_tick < time.monotonic() - period:
@@ -485,32 +709,79 @@ class PlantNode(LifecycleNode):
                     deadline = sample.host_time_s + COMMAND_WAIT_FRACTION * period
                 self._serve_commands(device, deadline)
         except Exception as error:  # noqa: BLE001 - any fault ends at 0 V, reported, never a crash
+            self._direct_writes = False
             self._on_fault(error)
+        finally:
+            self._direct_writes = False
 
     def _write_pending(self, device: Device) -> None:
         with self._cond:
-            volts, self._pending_volts = self._pending_volts, None
-        if volts is not None:
-            device.write_voltage(volts)
-            self.commands_written += 1
+            pending, self._pending = self._pending, None
+        if pending is not None:
+            self._apply(device, pending)
+
+    def _apply(self, device: Device, pending: tuple[float, int, int]) -> None:
+        """Write one decided command (the caller is the one thread using the device now)."""
+        volts, stamp_ns, kind = pending
+        device.write_voltage(volts)
+        self.commands_written += 1
+        log = self.command_log
+        if log is not None:
+            log.append(kind, stamp_ns, device.counters.commands_sent, device.command_counter, time.monotonic_ns())
 
     def _serve_commands(self, device: Device, deadline: float) -> None:
         """Write each decided command as it comes until ``deadline`` (time.monotonic) or stop."""
         for _ in range(10_000):  # bounded: each pass waits for a command or ends at the deadline
             with self._cond:
                 remaining = deadline - time.monotonic()
-                if self._pending_volts is None and remaining > 0.0 and not self._stop.is_set():
+                if self._pending is None and remaining > 0.0 and not self._stop.is_set():
                     self._cond.wait(timeout=remaining)
             self._write_pending(device)
             if time.monotonic() >= deadline or self._stop.is_set():
                 return
 
-    def _on_fault(self, error: BaseException) -> None:
-        """Device thread: 0 V and amplifier off first, then report; the executor deactivates."""
+    def _serve_until_readable(self, device: Device, fd: int, deadline: float) -> None:
+        """Write each decided command at once until the transport has bytes for the next sample.
+
+        One select() on the transport and the wake pipe: a command is written the moment the
+        executor decides it, and the next sample is read the moment its first frame arrives.
+        (Waiting on the condition until a fixed fraction of the period, then blocking in read(),
+        held a command that came after that point until the next sample was parsed: measured at
+        1 kHz, 0.45 ms p50 from decision to write.) At ``deadline`` (time.monotonic) it returns
+        anyway, so read() reports a silent board with its own timeout.
+
+        Known gap: the adapter acknowledges every command with 2 bytes, which also make the port
+        readable; read() then waits, lock held, for the next sample, so a second command in the
+        same period (late ones at 1 kHz) is handed over and written after that sample is read.
+        """
+        wake = self._wake_r
+        for _ in range(10_000):  # bounded: each pass ends on a command, a frame, or the deadline
+            if self._stop.is_set():
+                return
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return
+            try:
+                ready, _, _ = select.select([fd, wake], [], [], remaining)
+            except InterruptedError:
+                continue
+            if wake in ready:
+                try:
+                    os.read(wake, 4096)
+                except BlockingIOError:
+                    pass
+            with self._device_lock:
+                self._write_pending(device)
+            if fd in ready:
+                return
+
+    def _on_fault(self, error: BaseException, where: str = "device loop") -> None:
+        """Device thread (or a command write in the executor, ``where``): 0 V and amplifier off
+        first, then report; the executor deactivates."""
         self._make_safe()
         self._active = False
-        self.fault = f"{type(error).__name__}: {error}"
-        self.last_error = f"device loop stopped: {self.fault}"
+        self.fault = _describe(error)
+        self.last_error = f"{where} stopped: {self.fault}"
         sample = getattr(error, "sample", None)
         if sample is not None:
             self._board_flags = sample.flags
@@ -609,6 +880,10 @@ def main(args: list[str] | None = None) -> int:
     _parse_command_line(argv)
     # A busy pure-Python thread otherwise holds the GIL for 5 ms, far beyond a 1 kHz period.
     sys.setswitchinterval(0.0005)
+    # Before rclpy.init: every thread made from here on (DDS's receivers, the device thread) starts
+    # with SCHED_FIFO where permitted. Measured at 1 kHz with two training jobs on both cores: with
+    # the executor and DDS threads under normal scheduling a command waited 2-3 ms (p50) for them.
+    request_realtime(EXECUTOR_PRIORITY)
     rclpy.init(args=argv)
     node = None
     try:

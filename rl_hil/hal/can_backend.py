@@ -45,8 +45,14 @@ class CanDevice(Device):
 
     def _send(self, arbitration_id: int, data: bytes) -> None:
         assert self.bus is not None
+        # Over slcan, a non-blocking write (timeout 0): with a timeout, pyserial checks the clock
+        # *after* a complete os.write and raises "Write timeout" if this thread was preempted for
+        # longer than the timeout in between (seen here on a loaded machine: the plant node faulted
+        # on a command that had gone out). A full adapter buffer then loses the frame, which the
+        # board's watchdog covers, instead of blocking the control loop.
+        timeout = 0.0 if getattr(self.bus, "serialPortOrig", None) is not None else 0.01
         try:
-            self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False), timeout=0.01)
+            self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False), timeout=timeout)
         except can.CanError as error:
             raise DeviceFaultError(f"CAN transmit failed (bus-off or adapter gone): {error}", ("bus_off",)) from error
 
