@@ -63,7 +63,8 @@ class BringupConfig:
     startup_timeout_s: float = 30.0
     """Longest wait for a child to come up (its lifecycle services, the board's terminal) [s]."""
     domain_id: int | None = None
-    """ROS_DOMAIN_ID of the run; None draws a fresh one in 1..100."""
+    """ROS_DOMAIN_ID of the run (0..232, the range whose DDS ports fit under 65535; 102..214 overlap
+    Linux's ephemeral ports, so a port there can be taken); None draws a fresh one in 1..100."""
 
     def __post_init__(self) -> None:
         require_positive(self, "duration_s", "control_rate_hz", "startup_timeout_s")
@@ -74,9 +75,9 @@ class BringupConfig:
             if not isinstance(getattr(self, name), dict):
                 raise ConfigError(f"BringupConfig.{name} must be a mapping, got {getattr(self, name)!r}")
         if self.domain_id is not None and (
-            isinstance(self.domain_id, bool) or not isinstance(self.domain_id, int) or not 0 <= self.domain_id <= 101
+            isinstance(self.domain_id, bool) or not isinstance(self.domain_id, int) or not 0 <= self.domain_id <= 232
         ):
-            raise ConfigError(f"BringupConfig.domain_id must be an integer in 0..101, got {self.domain_id!r}")
+            raise ConfigError(f"BringupConfig.domain_id must be an integer in 0..232, got {self.domain_id!r}")
         if not Path(self.policy_file).is_file():
             raise ConfigError(f"BringupConfig.policy_file {self.policy_file!r} does not exist")
 
@@ -152,6 +153,10 @@ class RunFailed(RuntimeError):
     pass
 
 
+SHUTDOWN_STEP_TIMEOUT_S = 5.0
+"""Longest wait for one lifecycle transition during shutdown [s] (a hung node must not hold 0 V up)."""
+
+
 class Bringup:
     """Starts, drives and supervises one run; ``run()`` returns the summary dict."""
 
@@ -170,7 +175,6 @@ class Bringup:
         self.cutoffs_seen: list[str] = []
         self.first_command_s: float | None = None
         """time.monotonic() when the first voltage_command was seen."""
-        """time.monotonic() when the policy node became active."""
 
     # -- processes -------------------------------------------------------------------------------
     def _start_children(self) -> None:
@@ -213,12 +217,25 @@ class Bringup:
         for status in msg.status:
             name = status.name.rsplit("/", 1)[-1]
             values = {kv.key: kv.value for kv in status.values}
-            if name == "plant_node" and status.level == DiagnosticStatus.ERROR and self.plant_fault is None:
-                self.plant_fault = status.message
+            # An ERROR from an unconfigured plant node is a refused configure (the transition's
+            # failure reports it, and nothing is open to fault), not a fault of a running loop.
+            unconfigured = values.get("lifecycle_state") == "unconfigured"
+            if name == "plant_node" and status.level == DiagnosticStatus.ERROR and not unconfigured:
+                if self.plant_fault is None:
+                    self.plant_fault = status.message
             reason = values.get("latched_reason")
             if name == "policy_node" and reason and reason not in self.cutoffs_seen:
                 self.cutoffs_seen.append(reason)
                 print(f"bringup: policy_node cut off: {reason} (0 V until ~/rearm)", flush=True)
+
+    def _other_nodes(self, listen_s: float = 0.5) -> list[str]:
+        """Nodes other than this one seen in the domain within ``listen_s`` (discovery's first round)."""
+        end = time.monotonic() + listen_s
+        others: list[str] = []
+        while time.monotonic() < end and not others:
+            self._spin(0.05)
+            others = [name for name in self.node.get_node_names() if name != "bringup"]
+        return others
 
     def _check_children(self) -> None:
         if self.plant_fault is not None:
@@ -228,12 +245,14 @@ class Bringup:
             if code is not None:
                 raise RunFailed(f"{child.name} exited with code {code}; the end of {child.log_path}:\n{child.tail()}")
 
-    def _wait_for(self, condition: Any, what: str, timeout_s: float | None = None) -> None:
+    def _wait_for(self, condition: Any, what: str, timeout_s: float | None = None, supervise: bool = True) -> None:
+        """Spin until ``condition()``; RunFailed on timeout, or (``supervise``) a dead child or a stop."""
         deadline = time.monotonic() + (timeout_s or self.config.startup_timeout_s)
         while not condition():
-            self._check_children()
-            if self.stop_requested:
-                raise RunFailed(f"stopped while waiting for {what}")
+            if supervise:
+                self._check_children()
+                if self.stop_requested:
+                    raise RunFailed(f"stopped while waiting for {what}")
             if time.monotonic() > deadline:
                 raise RunFailed(f"timed out waiting for {what}")
             self._spin(0.05)
@@ -252,15 +271,16 @@ class Bringup:
             rclpy.spin_once(self.node, timeout_sec=min(left, 0.05))
 
     # -- lifecycle -------------------------------------------------------------------------------
-    def _transition(self, target: str, transition_id: int, label: str) -> None:
+    def _transition(self, target: str, transition_id: int, label: str, supervise: bool = True) -> None:
         from lifecycle_msgs.msg import Transition
         from lifecycle_msgs.srv import ChangeState
 
+        timeout = None if supervise else SHUTDOWN_STEP_TIMEOUT_S
         client = self.node.create_client(ChangeState, f"/{target}/change_state")
         try:
-            self._wait_for(client.service_is_ready, f"/{target}/change_state")
+            self._wait_for(client.service_is_ready, f"/{target}/change_state", timeout, supervise)
             future = client.call_async(ChangeState.Request(transition=Transition(id=transition_id)))
-            self._wait_for(future.done, f"{target} to {label}")
+            self._wait_for(future.done, f"{target} to {label}", timeout, supervise)
             if not future.result().success:
                 child = self.children[target]
                 raise RunFailed(f"{target} refused to {label}; the end of {child.log_path}:\n{child.tail()}")
@@ -274,14 +294,29 @@ class Bringup:
     # -- the run ---------------------------------------------------------------------------------
     def start(self) -> None:
         """Children up, both managed nodes configured and active (the policy last): the run starts."""
-        from lifecycle_msgs.msg import Transition
-
-        os.environ.update(ros_environment(self.domain_id))  # before rclpy.init: this process too
         import rclpy
+        from lifecycle_msgs.msg import Transition
+        from rclpy.signals import SignalHandlerOptions
 
-        if not rclpy.ok():
-            rclpy.init()
-        self.node = rclpy.create_node("bringup")
+        # bringup handles SIGINT/SIGTERM itself (a stop request): with rclpy's handlers the context
+        # would be shut down at once and the safe shutdown below could no longer drive the nodes.
+        for _ in range(5):  # bounded: a few fresh domain ids
+            os.environ.update(ros_environment(self.domain_id))  # before rclpy.init: this process too
+            if not rclpy.ok():
+                rclpy.init(domain_id=self.domain_id, signal_handler_options=SignalHandlerOptions.NO)
+            self.node = rclpy.create_node("bringup")
+            if self.config.domain_id is not None:
+                break
+            others = self._other_nodes()
+            if not others:
+                break
+            print(f"bringup: ROS domain {self.domain_id} is in use ({', '.join(others)}); drawing another")
+            self.node.destroy_node()
+            self.node = None
+            rclpy.try_shutdown()
+            self.domain_id = 1 + secrets.randbelow(100)
+        else:
+            raise RunFailed("found no free ROS domain id in 5 draws; pass --domain-id")
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import JointState
 
@@ -331,42 +366,63 @@ class Bringup:
         except RunFailed as error:
             failure = str(error)
             print(f"bringup: {failure}", file=sys.stderr, flush=True)
+        except Exception as error:  # noqa: BLE001 - whatever broke, the children are stopped and it is reported
+            failure = f"{type(error).__name__}: {error}"
+            print(f"bringup: unexpected error: {failure}", file=sys.stderr, flush=True)
         finally:
             self.stop()
         return self.report(failure)
 
     def _shut_down(self) -> None:
-        """0 V first (policy, then plant), then the recorder closes the bag, then the board stops."""
+        """0 V first: deactivate the policy, then the plant (0 V, amplifier off), clean both up; then
+        stop the processes in the same order, the recorder (which closes the bag) and the board last.
+        Runs to the end whatever failed before or fails here (a dead child, a refused transition)."""
         from lifecycle_msgs.msg import Transition
 
+        # (node, transition, label, the state it starts from)
         steps = [
-            ("policy_node", Transition.TRANSITION_DEACTIVATE, "deactivate"),
-            ("plant_node", Transition.TRANSITION_DEACTIVATE, "deactivate"),
-            ("policy_node", Transition.TRANSITION_CLEANUP, "clean up"),
-            ("plant_node", Transition.TRANSITION_CLEANUP, "clean up"),
+            ("policy_node", Transition.TRANSITION_DEACTIVATE, "deactivate", "active"),
+            ("plant_node", Transition.TRANSITION_DEACTIVATE, "deactivate", "active"),
+            ("policy_node", Transition.TRANSITION_CLEANUP, "clean up", "inactive"),
+            ("plant_node", Transition.TRANSITION_CLEANUP, "clean up", "inactive"),
         ]
-        for target, transition, label in steps:
-            child = self.children.get(target)
-            if self.node is None or child is None or child.exited() is not None:
-                continue
-            try:
-                self._transition_quietly(target, transition, label)
-            except RunFailed as error:
-                print(f"bringup: during shutdown: {error}", file=sys.stderr)
-        if self.node is not None:
-            self._spin(0.5)  # the nodes' last diagnostics reach the recorder before it stops
-        for name, sig in (("recorder", signal.SIGINT), ("plant_node", signal.SIGINT), ("policy_node", signal.SIGINT),
-                          ("virtual_qube", signal.SIGTERM)):  # fmt: skip
-            if name in self.children:
-                self.children[name].stop(sig)
-
-    def _transition_quietly(self, target: str, transition: int, label: str) -> None:
-        stop = self.stop_requested
-        self.stop_requested = False  # a Ctrl-C must not cut the safe shutdown short
         try:
-            self._transition(target, transition, label)
+            for target, transition, label, start_state in steps:
+                child = self.children.get(target)
+                if self.node is None or child is None or child.exited() is not None:
+                    continue
+                # rclpy's change_state service does not answer a transition the current state lacks
+                # (the callback raises RCLError; measured: a plant node that deactivated itself after
+                # a fault), so such a step would only wait out its timeout.
+                state = self._state_label(target)
+                if state is not None and state != start_state:
+                    continue
+                try:
+                    self._transition(target, transition, label, supervise=False)
+                except Exception as error:  # noqa: BLE001 - shutdown goes on: the next layer still acts
+                    print(f"bringup: during shutdown, {target} {label}: {error}", file=sys.stderr)
+            if self.node is not None:
+                self._spin(0.5)  # the nodes' last diagnostics reach the recorder before it stops
         finally:
-            self.stop_requested = stop
+            for name, sig in (("policy_node", signal.SIGINT), ("plant_node", signal.SIGINT),
+                              ("recorder", signal.SIGINT), ("virtual_qube", signal.SIGTERM)):  # fmt: skip
+                if name in self.children:
+                    self.children[name].stop(sig)
+
+    def _state_label(self, target: str) -> str | None:
+        """``target``'s lifecycle state label (``active``, ``inactive``, …), or None if it does not answer."""
+        from lifecycle_msgs.srv import GetState
+
+        client = self.node.create_client(GetState, f"/{target}/get_state")
+        try:
+            self._wait_for(client.service_is_ready, f"/{target}/get_state", SHUTDOWN_STEP_TIMEOUT_S, supervise=False)
+            future = client.call_async(GetState.Request())
+            self._wait_for(future.done, f"the state of {target}", SHUTDOWN_STEP_TIMEOUT_S, supervise=False)
+            return future.result().current_state.label
+        except RunFailed:
+            return None
+        finally:
+            self.node.destroy_client(client)
 
     # -- after the run ---------------------------------------------------------------------------
     def report(self, failure: str | None) -> dict[str, Any]:

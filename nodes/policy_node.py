@@ -128,6 +128,8 @@ class PolicyNode(LifecycleNode):
         self._subscription = None
         self._active = False
         """True between activate and deactivate: only then are samples answered."""
+        self._carried_latch: str | None = None
+        """The cutoff latched when the node was last cleaned up: the next configure starts latched."""
         self._stale_timer = None
         self._diagnostics_timer = None
         self._rearm_service = None
@@ -145,6 +147,8 @@ class PolicyNode(LifecycleNode):
             policy_file = self.get_parameter("policy_file").value
             if not policy_file:
                 raise ValueError("parameter policy_file is empty: give the exported policy (.npz) to run")
+            if not Path(policy_file).is_file():  # checked here so that the message names the parameter
+                raise ValueError(f"parameter policy_file: {policy_file!r} does not exist or is not a file")
             limits = SafetyLimits(
                 arm_limit_rad=math.radians(values["arm_limit_deg"]),
                 voltage_band_v=values["voltage_band_v"],
@@ -165,7 +169,8 @@ class PolicyNode(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         runtime.act(0.0, math.pi, 0.0, 0.0)  # warm up: the first call pays numpy's lazy set-up
         self.runtime = runtime
-        self.monitor = SafetyMonitor(limits)
+        # A latch survives cleanup and configure: only ~/rearm clears a cutoff.
+        self.monitor = SafetyMonitor(limits, latched=self._carried_latch)
         self.malformed_messages = 0
         self.commands_published = 0
         self.details_published = 0
@@ -192,7 +197,7 @@ class PolicyNode(LifecycleNode):
         freeze_heap()
         # The stale clock starts FIRST_SAMPLE_GRACE_S after activation: the plant's publisher may
         # not have matched our subscription yet (discovery took 2 s here under load).
-        monitor.start(time.monotonic() + FIRST_SAMPLE_GRACE_S)
+        monitor.start(time.monotonic(), grace_s=FIRST_SAMPLE_GRACE_S)
         self._active = True
         self.get_logger().info("active" + (f" (latched on {monitor.latched})" if monitor.latched else ""))
         self._publish_diagnostics("activated")
@@ -244,6 +249,8 @@ class PolicyNode(LifecycleNode):
                 self.destroy_publisher(publisher)
                 setattr(self, name, None)
         self.runtime = None
+        if self.monitor is not None:
+            self._carried_latch = self.monitor.latched
         self.monitor = None
 
     # -- the loop ------------------------------------------------------------------------------
@@ -310,7 +317,8 @@ class PolicyNode(LifecycleNode):
         now = time.monotonic()
         decision = monitor.check_stale(now)
         if decision.newly_latched:
-            gap = now - monitor.last_arrival_s
+            last = monitor.last_arrival_s
+            gap = math.inf if last is None else now - last
             self._report_cutoff(decision, f"host time {now:.3f} s, {gap:.3f} s after the last sample")
         if monitor.is_stale(now):
             self._publish_zero()
@@ -405,6 +413,7 @@ def main(args: list[str] | None = None) -> int:
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
+    executor = None
     try:
         try:
             node = PolicyNode()
@@ -423,10 +432,19 @@ def main(args: list[str] | None = None) -> int:
         finally:
             if rclpy.ok() and node.state_label == "active":
                 node.trigger_deactivate()  # 0 V before leaving
+                time.sleep(0.1)  # let the middleware deliver it before the participant goes away
         return 0
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        if executor is not None:
+            # Done with the executor before the node's entities go: destroying them under a live
+            # EventsExecutor corrupted the heap at exit (SIGABRT "malloc_consolidate(): unaligned
+            # fastbin chunk", SIGSEGV: 5 of 24 bringup runs; cf. ros2/rclpy#1644).
+            if node is not None:
+                executor.remove_node(node)
+            executor.shutdown()
+            del executor
         if node is not None:
             node.destroy_node()
         if rclpy.ok():

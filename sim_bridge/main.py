@@ -8,7 +8,8 @@ terminal's path to ``--port-file`` (and stdout) once it is ready; a host then op
 ``can.Bus(interface="slcan", channel=PATH)``. ``--config`` is a YAML mapping of
 :class:`rl_hil.hal.virtual_qube.VirtualQubeConfig` fields (``real_style:``, ``faults:`` …);
 ``--real-style`` starts from the real-style profile. SIGTERM/SIGINT stop it cleanly; ``--stats-json``
-then receives the run's counters, jitter and (with ``--log-commands``) every applied command.
+then receives the run's counters, jitter and (with ``--log-commands``) every applied command and
+every change of the amplifier state.
 """
 
 from __future__ import annotations
@@ -111,6 +112,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "amplifier_on": device.amplifier_on,
             "watchdog_tripped": device.watchdog_tripped,
             "commands": device.command_log if args.log_commands else [],
+            # (device time s, amplifier on, cause): with "commands", the voltage applied at any time.
+            "amplifier_events": device.amplifier_log if args.log_commands else [],
         }
         args.stats_json.parent.mkdir(parents=True, exist_ok=True)
         args.stats_json.write_text(json.dumps(payload))

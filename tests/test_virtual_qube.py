@@ -121,6 +121,25 @@ def test_after_a_watchdog_trip_only_a_disable_enable_edge_turns_the_amplifier_ba
     assert not qube.watchdog_tripped
 
 
+def test_amplifier_log_records_every_change_with_its_device_time_and_cause() -> None:
+    qube = VirtualQube()
+    qube.log_commands = True
+    host = Host(qube)
+    host.send(3.0, True, 0.0)  # on
+    host.send(3.0, True, 0.01)  # no change: not logged
+    qube.advance(0.2)  # watchdog: the last command at 0.01 s, trip on the first tick after 0.06 s
+    host.send(0.0, False, 0.2)  # the amplifier is already off: not a change
+    host.send(2.0, True, 0.21)  # on again (the disable armed it)
+    host.send(0.0, False, 0.22)  # off by command
+    assert qube.amplifier_log == [
+        (0.0, True, "enable"),
+        (pytest.approx(0.061), False, "watchdog"),
+        (0.21, True, "enable"),
+        (0.22, False, "disable"),
+    ]
+    assert [volts for _, _, volts in qube.command_log] == [3.0, 3.0, 0.0, 2.0, 0.0]
+
+
 # --- command checks ----------------------------------------------------------------------------
 
 

@@ -233,7 +233,13 @@ class VirtualQube:
         self._stall_counts: int | None = None
         self._stuck_counts: int | None = None
         self.command_log: list[tuple[int, float, float]] = []
-        """(counter, device time latched, voltage) of every valid command, when ``log_commands``."""
+        """(counter, device time latched, voltage) of every valid command, when ``log_commands``. The
+        voltage is the one latched, so 0 while the amplifier is off."""
+        self.amplifier_log: list[tuple[float, bool, str]] = []
+        """(device time [s], amplifier on after it, cause) of every change of the amplifier state, when
+        ``log_commands``; cause is ``enable`` or ``disable`` (a command), ``watchdog`` or ``stall``.
+        With :attr:`command_log` it gives the voltage applied at any time: a switch-off applies 0 V
+        at once, whatever was latched."""
         self.log_commands = False
 
     # -- host → device --------------------------------------------------------------------------
@@ -268,10 +274,13 @@ class VirtualQube:
         self._last_valid_command_s = now_s
         self.last_command_counter = command.counter
         if not command.amplifier_enable:
+            if self.amplifier_on:
+                self._log_amplifier(now_s, "disable")
             self._amplifier_off()
             self._enable_armed = True
         elif not self.amplifier_on and self._enable_armed:
             self.amplifier_on = True
+            self._log_amplifier(now_s, "enable")
             self.watchdog_tripped = False
             self.stall = False
             self._stall_since = None
@@ -290,6 +299,11 @@ class VirtualQube:
         if self.log_commands:
             self.command_log.append((command.counter, effect_s, volts))
         return True
+
+    def _log_amplifier(self, now_s: float, cause: str) -> None:
+        """Record a change of the amplifier state (made just before or after this call)."""
+        if self.log_commands:
+            self.amplifier_log.append((now_s, cause == "enable", cause))
 
     def _amplifier_off(self) -> None:
         """Amplifier off and nothing latched or in flight, so a later enable starts from 0 V."""
@@ -335,6 +349,7 @@ class VirtualQube:
             self._next_heartbeat_s += cfg.heartbeat_period_s
         # Watchdog for the period starting now: 0 V within timeout + one period of the last command.
         if self.amplifier_on and self.time_s - self._last_valid_command_s > cfg.watchdog_timeout_s:
+            self._log_amplifier(self.time_s, "watchdog")
             self._amplifier_off()
             self.watchdog_tripped = True
             self._enable_armed = False
@@ -371,6 +386,7 @@ class VirtualQube:
         if self._stall_since is None or counts != self._stall_counts:
             self._stall_since, self._stall_counts = self.time_s, counts
         elif self.time_s - self._stall_since >= cfg.stall_time_s:
+            self._log_amplifier(self.time_s, "stall")
             self.amplifier_on = False
             self.stall = True
             self._enable_armed = False
