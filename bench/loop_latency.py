@@ -251,7 +251,9 @@ def load_text() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-def run_rate(rate_hz: float, seconds: float, domain_id: int, run_root: Path, policy: Path) -> dict[str, Any]:
+def run_rate(
+    rate_hz: float, seconds: float, domain_id: int, run_root: Path, policy: Path, record: bool = True
+) -> dict[str, Any]:
     """One bringup run at ``rate_hz`` for ``seconds`` of controlled run; returns the row."""
     from rl_hil_nodes.bringup import Bringup, BringupConfig, RunFailed
 
@@ -266,6 +268,7 @@ def run_rate(rate_hz: float, seconds: float, domain_id: int, run_root: Path, pol
         policy_node=dict(BENCH_POLICY_PARAMETERS),
         output_dir=str(out),
         domain_id=domain_id,
+        record=record,
     )
     bringup = Bringup(config)
     load_before = load_text()
@@ -282,6 +285,7 @@ def run_rate(rate_hz: float, seconds: float, domain_id: int, run_root: Path, pol
     load_after = load_text()
     row: dict[str, Any] = {
         "rate_hz": rate_hz,
+        "recorder": record,
         "seconds": seconds,
         "domain_id": domain_id,
         "failure": failure,
@@ -367,6 +371,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--policy", type=Path, default=DEFAULT_POLICY, help="exported actor (default: shipped)")
     parser.add_argument("--domain-id", type=int, default=DEFAULT_DOMAIN_ID, help="ROS_DOMAIN_ID of the first run")
     parser.add_argument("--keep-runs", type=Path, help="keep the run directories (bags, logs) here")
+    parser.add_argument("--no-recorder", action="store_true", help="the loop alone, without the recorder process")
     args = parser.parse_args(argv)
     if not 0 < args.seconds <= 600:
         parser.error("--seconds must be in (0, 600]")
@@ -380,7 +385,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         for i, rate in enumerate(args.rates):
             print(f"measuring the loop at {rate:.0f} Hz for {args.seconds:g} s (load {load_text()}) ...", flush=True)
-            rows.append(run_rate(rate, args.seconds, args.domain_id + i, run_root, args.policy))
+            rows.append(run_rate(rate, args.seconds, args.domain_id + i, run_root, args.policy, not args.no_recorder))
     finally:
         if args.keep_runs is None:
             shutil.rmtree(run_root, ignore_errors=True)

@@ -59,6 +59,9 @@ class BringupConfig:
     """Extra ROS parameters of the plant node (over config/plant_node.yaml)."""
     policy_node: dict[str, Any] = field(default_factory=dict)
     recorder: dict[str, Any] = field(default_factory=dict)
+    record: bool = True
+    """Start the recorder (the bag, its read-back and figure); False only for measurements of the
+    loop alone (bench/loop_latency.py --no-recorder)."""
     output_dir: str = "out/bringup"
     startup_timeout_s: float = 30.0
     """Longest wait for a child to come up (its lifecycle services, the board's terminal) [s]."""
@@ -194,8 +197,11 @@ class Bringup:
             logs,
         )  # fmt: skip
         self._wait_for(lambda: port_file.is_file(), "the virtual QUBE's terminal")
-        recorder = {**cfg.recorder, "bag_path": str(self.bag_path)}
-        self.children["recorder"] = Child("recorder", _node_argv("recorder", "recorder", self.run_dir, recorder), env, logs)
+        if cfg.record:
+            recorder = {**cfg.recorder, "bag_path": str(self.bag_path)}
+            self.children["recorder"] = Child(
+                "recorder", _node_argv("recorder", "recorder", self.run_dir, recorder), env, logs
+            )
         plant = {**cfg.plant_node, "backend": "slcan", "slcan_port_file": str(port_file),
                  "control_rate_hz": cfg.control_rate_hz}  # fmt: skip
         self.children["plant_node"] = Child("plant_node", _node_argv("plant_node", "plant_node", self.run_dir, plant), env, logs)
@@ -328,7 +334,8 @@ class Bringup:
         for target in ("plant_node", "policy_node"):
             self._transition(target, Transition.TRANSITION_CONFIGURE, "configure")
         for topic in ("/joint_states", "/voltage_command", "/diagnostics", "/policy/detail"):
-            self._wait_for(lambda t=topic: self._subscribed(t, "recorder"), f"the recorder on {topic}")
+            if self.config.record:
+                self._wait_for(lambda t=topic: self._subscribed(t, "recorder"), f"the recorder on {topic}")
         self._transition("plant_node", Transition.TRANSITION_ACTIVATE, "activate")
         self._transition("policy_node", Transition.TRANSITION_ACTIVATE, "activate")
         # The run's clock starts at the first command (the policy's first answered sample), which
