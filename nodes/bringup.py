@@ -156,6 +156,11 @@ class RunFailed(RuntimeError):
     pass
 
 
+BOARD_PRIORITY = 40
+"""SCHED_FIFO priority of the virtual board, above every thread of the nodes (plant 20, policy 15):
+it stands in for hardware, which host software cannot starve. At 10 (below them) a busy node took
+its core for longer than its own 50 ms watchdog, which then tripped on commands already queued."""
+
 SHUTDOWN_STEP_TIMEOUT_S = 5.0
 """Longest wait for one lifecycle transition during shutdown [s] (a hung node must not hold 0 V up)."""
 
@@ -192,7 +197,8 @@ class Bringup:
         self.children["virtual_qube"] = Child(
             "virtual_qube",
             [sys.executable, "-m", "rl_hil_sim_bridge.main", "--transport", "slcan", "--port-file", str(port_file),
-             "--config", str(device_yaml), "--stats-json", str(self.run_dir / "device.json"), "--log-commands"],
+             "--config", str(device_yaml), "--stats-json", str(self.run_dir / "device.json"), "--log-commands",
+             "--realtime-priority", str(BOARD_PRIORITY)],
             env,
             logs,
         )  # fmt: skip
@@ -203,10 +209,10 @@ class Bringup:
                 "recorder", _node_argv("recorder", "recorder", self.run_dir, recorder), env, logs
             )
         plant = {**cfg.plant_node, "backend": "slcan", "slcan_port_file": str(port_file),
-                 "control_rate_hz": cfg.control_rate_hz}  # fmt: skip
+                 "control_rate_hz": cfg.control_rate_hz, "recorded": cfg.record}  # fmt: skip
         self.children["plant_node"] = Child("plant_node", _node_argv("plant_node", "plant_node", self.run_dir, plant), env, logs)
         policy = {**cfg.policy_node, "policy_file": str(Path(cfg.policy_file).resolve()),
-                  "control_rate_hz": cfg.control_rate_hz}  # fmt: skip
+                  "control_rate_hz": cfg.control_rate_hz, "recorded": cfg.record}  # fmt: skip
         self.children["policy_node"] = Child(
             "policy_node", _node_argv("policy_node", "policy_node", self.run_dir, policy), env, logs
         )

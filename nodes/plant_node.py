@@ -112,7 +112,7 @@ from rl_hil_nodes.messages import (
     joint_state_from_sample,
     stamp_nanoseconds,
 )
-from rl_hil_nodes.spinning import spin_until
+from rl_hil_nodes.spinning import spin_until, wait_for_matches
 
 NODE_NAME = "plant_node"
 BACKENDS = ("sim", "can", "slcan")
@@ -137,6 +137,7 @@ def _descriptor(description: str, **kwargs: Any) -> ParameterDescriptor:
 
 PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
     "backend": ("sim", _descriptor("HAL backend: sim | can | slcan")),
+    "recorded": (False, _descriptor("a recorder takes joint_states: activate waits (<= 5 s) until it matched")),
     "can_interface": ("virtual", _descriptor("python-can interface (backend can)")),
     "can_channel": ("rl_hil", _descriptor("python-can channel (backend can)")),
     "slcan_port": ("", _descriptor("serial port of the slcan adapter (backend slcan)")),
@@ -461,6 +462,10 @@ class PlantNode(LifecycleNode):
         # collection (tens of ms with rclpy and numpy loaded) never stalls the device loop past the
         # board's watchdog. Done before enable: nothing is being commanded yet.
         freeze_heap()
+        # the policy (and a recorder) take joint_states: its first samples must not be lost to them
+        expected = 1 + int(bool(self.get_parameter("recorded").value))
+        if self._joint_pub is not None and not wait_for_matches(self, [(self._joint_pub, JOINT_STATES_TOPIC, expected)]):
+            self.get_logger().warning("not every subscriber of joint_states has matched yet: it may miss the first")
         try:
             self._catch_up(self.device)
             self.device.enable()

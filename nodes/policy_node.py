@@ -62,7 +62,7 @@ from rl_hil_nodes.messages import (
     stamp_nanoseconds,
     voltage_command,
 )
-from rl_hil_nodes.spinning import spin_until
+from rl_hil_nodes.spinning import spin_until, wait_for_matches
 
 NODE_NAME = "policy_node"
 
@@ -101,6 +101,14 @@ class PolicyNode(LifecycleNode):
             "",
             ParameterDescriptor(
                 type=ParameterType.PARAMETER_STRING, description="exported actor (.npz) to run"
+            ),
+        )
+        self.declare_parameter(
+            "recorded",
+            False,
+            ParameterDescriptor(
+                type=ParameterType.PARAMETER_BOOL,
+                description="a recorder takes voltage_command and policy/detail: activate waits (<= 5 s) until it matched",
             ),
         )
         for name, default, low, high, description in _DOUBLE_PARAMETERS:
@@ -183,18 +191,25 @@ class PolicyNode(LifecycleNode):
         # subscription made at activate saw no sample within max_sample_gap_s and cut off as stale.
         # Samples are ignored until the node is active.
         self._subscription = self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_state, LOOP_QOS)
+        # Everything allocated so far is long-lived: moved out of the collector's reach, so a full
+        # collection (tens of ms with rclpy and numpy loaded) never runs over the loop. Here, not at
+        # activate: this thread runs at SCHED_FIFO, and a collection at activate, with the plant
+        # already live, took the cores from the board long enough for its 50 ms watchdog to trip.
+        freeze_heap()
         self.get_logger().info(f"configured: {runtime.describe()}; limits {limits}")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         monitor = self.monitor
+        recorded = int(bool(self.get_parameter("recorded").value))
+        # the plant (and the recorder) take the commands, the recorder the detail
+        publishers = [(self._command_pub, VOLTAGE_COMMAND_TOPIC, 1 + recorded), (self._detail_pub, POLICY_DETAIL_TOPIC, recorded)]
+        if not wait_for_matches(self, publishers):
+            self.get_logger().warning("not every subscriber of the commands has matched yet: it may miss the first")
         # Four checks per allowed gap: a stale loop is caught within 1.25 gaps.
         self._stale_timer = self.create_timer(monitor.limits.max_sample_gap_s / 4.0, self._on_stale_timer)
         self._diagnostics_timer = self.create_timer(self._diagnostics_period_s, self._publish_diagnostics)
         self._rearm_service = self.create_service(Trigger, "~/rearm", self._on_rearm)
-        # Everything allocated so far is long-lived: moved out of the collector's reach, so a full
-        # collection (tens of ms with rclpy and numpy loaded) never runs over the loop.
-        freeze_heap()
         # The stale clock starts FIRST_SAMPLE_GRACE_S after activation: the plant's publisher may
         # not have matched our subscription yet (discovery took 2 s here under load).
         monitor.start(time.monotonic(), grace_s=FIRST_SAMPLE_GRACE_S)

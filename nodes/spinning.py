@@ -34,3 +34,24 @@ def spin_until(executor: Any, node: Any, stop: threading.Event | None = None, ti
                 + "".join(traceback.format_exception(error)[-3:])
             )
     return failures
+
+
+def wait_for_matches(node: Any, publishers: list[tuple[Any, str, int]], timeout_s: float = 5.0) -> bool:
+    """Wait (bounded) until each (publisher, topic, expected) has matched at least ``expected``
+    subscriptions and every one the node's graph shows on its topic. A message published before
+    discovery matched a subscriber is lost to it even with reliable QoS: the recorder missed a run's
+    first commands this way, and the bag then held fewer than the node had published (the graph
+    alone is not enough: it showed the recorder before the publisher had matched it). True when all
+    matched; the caller logs if not."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if all(
+            pub.get_subscription_count() >= max(expected, node.count_subscribers(topic))
+            for pub, topic, expected in publishers
+        ):
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
