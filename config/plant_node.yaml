@@ -5,6 +5,7 @@
 plant_node:
   ros__parameters:
     backend: sim                  # sim (in-process virtual QUBE) | can (python-can) | slcan (USB-CAN adapter / pty)
+    recorded: false               # a recorder takes joint_states: activate waits (<= 5 s) for it to match (bringup sets it)
     can_interface: virtual        # backend can: any python-can interface except the IP multicast one
     can_channel: rl_hil
     slcan_port: ""                # backend slcan: the adapter's serial port ...
