@@ -22,11 +22,12 @@ reason. The trigger sample of a policy cutoff is read from the policy node's cut
 matched the policy node's publishers late (measured: not within a 1.5 s run) misses the cutoff.
 
 Known and not yet understood: now and then the plant node writes nothing for longer than the
-board's (200 ms) watchdog before the trigger, and the run ends in a plant fault (seen in 2 of
-about 60 runs of this file; once in a fresh-clone CI run, in the voltage-band test). That is the
-loop's own fault path working (0 V, amplifier off), not a cutoff missing; each test is therefore
-re-run once, with fresh processes, by pytest-rerunfailures, and the first failure stays in the
-report ("R" and "rerun"), as tests/test_hil_loop.py does for its own intermittent.
+board's (200 ms) watchdog right after it enabled the amplifier, before the trigger, and the run
+ends in a plant fault (the board's log of one: enabled at 4.192 s, next command at 4.554 s,
+watchdog at 4.392 s). Seen about once in ten runs of one test, and once in a fresh-clone CI run.
+That is the loop's own fault path working (0 V, amplifier off), not a cutoff missing; each test is
+therefore re-run once, with fresh processes, by pytest-rerunfailures, and the first failure stays
+in the report ("R" and "rerun"), as tests/test_hil_loop.py does for its own intermittent.
 """
 
 from __future__ import annotations
