@@ -25,6 +25,9 @@ Known and not yet understood: now and then the plant node writes nothing for lon
 board's (200 ms) watchdog right after it enabled the amplifier, before the trigger, and the run
 ends in a plant fault (the board's log of one: enabled at 4.192 s, next command at 4.554 s,
 watchdog at 4.392 s). Seen about once in ten runs of one test, and once in a fresh-clone CI run.
+A trace of the plant's device thread in one such run put the 333 ms between its first read()
+returning and that sample's joint_states being published (building the message, the gate's lock,
+which the executor thread shares, or rclpy's publish); it did not recur in 30 traced runs after.
 That is the loop's own fault path working (0 V, amplifier off), not a cutoff missing; each test is
 therefore re-run once, with fresh processes, by pytest-rerunfailures, and the first failure stays
 in the report ("R" and "rerun"), as tests/test_hil_loop.py does for its own intermittent.
