@@ -30,6 +30,7 @@ Parameters (read at configure; changes take effect at the next configure)
 from __future__ import annotations
 
 import math
+import os
 import signal
 import sys
 import threading
@@ -419,7 +420,19 @@ def main(args: list[str] | None = None) -> int:
     """``rl-hil-policy-node [--ros-args -p name:=value | --params-file file.yaml]``.
 
     The node starts unconfigured; bringup (or any lifecycle client) drives ``~/change_state``.
+    This is a process's entry point: it ends the process (``os._exit``) with its exit code.
     """
+    code = _run(args)
+    # With rclpy 7.1's EventsExecutor, tearing the node, executor and context down (or the
+    # interpreter's own teardown after it) sometimes corrupted the heap: SIGABRT "malloc_consolidate():
+    # unaligned fastbin chunk" in about 1 of 12 exits, cf. ros2/rclpy#1644. The 0 V has gone out and
+    # everything that matters is closed by then, so the process leaves without that teardown.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+def _run(args: list[str] | None) -> int:
     # A busy pure-Python thread otherwise holds the GIL for 5 ms, far beyond a 1 kHz period.
     sys.setswitchinterval(0.0005)
     # Our own SIGINT/SIGTERM handling: rclpy's would shut the context down at once, before the
@@ -452,18 +465,8 @@ def main(args: list[str] | None = None) -> int:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        if executor is not None:
-            # Done with the executor before the node's entities go: destroying them under a live
-            # EventsExecutor corrupted the heap at exit (SIGABRT "malloc_consolidate(): unaligned
-            # fastbin chunk", SIGSEGV: 5 of 24 bringup runs; cf. ros2/rclpy#1644).
-            if node is not None:
-                executor.remove_node(node)
-            executor.shutdown()
-            del executor
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        # No destroy_node / executor.shutdown / rclpy.shutdown here: under the EventsExecutor they
+        # are what corrupted the heap at exit (see main), and the process ends right after.
 
 
 if __name__ == "__main__":
