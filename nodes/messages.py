@@ -15,19 +15,17 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from rl_hil.data.loop_topics import (  # the one definition, shared with the bag readers
+    ARM_JOINT,
+    DIAGNOSTICS_TOPIC,
+    JOINT_NAMES,
+    JOINT_STATES_TOPIC,
+    PENDULUM_JOINT,
+    POLICY_DETAIL_FIELDS,
+    POLICY_DETAIL_TOPIC,
+    VOLTAGE_COMMAND_TOPIC,
+)
 from rl_hil.hal.sample import DeviceSample
-
-ARM_JOINT = "arm_joint"
-PENDULUM_JOINT = "pendulum_joint"
-JOINT_NAMES = (ARM_JOINT, PENDULUM_JOINT)
-
-JOINT_STATES_TOPIC = "joint_states"
-VOLTAGE_COMMAND_TOPIC = "voltage_command"
-POLICY_DETAIL_TOPIC = "policy/detail"
-DIAGNOSTICS_TOPIC = "diagnostics"
-
-POLICY_DETAIL_FIELDS = ("sample_stamp_s", "raw_action", "requested_v", "command_v", "cutoff_code")
-"""Layout of one ``policy/detail`` message (``data``), also spelled in ``layout.dim[0].label``."""
 
 # A late sample or command is worth nothing (freshness checks drop it), so the loop topics keep only
 # the newest and never retransmit; diagnostics and detail are for the record and must not be lost.

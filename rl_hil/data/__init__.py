@@ -1,0 +1,1 @@
+"""Logged loop data: topic conventions, bags of the loop, transitions rebuilt from them."""
