@@ -342,7 +342,6 @@ def finetune(
 
     from rl_hil.agents.base import flush_denormal
     from rl_hil.training.deploy import agent_from_checkpoint, export_checkpoint
-    from rl_hil.training.trainer import load_checkpoint
 
     options = from_mapping(FinetuneOptions, options or {})
     checkpoint = Path(checkpoint)
@@ -437,25 +436,36 @@ def finetune(
         "bags": [str(p) for p in getattr(dataset, "bag_paths", ()) or ()],
     }
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    new_checkpoint = out_dir / "checkpoint.pt"
-    raw_config = copy.deepcopy(payload["config"])
-    provenance = {"from_checkpoint": str(checkpoint), "updates": options.updates, "logged_transitions": len(logged), "bags": summary["bags"]}
-    finetunes = list(payload.get("finetuned", [])) + [provenance]
-    new_payload = {
-        **{k: v for k, v in load_checkpoint(checkpoint).items() if k != "agent_state"},
-        "agent_state": agent.state_dict(include_buffer=False),
-        "config": raw_config,
-        "finetuned": finetunes,
-    }
-    tmp = new_checkpoint.with_suffix(".pt.tmp")
-    torch.save(new_payload, tmp)
-    tmp.replace(new_checkpoint)
-    export = export_checkpoint(new_checkpoint, out_dir / "policy.npz")
-    report = out_dir / "finetune_report.json"
-    tmp_report = report.with_suffix(".json.tmp")
-    tmp_report.write_text(json.dumps(summary, indent=2))
-    tmp_report.replace(report)
+    # Staged in a fresh directory next to out_dir and moved in file by file at the end, so a failure
+    # (an export that refuses, a full disk) leaves out_dir as it was.
+    import shutil
+    import tempfile
+
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        staged_checkpoint = staging / "checkpoint.pt"
+        provenance = {
+            "from_checkpoint": str(checkpoint),
+            "updates": options.updates,
+            "logged_transitions": len(logged),
+            "bags": summary["bags"],
+        }
+        new_payload = {
+            **{k: v for k, v in payload.items() if k != "agent_state"},
+            "agent_state": agent.state_dict(include_buffer=False),
+            "finetuned": list(payload.get("finetuned", [])) + [provenance],
+        }
+        torch.save(new_payload, staged_checkpoint)
+        export_checkpoint(staged_checkpoint, staging / "policy.npz", checkpoint_name=out_dir / "checkpoint.pt")
+        (staging / "finetune_report.json").write_text(json.dumps(summary, indent=2))
+        plot_report(summary, staging / "finetune.png")
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for name in ("checkpoint.pt", "policy.npz", "finetune_report.json", "finetune.png"):
+            (staging / name).replace(out_dir / name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    new_checkpoint, export, report = out_dir / "checkpoint.pt", out_dir / "policy.npz", out_dir / "finetune_report.json"
     return FinetuneResult(new_checkpoint, export, report, summary)
 
 

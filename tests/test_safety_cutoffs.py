@@ -222,3 +222,23 @@ def test_rearm_needs_a_sample_after_the_latch_and_after_the_restart():
     assert m.is_stale(2.0 + 5.0 + 0.06)  # grace and gap over, still no sample
     assert feed(m, 2 * MS, 7.1).command_v == 0.0  # a live sample again: still latched
     assert m.rearm(7.101)[0] is True
+
+
+def test_exploration_noise_is_clamped_not_judged_by_the_band():
+    """Noise on a saturated actor neither trips the band nor leaves ±saturation; a cutoff zeroes it."""
+    m = monitor()
+    m.begin_sample(1 * MS, 0.001)
+    assert m.check_state(*GOOD_STATE)
+    decision = m.finish_sample(1.0, 12.0, 0.0011, exploration_v=1.5)
+    assert (decision.command_v, decision.cutoff) == (12.0, None)
+    m.begin_sample(2 * MS, 0.002)
+    assert m.check_state(*GOOD_STATE)
+    assert m.finish_sample(0.5, 6.0, 0.0021, exploration_v=-1.5).command_v == 4.5
+    m.begin_sample(3 * MS, 0.003)
+    assert m.check_state(*GOOD_STATE)
+    decision = m.finish_sample(1.0, 13.0, 0.0031, exploration_v=-2.0)  # the actor itself asks beyond the band
+    assert (decision.command_v, decision.cutoff) == (0.0, "voltage_band")
+    m2 = monitor()
+    m2.begin_sample(1 * MS, 0.001)
+    assert m2.check_state(*GOOD_STATE)
+    assert m2.finish_sample(0.5, 6.0, 0.0011, exploration_v=math.nan).cutoff == "non_finite_action"

@@ -191,9 +191,13 @@ class SafetyMonitor:
             self._trip("arm_limit")
         return True
 
-    def finish_sample(self, raw_action: float, requested_v: float, now_s: float) -> Decision:
+    def finish_sample(self, raw_action: float, requested_v: float, now_s: float, exploration_v: float = 0.0) -> Decision:
         """Check the actor output and the requested voltage [V], and the deadline (``now_s``: host
-        time just before publishing [s]); return what to publish for this sample."""
+        time just before publishing [s]); return what to publish for this sample.
+
+        ``exploration_v``: exploration noise to add to the actor's voltage [V]. The band judges the
+        actor's own request (noise on a saturated actor must not read as a faulty actor); the sum
+        is clamped to ±saturation like any command, and a cutoff zeroes it with the rest."""
         if not self._in_sample:
             raise RuntimeError("finish_sample without begin_sample")
         self._in_sample = False
@@ -202,6 +206,8 @@ class SafetyMonitor:
                 self._trip("non_finite_action")
         elif abs(requested_v) > self.limits.voltage_band_v:
             self._trip("voltage_band")
+        elif not _finite(exploration_v):
+            self._trip("non_finite_action")
         arrival = self._last_arrival_s
         if not (_finite(now_s) and arrival is not None and now_s - arrival <= self.limits.deadline_s):
             self._trip("missed_deadline")
@@ -209,7 +215,7 @@ class SafetyMonitor:
             self.rejected_samples += 1
             return Decision(0.0, self._latched, self._latched_this_sample)
         limit = self.limits.saturation_v
-        return Decision(min(max(float(requested_v), -limit), limit), None, False)
+        return Decision(min(max(float(requested_v) + float(exploration_v), -limit), limit), None, False)
 
     def check_stale(self, now_s: float) -> Decision:
         """Periodic check at host time ``now_s`` [s]. Latches ``stale_sample`` when no sample (and no

@@ -69,8 +69,10 @@ def greedy_policy(agent: Any):
     return policy
 
 
-def export_checkpoint(checkpoint: Path, out: Path) -> Path:
-    """Write the numpy export of the checkpoint's actor (DQN: its Q network, argmax) to ``out``."""
+def export_checkpoint(checkpoint: Path, out: Path, *, checkpoint_name: Path | None = None) -> Path:
+    """Write the numpy export of the checkpoint's actor (DQN: its Q network, argmax) to ``out``;
+    ``checkpoint_name`` is the path recorded as its source (default ``checkpoint``: a file staged
+    elsewhere records where it will live)."""
     import torch.nn as nn
 
     from rl_hil.agents.export import export_policy, weights_from_torch
@@ -90,7 +92,7 @@ def export_checkpoint(checkpoint: Path, out: Path) -> Path:
         "agent": config.agent,
         "trained_episodes": int(payload["episode"]),
         "trained_steps": int(payload["total_steps"]),
-        "checkpoint": str(checkpoint),
+        "checkpoint": str(checkpoint if checkpoint_name is None else checkpoint_name),
         "rl_hil_version": rl_hil.__version__,
     }
     if config.agent == "dqn":
