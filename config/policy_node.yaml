@@ -21,3 +21,12 @@ policy_node:
     # Sample arrival to command publish [s].
     deadline_s: 0.005
     diagnostics_period_s: 1.0
+    # Exploration noise on the actor's volts (rl_hil.exploration.ExplorationNoise: Ornstein–Uhlenbeck,
+    # stationary std exploration_std_v, time constant exploration_correlation_s, hard-clipped to
+    # ±exploration_max_v), added inside the safety decision: the voltage band judges the actor's own
+    # volts, saturation_v clamps actor + noise, a cutoff sends 0 V. policy/detail keeps the actor's
+    # own output as raw_action and actor + noise as requested_v. 0.0 = off.
+    exploration_std_v: 0.0
+    exploration_max_v: 2.0
+    exploration_correlation_s: 0.05
+    exploration_seed: 0            # the same seed gives the same noise after each configure

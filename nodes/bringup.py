@@ -164,6 +164,10 @@ its core for longer than its own 50 ms watchdog, which then tripped on commands 
 SHUTDOWN_STEP_TIMEOUT_S = 5.0
 """Longest wait for one lifecycle transition during shutdown [s] (a hung node must not hold 0 V up)."""
 
+REARM_TIMEOUT_S = 5.0
+"""How long :meth:`Bringup.rearm_policy` retries a refused rearm [s] (right after an activation the
+node refuses until a sample has arrived; discovery can take a second or two under load)."""
+
 
 class Bringup:
     """Starts, drives and supervises one run; ``run()`` returns the summary dict."""
@@ -181,6 +185,8 @@ class Bringup:
         self.plant_fault: str | None = None
         """The first ERROR the plant node reported on diagnostics."""
         self.cutoffs_seen: list[str] = []
+        self.policy_latched: str | None = None
+        """The cutoff the policy node's latest diagnostics report as latched (None: none, or not heard)."""
         self.first_command_s: float | None = None
         """time.monotonic() when the first voltage_command was seen."""
 
@@ -236,6 +242,8 @@ class Bringup:
                 if self.plant_fault is None:
                     self.plant_fault = status.message
             reason = values.get("latched_reason")
+            if name == "policy_node" and reason is not None:
+                self.policy_latched = reason or None
             if name == "policy_node" and reason and reason not in self.cutoffs_seen:
                 self.cutoffs_seen.append(reason)
                 print(f"bringup: policy_node cut off: {reason} (0 V until ~/rearm)", flush=True)
@@ -299,6 +307,116 @@ class Bringup:
         finally:
             self.node.destroy_client(client)
         print(f"  {target}: {label} ok", flush=True)
+
+    def set_parameters(self, target: str, **values: Any) -> None:
+        """Set parameters of the running node ``target`` all at once (its
+        ``~/set_parameters_atomically`` service): every value or none. Values carry the node's
+        declared types (a double as a float: ``1.0``, not ``1``); a refused value raises RunFailed
+        with the node's reason. The policy and plant nodes read parameters at configure."""
+        from rcl_interfaces.srv import SetParametersAtomically
+        from rclpy.parameter import Parameter
+
+        request = SetParametersAtomically.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg() for name, value in values.items()]
+        )
+        client = self.node.create_client(SetParametersAtomically, f"/{target}/set_parameters_atomically")
+        try:
+            self._wait_for(client.service_is_ready, f"/{target}/set_parameters_atomically")
+            future = client.call_async(request)
+            self._wait_for(future.done, f"{target} to set {', '.join(values)}")
+            result = future.result().result
+        finally:
+            self.node.destroy_client(client)
+        if not result.successful:
+            raise RunFailed(f"{target} refused the parameters {values}: {result.reason}")
+
+    def redeploy(self, policy_file: str | Path, *, rearm: bool = False, **params: Any) -> None:
+        """Swap the policy without restarting anything else: the plant node, its device session (and
+        the board, and the recorder) keep running, so the bag and the sample sequence go on.
+
+        Steps, through the same lifecycle services as :meth:`start`: set ``policy_file`` (resolved
+        to an absolute path) and ``params`` (any policy node parameter, e.g. ``exploration_std_v``)
+        on the running node — only read at configure, so a refused value stops nothing — then, from
+        the state the policy node is in, deactivate (the node publishes 0 V once), clean up,
+        configure (the new file and parameters are loaded and checked), activate. From deactivate to
+        the first command of the new policy no command reaches the plant, whose gate then writes
+        0 V on every sample (its ``missing_commands_to_zero``): the motor is at 0 V during the swap.
+
+        A cutoff latched before stays latched through it (the policy node carries it over cleanup
+        and configure), so the new policy answers 0 V until ``~/rearm``; ``rearm=True`` asks for
+        that rearm once the new policy is active (:meth:`rearm_policy`: refused, and RunFailed, while
+        the condition is still visible). RunFailed if a step fails; after a refused configure the
+        policy node is left unconfigured and the motor at 0 V.
+        """
+        from lifecycle_msgs.msg import Transition
+
+        path = Path(policy_file).resolve()
+        if not path.is_file():
+            raise RunFailed(f"redeploy: policy file {str(path)!r} does not exist")
+        self.set_parameters("policy_node", policy_file=str(path), **params)
+        steps = [
+            ("active", Transition.TRANSITION_DEACTIVATE, "deactivate"),
+            ("inactive", Transition.TRANSITION_CLEANUP, "clean up"),
+            ("unconfigured", Transition.TRANSITION_CONFIGURE, "configure"),
+            ("inactive", Transition.TRANSITION_ACTIVATE, "activate"),
+        ]
+        state = self._state_label("policy_node")
+        starts = [i for i, (from_state, *_) in enumerate(steps) if from_state == state]
+        if not starts:
+            raise RunFailed(f"redeploy: policy_node is {state or 'not answering get_state'}: cannot redeploy")
+        for _, transition, label in steps[starts[0] :]:
+            self._transition("policy_node", transition, label)
+        print(f"bringup: policy_node redeployed with {path}", flush=True)
+        if rearm:
+            self.rearm_policy()
+
+    def deactivate_policy(self) -> None:
+        """Deactivate the policy node if it is active (it publishes 0 V once; the plant gate then
+        writes 0 V on every sample). The plant keeps running; :meth:`redeploy` starts it again."""
+        from lifecycle_msgs.msg import Transition
+
+        if self._state_label("policy_node") == "active":
+            self._transition("policy_node", Transition.TRANSITION_DEACTIVATE, "deactivate")
+
+    def rearm_policy(self, timeout_s: float = REARM_TIMEOUT_S) -> str:
+        """Clear a latched cutoff of the **active** policy node through its ``~/rearm``; returns the
+        node's answer. The node refuses while the condition is visible on its latest sample, before
+        a sample arrived since the latch (right after an activation), or while samples are stale;
+        refusals are retried every 0.1 s for ``timeout_s``, then RunFailed with the node's reason."""
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, "/policy_node/rearm")
+        try:
+            self._wait_for(client.service_is_ready, "/policy_node/rearm (is the policy node active?)")
+            deadline = time.monotonic() + timeout_s
+            for _ in range(1000):  # bounded; the deadline ends it first
+                future = client.call_async(Trigger.Request())
+                self._wait_for(future.done, "the policy node's answer to rearm")
+                answer = future.result()
+                if answer.success:
+                    self.policy_latched = None
+                    print(f"bringup: policy_node {answer.message}", flush=True)
+                    return answer.message
+                if time.monotonic() > deadline:
+                    break
+                self._spin(0.1)
+            raise RunFailed(f"policy_node refused to rearm for {timeout_s:g} s: {answer.message}")
+        finally:
+            self.node.destroy_client(client)
+
+    def rearm_policy_if_latched(self) -> None:
+        """Rearm the policy node if it is active (a no-op when nothing is latched). An inactive node
+        cannot be re-armed — rearm needs live samples after the latch — so, when the node's latest
+        diagnostics report a latched cutoff and it is not active, RunFailed saying so: pass
+        ``rearm=True`` to :meth:`redeploy` instead (never deferred silently: activation alone must
+        not re-enable the motor)."""
+        if self._state_label("policy_node") == "active":
+            self.rearm_policy()
+        elif self.policy_latched is not None:
+            raise RunFailed(
+                f"policy_node is latched on {self.policy_latched} and not active: ~/rearm needs live samples; "
+                "redeploy(..., rearm=True) re-arms it once the policy is active"
+            )
 
     def _subscribed(self, topic: str, node_name: str) -> bool:
         return any(info.node_name == node_name for info in self.node.get_subscriptions_info_by_topic(topic))

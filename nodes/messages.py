@@ -8,14 +8,12 @@ anywhere in the loop (and in the bag).
 
 from __future__ import annotations
 
-import math
-
 from builtin_interfaces.msg import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from rl_hil.data.loop_topics import (  # the one definition, shared with the bag readers
+from rl_hil.data.loop_topics import (  # noqa: F401 - the one definition, shared with the bag readers; re-exported
     ARM_JOINT,
     DIAGNOSTICS_TOPIC,
     JOINT_NAMES,
@@ -24,6 +22,7 @@ from rl_hil.data.loop_topics import (  # the one definition, shared with the bag
     POLICY_DETAIL_FIELDS,
     POLICY_DETAIL_TOPIC,
     VOLTAGE_COMMAND_TOPIC,
+    stamp_ns_from_seconds,
 )
 from rl_hil.hal.sample import DeviceSample
 
@@ -45,9 +44,7 @@ RECORD_QOS = QoSProfile(
 
 def stamp_from_seconds(seconds: float) -> Time:
     """builtin_interfaces/Time of a non-negative time in seconds (rounded to the nanosecond)."""
-    if not math.isfinite(seconds) or seconds < 0.0:
-        raise ValueError(f"a stamp must be a finite time >= 0 s, got {seconds!r}")
-    nanoseconds = round(seconds * 1e9)
+    nanoseconds = stamp_ns_from_seconds(seconds)
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
@@ -85,7 +82,9 @@ def policy_detail(sample_stamp_s: float, raw_action: float, requested_v: float, 
     """``policy/detail`` message: what the policy computed for one sample (POLICY_DETAIL_FIELDS)."""
     msg = Float64MultiArray()
     msg.layout.dim = [
-        MultiArrayDimension(label=",".join(POLICY_DETAIL_FIELDS), size=len(POLICY_DETAIL_FIELDS), stride=len(POLICY_DETAIL_FIELDS))
+        MultiArrayDimension(
+            label=",".join(POLICY_DETAIL_FIELDS), size=len(POLICY_DETAIL_FIELDS), stride=len(POLICY_DETAIL_FIELDS)
+        )
     ]
     msg.data = [float(sample_stamp_s), float(raw_action), float(requested_v), float(command_v), float(cutoff_code)]
     return msg

@@ -2,29 +2,45 @@
 answers every sample on ``voltage_command``, behind the isDone cutoffs (docs/ros2.md).
 
 The node converts messages and calls :class:`rl_hil.policy_runtime.PolicyRuntime` (observation with
-the training code, actor, action → volts) and :class:`rl_hil.safety.cutoffs.SafetyMonitor` (order,
-repetition, arm limit, finiteness, voltage band, deadline, staleness, latching, rearm); it decides
-nothing itself.
+the training code, actor, action → volts), :class:`rl_hil.exploration.ExplorationNoise` (optional
+bounded noise added to the actor's volts) and :class:`rl_hil.safety.cutoffs.SafetyMonitor` (order,
+repetition, arm limit, finiteness, voltage band, deadline, staleness, latching, rearm), one sample at
+a time through :func:`rl_hil.lockstep.policy_step` — the same function the in-process lockstep loop
+calls; it decides nothing itself.
+
+Per sample: raw a = actor output, V_actor = 12·a, n = exploration noise, command = the safety
+decision: the voltage band judges V_actor (noise on a saturated actor is not a faulty actor), the
+clamp bounds V_actor + n, a latched cutoff sends 0 V whatever the noise. ``policy/detail`` carries
+[stamp, a, requested V = V_actor + n (before the clamp), command V, cutoff code]; a is the actor's
+own output, so offline replay through the same actor reproduces it whatever the noise was.
 
 Lifecycle
 - configure: read and check the parameters, load and check the policy file, create the publishers
   (``voltage_command``, ``policy/detail``, ``diagnostics``) so they are discovered before samples
   flow. Any problem is logged and fails the transition (the node stays unconfigured).
-- activate: subscribe to ``joint_states``, start the stale-check and diagnostics timers, offer
-  ``~/rearm`` (std_srvs/Trigger). A latch survives deactivate/activate; cleanup drops it.
+- activate: start the stale-check and diagnostics timers, offer ``~/rearm`` (std_srvs/Trigger),
+  restart the exploration noise from 0; samples are answered from here on.
 - deactivate: publish 0 V once (answering the last sample), stop. cleanup: drop the runtime.
+- redeploy (a new policy without restarting the plant): deactivate → cleanup → set ``policy_file``
+  (and any other parameter) → configure → activate (``rl_hil_nodes.bringup.Bringup.redeploy``). A
+  latched cutoff survives all of it — deactivate/activate, cleanup/configure, another policy file —
+  and only ``~/rearm`` clears it: the new policy starts at 0 V if the old one was cut off.
 
 Parameters (read at configure; changes take effect at the next configure)
-| name                 | type   | default | meaning                                                        |
-| -------------------- | ------ | ------- | -------------------------------------------------------------- |
-| policy_file          | string | ""      | exported actor (``.npz``), relative paths from the working dir |
-| control_rate_hz      | double | 100.0   | must equal 1 / the policy's sample time                        |
-| arm_limit_deg        | double | 150.0   | \\|θ\\| beyond it cuts off [deg]                                  |
-| voltage_band_v       | double | 12.0    | \\|requested V\\| beyond it cuts off [V]                          |
-| saturation_v         | double | 12.0    | commands clamped to ±this [V]; at most the plant profile's limit |
-| max_sample_gap_s     | double | 0.05    | host-time gap between samples before ``stale_sample`` [s]       |
-| deadline_s           | double | 0.005   | sample arrival → command publish limit [s]                      |
-| diagnostics_period_s | double | 1.0     | period of the diagnostics message [s]                           |
+| name                      | type   | default | meaning                                                            |
+| ------------------------- | ------ | ------- | ------------------------------------------------------------------ |
+| policy_file               | string | ""      | exported actor (``.npz``), relative paths from the working dir     |
+| control_rate_hz           | double | 100.0   | must equal 1 / the policy's sample time                            |
+| arm_limit_deg             | double | 150.0   | \\|θ\\| beyond it cuts off [deg]                                   |
+| voltage_band_v            | double | 12.0    | \\|actor's V\\| beyond it cuts off [V] (exploration noise excluded) |
+| saturation_v              | double | 12.0    | commands clamped to ±this [V]; at most the plant profile's limit   |
+| max_sample_gap_s          | double | 0.05    | host-time gap between samples before ``stale_sample`` [s]          |
+| deadline_s                | double | 0.005   | sample arrival → command publish limit [s]                         |
+| diagnostics_period_s      | double | 1.0     | period of the diagnostics message [s]                              |
+| exploration_std_v         | double | 0.0     | stationary std of the exploration noise [V] (0..3); 0 = off        |
+| exploration_max_v         | double | 2.0     | hard bound on \\|noise\\| [V] (0..6)                               |
+| exploration_correlation_s | double | 0.05    | the noise's time constant τ [s] (0..10); 0 = white                 |
+| exploration_seed          | int    | 0       | seed of the noise (0..2³¹−1); the same noise after each configure  |
 """
 
 from __future__ import annotations
@@ -40,7 +56,7 @@ from pathlib import Path
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.signals import SignalHandlerOptions
@@ -48,6 +64,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from rl_hil.exploration import ExplorationNoise
+from rl_hil.lockstep import policy_step
 from rl_hil.policy_runtime import PolicyRuntime
 from rl_hil.realtime import freeze_heap, request_realtime
 from rl_hil.safety.cutoffs import Decision, SafetyLimits, SafetyMonitor, cutoff_code
@@ -77,7 +95,12 @@ _DOUBLE_PARAMETERS = (
     ("max_sample_gap_s", 0.05, 0.001, 10.0, "host-time gap between samples before a stale_sample cutoff [s]"),
     ("deadline_s", 0.005, 0.0001, 1.0, "sample arrival to command publish limit [s]"),
     ("diagnostics_period_s", 1.0, 0.01, 60.0, "period of the diagnostics message [s]"),
+    ("exploration_std_v", 0.0, 0.0, 3.0, "stationary std of the exploration noise on the actor's volts [V]; 0 = off"),
+    ("exploration_max_v", 2.0, 0.0, 6.0, "hard bound on |exploration noise| [V]"),
+    ("exploration_correlation_s", 0.05, 0.0, 10.0, "time constant of the exploration noise [s]; 0 = white"),
 )
+SEED_MAX = 2**31 - 1
+"""Largest ``exploration_seed`` accepted."""
 
 
 def _stamp_from_nanoseconds(nanoseconds: int) -> Time:
@@ -122,8 +145,18 @@ class PolicyNode(LifecycleNode):
                     floating_point_range=[FloatingPointRange(from_value=low, to_value=high, step=0.0)],
                 ),
             )
+        self.declare_parameter(
+            "exploration_seed",
+            0,
+            ParameterDescriptor(
+                type=ParameterType.PARAMETER_INTEGER,
+                description="seed of the exploration noise (the same seed gives the same noise after each configure)",
+                integer_range=[IntegerRange(from_value=0, to_value=SEED_MAX, step=1)],
+            ),
+        )
         self.runtime: PolicyRuntime | None = None
         self.monitor: SafetyMonitor | None = None
+        self.exploration: ExplorationNoise | None = None
         self.malformed_messages = 0
         self.commands_published = 0
         self.details_published = 0
@@ -173,11 +206,19 @@ class PolicyNode(LifecycleNode):
                     f"parameter saturation_v {limits.saturation_v} V exceeds the policy's plant limit "
                     f"{runtime.voltage_limit_v} V"
                 )
+            exploration = ExplorationNoise(
+                std_v=values["exploration_std_v"],
+                max_v=values["exploration_max_v"],
+                correlation_time_s=values["exploration_correlation_s"],
+                sample_time_s=runtime.sample_time_s,
+                seed=self.get_parameter("exploration_seed").value,
+            )
         except (ValueError, TypeError) as error:  # ConfigError is a ValueError
             self.get_logger().error(f"configure failed: {error}")
             return TransitionCallbackReturn.FAILURE
         runtime.act(0.0, math.pi, 0.0, 0.0)  # warm up: the first call pays numpy's lazy set-up
         self.runtime = runtime
+        self.exploration = exploration
         # A latch survives cleanup and configure: only ~/rearm clears a cutoff.
         self.monitor = SafetyMonitor(limits, latched=self._carried_latch)
         self.malformed_messages = 0
@@ -197,7 +238,7 @@ class PolicyNode(LifecycleNode):
         # activate: this thread runs at SCHED_FIFO, and a collection at activate, with the plant
         # already live, took the cores from the board long enough for its 50 ms watchdog to trip.
         freeze_heap()
-        self.get_logger().info(f"configured: {runtime.describe()}; limits {limits}")
+        self.get_logger().info(f"configured: {runtime.describe()}; limits {limits}; exploration {exploration}")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -214,6 +255,7 @@ class PolicyNode(LifecycleNode):
         # The stale clock starts FIRST_SAMPLE_GRACE_S after activation: the plant's publisher may
         # not have matched our subscription yet (discovery took 2 s here under load).
         monitor.start(time.monotonic(), grace_s=FIRST_SAMPLE_GRACE_S)
+        self.exploration.reset()
         self._active = True
         self.get_logger().info("active" + (f" (latched on {monitor.latched})" if monitor.latched else ""))
         self._publish_diagnostics("activated")
@@ -265,6 +307,7 @@ class PolicyNode(LifecycleNode):
                 self.destroy_publisher(publisher)
                 setattr(self, name, None)
         self.runtime = None
+        self.exploration = None
         if self.monitor is not None:
             self._carried_latch = self.monitor.latched
         self.monitor = None
@@ -288,35 +331,34 @@ class PolicyNode(LifecycleNode):
 
     def _on_joint_state(self, msg: JointState) -> None:
         arrival = time.monotonic()
-        monitor, runtime = self.monitor, self.runtime
-        if not self._active or monitor is None or runtime is None or self._command_pub is None:
+        monitor, runtime, exploration = self.monitor, self.runtime, self.exploration
+        if not self._active or monitor is None or runtime is None or exploration is None or self._command_pub is None:
             return  # not active (configured, or a callback queued when the node left the active state)
         stamp = msg.header.stamp
         stamp_ns = stamp_nanoseconds(stamp)
-        monitor.begin_sample(stamp_ns, arrival)
         try:
             state = self._decode(msg)
         except (TypeError, ValueError):
             state = None
-        raw = requested = math.nan
         if state is None:
-            self.malformed_messages += 1
-            # A malformed sample counts as a non-finite observation.
-            monitor.check_state(math.nan, math.nan, math.nan, math.nan)
-        elif monitor.check_state(*state):
-            try:
-                raw, requested = runtime.act(*state)
-            except Exception:  # noqa: BLE001 - whatever the actor does, the loop answers (with 0 V)
-                self.action_errors += 1  # left NaN: finish_sample cuts off on non_finite_action
-        now = time.monotonic()
-        decision = monitor.finish_sample(raw, requested, now)
+            self.malformed_messages += 1  # counted by policy_step as a non-finite observation
+        outcome = policy_step(monitor, runtime, exploration, stamp_ns, arrival, state, time.monotonic)
+        if outcome.action_failed:
+            self.action_errors += 1
+        decision = outcome.decision
         self._command_pub.publish(voltage_command(stamp, decision.command_v))
         self.commands_published += 1
         latency = time.monotonic() - arrival
         if latency > self._worst_latency_s:
             self._worst_latency_s = latency
         self._detail_pub.publish(
-            policy_detail(stamp_ns * 1e-9, raw, requested, decision.command_v, cutoff_code(decision.cutoff))
+            policy_detail(
+                stamp_ns * 1e-9,
+                outcome.raw_action,
+                outcome.requested_v,
+                decision.command_v,
+                cutoff_code(decision.cutoff),
+            )
         )
         self.details_published += 1
         if decision.newly_latched:
@@ -391,6 +433,7 @@ class PolicyNode(LifecycleNode):
             "details_published": self.details_published,
             "action_errors": self.action_errors,
             "worst_latency_s": f"{self._worst_latency_s:.6f}",
+            "exploration_std_v": "" if self.exploration is None else f"{self.exploration.std_v:g}",
             "last_stamp_s": "" if monitor.last_stamp_ns is None else f"{monitor.last_stamp_ns * 1e-9:.9f}",
             **monitor.counters(),
         }

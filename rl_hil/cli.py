@@ -5,6 +5,9 @@
     rl-hil validate motor-lqt [--out DIR]          LQ tracking of a 1 rad/s step (the motor yardstick)
     rl-hil validate qube-lqr [--alpha0-deg 10]     LQR balance from a tilted start
     rl-hil validate qube-swingup [--profile P]     energy swing-up from hanging
+    rl-hil dataset BAG... --policy EXPORT          transitions rebuilt from loop bags (docs/data.md)
+    rl-hil replay BAG... --policy EXPORT           a candidate policy replayed offline on logged runs
+    rl-hil finetune CHECKPOINT BAG... [--out DIR]  TD3+BC fine-tuning from logged runs (docs/finetune.md)
 
 Each prints a metrics table, writes a PNG of the response and a JSON of the metrics under --out.
 """
@@ -167,6 +170,123 @@ def run_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_dataset(args: argparse.Namespace) -> int:
+    """``rl-hil dataset``: summary table of the transitions in the bags; JSON and .npz when asked."""
+    from rl_hil.data.dataset import DatasetError, build_dataset, format_summary, summarize, write_json
+
+    try:
+        dataset, report = build_dataset(args.bags, args.policy)
+    except DatasetError as error:
+        print(f"rl-hil dataset: {error}", file=sys.stderr)
+        return 2
+    summary = summarize(dataset, report)
+    print(format_summary(summary))
+    if args.save:
+        print(f"dataset: {dataset.save(args.save)}")
+    if args.json:
+        write_json(args.json, summary)
+        print(f"summary: {args.json}")
+    return 0
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    """``rl-hil replay``: offline (table, replay.json, replay.png under --out) or ``--live``."""
+    if args.live:
+        return run_replay_live(args.bags, args.speed)
+    if args.speed is not None:
+        print("rl-hil replay: --speed applies to --live only", file=sys.stderr)
+        return 2
+    if args.policy is None:
+        print("rl-hil replay: --policy EXPORT is required (the candidate to replay), unless --live", file=sys.stderr)
+        return 2
+    from rl_hil.data.dataset import DatasetError
+    from rl_hil.replay import ReplayError, format_replay_summary, replay
+
+    try:
+        report = replay(args.bags, args.policy, checkpoint=args.checkpoint)
+    except (DatasetError, ReplayError) as error:
+        print(f"rl-hil replay: {error}", file=sys.stderr)
+        return 2
+    print(format_replay_summary(report.summary()))
+    json_path, png_path = report.write(args.out)
+    print(f"report: {json_path}  plot: {png_path}")
+    return 0
+
+
+def run_replay_live(bags: Sequence[Path], speed: float | None) -> int:
+    """Play the bags into a ROS graph (``rl_hil_nodes.replay_live``, which imports rclpy; this
+    package never does) in a process whose discovery stays on this host, in the caller's domain."""
+    import subprocess
+
+    speed = 1.0 if speed is None else speed
+    if not (math.isfinite(speed) and speed >= 0):
+        print(f"rl-hil replay: --speed must be finite and >= 0 (0 = as fast as possible), got {speed}", file=sys.stderr)
+        return 2
+    missing = [str(bag) for bag in bags if not (Path(bag) / "metadata.yaml").is_file()]
+    if missing:
+        print(f"rl-hil replay: not rosbag2 bags (no metadata.yaml): {', '.join(missing)}", file=sys.stderr)
+        return 2
+    env = dict(os.environ)
+    if not env.get("ROS_DOMAIN_ID"):
+        print(
+            "rl-hil replay --live: set ROS_DOMAIN_ID to a domain of your own (the replayed topics must not reach "
+            "a running loop)",
+            file=sys.stderr,
+        )
+        return 2
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    argv = [sys.executable, "-m", "rl_hil_nodes.replay_live", *(str(bag) for bag in bags), "--speed", repr(speed)]
+    return subprocess.run(argv, env=env, check=False).returncode
+
+
+def run_finetune(args: argparse.Namespace) -> int:
+    """``rl-hil finetune CHECKPOINT BAG…``: transitions from the bags (rebuilt with the checkpoint's own
+    observation and reward), TD3+BC offline, a new checkpoint + export + report in ``--out``."""
+    import tempfile
+
+    from rl_hil._validation import ConfigError
+    from rl_hil.data.dataset import DatasetError, build_dataset
+    from rl_hil.finetune import FinetuneError, FinetuneOptions, finetune
+    from rl_hil.training.deploy import export_checkpoint
+
+    try:
+        options = FinetuneOptions(
+            alpha=args.alpha,
+            updates=args.updates,
+            mini_batch_size=args.mini_batch_size,
+            sim_replay_fraction=args.sim_replay_fraction,
+            seed=args.seed,
+        )
+        with tempfile.TemporaryDirectory() as scratch:
+            # The checkpoint's own export names the observation function and reward weights the
+            # dataset must be rebuilt with (the training code, never a copy).
+            policy = export_checkpoint(args.checkpoint, Path(scratch) / "policy.npz")
+            dataset, drops = build_dataset(args.bags, policy)
+        print(
+            f"rl-hil finetune: {len(dataset)} transitions in {len(dataset.episodes())} episodes from {len(args.bags)} bag(s)"
+        )
+
+        def progress(step: int, total: int, info: dict) -> None:
+            if step % max(100, total // 1000 * 100) == 0 or step == total:  # about ten lines
+                print(
+                    f"  update {step}/{total}: critic loss {info['critic_loss']:.4g}, Q {info['q_mean']:.3g}, "
+                    f"BC loss {info.get('bc_loss', float('nan')):.4g}",
+                    flush=True,
+                )
+
+        result = finetune(args.checkpoint, dataset, args.out, options, progress=progress)
+    except (ConfigError, DatasetError, FinetuneError, ValueError, OSError) as error:
+        print(f"rl-hil finetune: {error}", file=sys.stderr)
+        return 2
+    shift = result.summary["action_shift_vs_original_policy"]
+    print(
+        f"fine-tuned in {result.summary['wall_time_s']:.1f} s: action shift vs the original policy mean {shift['mean']:.3f} "
+        f"(p95 {shift['p95']:.3f}) of the [-1, 1] range; Q(s, μ(s)) mean {result.summary['q_policy_actions_mean']:.3g}"
+    )
+    print(f"checkpoint {result.checkpoint}\nexport     {result.export}\nreport     {result.report}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rl-hil", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -202,9 +322,35 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bringup.add_argument("bringup_args", nargs=argparse.REMAINDER, help="see rl-hil bringup --help")
 
+    tune = sub.add_parser("finetune", help="fine-tune a checkpoint offline from logged loop bags (TD3+BC)")
+    tune.add_argument("checkpoint", type=Path, help="training checkpoint or saved agent (ddpg, td3)")
+    tune.add_argument("bags", type=Path, nargs="+", help="rosbag2 directories written by the recorder")
+    tune.add_argument("--out", type=Path, default=Path("out/finetune"))
+    tune.add_argument("--alpha", type=float, default=2.5, help="TD3+BC alpha: lambda = alpha / mean|Q| (0 = cloning)")
+    tune.add_argument("--updates", type=int, default=5000)
+    tune.add_argument("--mini-batch-size", type=int, default=0, help="0 = the agent's MiniBatchSize")
+    tune.add_argument(
+        "--sim-replay-fraction", type=float, default=0.0, help="share of each batch from the checkpoint's replay"
+    )
+    tune.add_argument("--seed", type=int, default=0)
+
     export = sub.add_parser("export", help="write the self-contained numpy policy of a checkpoint")
     export.add_argument("checkpoint", type=Path)
     export.add_argument("--out", type=Path, help="default: policy.npz next to the checkpoint")
+
+    dataset = sub.add_parser("dataset", help="transitions rebuilt from loop bags with the policy's training code")
+    dataset.add_argument("bags", nargs="+", type=Path, metavar="BAG", help="rosbag2 bag directories of the loop")
+    dataset.add_argument("--policy", type=Path, required=True, help="the exported policy (.npz) that ran")
+    dataset.add_argument("--json", type=Path, help="write the summary as JSON here")
+    dataset.add_argument("--save", type=Path, help="write the transitions here (.npz)")
+
+    replay = sub.add_parser("replay", help="replay a candidate policy on logged runs (offline, or --live into ROS)")
+    replay.add_argument("bags", nargs="+", type=Path, metavar="BAG", help="rosbag2 bag directories of the loop")
+    replay.add_argument("--policy", type=Path, help="the candidate export (.npz); required offline")
+    replay.add_argument("--checkpoint", type=Path, help="a training checkpoint whose critic scores both actions")
+    replay.add_argument("--out", type=Path, default=Path("out/replay"), help="where replay.json and replay.png go")
+    replay.add_argument("--live", action="store_true", help="play the bags into ROS (rl_hil_nodes.replay_live)")
+    replay.add_argument("--speed", type=float, help="--live playback speed (default 1; 2 = twice as fast, 0 = at once)")
     return parser
 
 
@@ -228,8 +374,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_train(args)
     if args.command == "export":
         return run_export(args)
+    if args.command == "finetune":
+        return run_finetune(args)
     if args.command == "sim":
         return run_sim(args)
+    if args.command == "dataset":
+        return run_dataset(args)
+    if args.command == "replay":
+        return run_replay(args)
     profiles = tuple(args.profile) if args.profile else PROFILE_NAMES
     if args.command == "swingup":
         payload = run_validation("qube-swingup", args.out, profiles, args.seed, 0.0, "swingup")

@@ -78,14 +78,18 @@ class FinetuneOptions:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        require_non_negative(self, "alpha", "actor_learn_rate", "critic_learn_rate", "target_noise_std", "target_noise_clip")
+        require_non_negative(
+            self, "alpha", "actor_learn_rate", "critic_learn_rate", "target_noise_std", "target_noise_clip"
+        )
         require_positive(self, "gradient_threshold", "target_smooth_factor")
         require_int(self, "updates", minimum=1)
         require_int(self, "mini_batch_size", minimum=0)
         require_int(self, "policy_delay", minimum=1)
         require_int(self, "seed", minimum=0)
         if not self.target_smooth_factor <= 1.0:
-            raise ConfigError(f"FinetuneOptions.target_smooth_factor must be in (0, 1], got {self.target_smooth_factor}")
+            raise ConfigError(
+                f"FinetuneOptions.target_smooth_factor must be in (0, 1], got {self.target_smooth_factor}"
+            )
         if not 0.0 <= self.sim_replay_fraction < 1.0:
             raise ConfigError(f"FinetuneOptions.sim_replay_fraction must be in [0, 1), got {self.sim_replay_fraction}")
         if not isinstance(self.normalize_states, bool):
@@ -243,7 +247,9 @@ class TD3BC:
             noise = torch.randn(actions.shape, generator=self.generator) * opts.target_noise_std
             noise = noise.clamp(-opts.target_noise_clip, opts.target_noise_clip)
             next_actions = (self.actor_target(next_observations) + noise).clamp(-1.0, 1.0)
-            next_q = torch.min(torch.stack([t(next_observations, next_actions) for t in self.critic_targets]), dim=0).values
+            next_q = torch.min(
+                torch.stack([t(next_observations, next_actions) for t in self.critic_targets]), dim=0
+            ).values
             target = rewards + discounts * next_q
         q_values = [critic(observations, actions) for critic in self.critics]
         critic_loss = sum(F.mse_loss(q, target) for q in q_values)
@@ -351,7 +357,9 @@ def finetune(
     except (OSError, ValueError, KeyError) as error:
         raise FinetuneError(f"{checkpoint}: cannot load the agent to fine-tune ({error})") from None
     if config.agent not in ("ddpg", "td3"):
-        raise FinetuneError(f"{checkpoint}: fine-tuning needs a deterministic actor-critic (ddpg, td3), not {config.agent}")
+        raise FinetuneError(
+            f"{checkpoint}: fine-tuning needs a deterministic actor-critic (ddpg, td3), not {config.agent}"
+        )
     names = tuple(getattr(dataset, "observation_names", ()) or ())
     if names and names != tuple(env.observation_names):
         raise FinetuneError(
@@ -428,7 +436,11 @@ def finetune(
         "mini_batch_size": batch,
         "wall_time_s": wall_s,
         "state_normalization": {"mean": norm.mean.tolist(), "std": norm.std.tolist()},
-        "action_shift_vs_original_policy": {"mean": float(shift.mean()), "p95": float(np.percentile(shift, 95)), "max": float(shift.max())},
+        "action_shift_vs_original_policy": {
+            "mean": float(shift.mean()),
+            "p95": float(np.percentile(shift, 95)),
+            "max": float(shift.max()),
+        },
         "action_gap_to_logged": {"mean": float(logged_gap.mean()), "p95": float(np.percentile(logged_gap, 95))},
         "q_logged_actions_mean": float(q_logged.mean()),
         "q_policy_actions_mean": float(q_policy.mean()),

@@ -33,7 +33,9 @@ def _dataset(n: int = 256, seed: int = 0, **overrides) -> SimpleNamespace:
     rng = np.random.default_rng(seed)
     theta = rng.uniform(-1, 1, n)
     alpha = rng.uniform(-math.pi, math.pi, n)
-    obs = np.stack([np.sin(theta), np.cos(theta), np.sin(alpha), np.cos(alpha), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)], -1)
+    obs = np.stack(
+        [np.sin(theta), np.cos(theta), np.sin(alpha), np.cos(alpha), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)], -1
+    )
     values = dict(
         observations=obs.astype(np.float32),
         actions=rng.uniform(-1, 1, (n, 1)).astype(np.float32),
@@ -89,9 +91,14 @@ def test_terminated_transitions_do_not_bootstrap():
 def test_critic_target_uses_smoothed_target_action_and_discount(agent):
     learner = TD3BC(agent, FinetuneOptions(target_noise_std=0.0, policy_delay=10**6))
     data = Transitions.from_dataset(_dataset(n=8), gamma=0.99)
-    tensors = [torch.from_numpy(getattr(data, f)) for f in ("observations", "actions", "rewards", "next_observations", "discounts")]
+    tensors = [
+        torch.from_numpy(getattr(data, f))
+        for f in ("observations", "actions", "rewards", "next_observations", "discounts")
+    ]
     with torch.no_grad():
-        expected_target = tensors[2] + tensors[4] * learner.critic_targets[0](tensors[3], learner.actor_target(tensors[3]))
+        expected_target = tensors[2] + tensors[4] * learner.critic_targets[0](
+            tensors[3], learner.actor_target(tensors[3])
+        )
         expected_loss = torch.mean((learner.critics[0](tensors[0], tensors[1]) - expected_target) ** 2).item()
     info = learner.update(*tensors)
     assert info["critic_loss"] == pytest.approx(expected_loss, rel=1e-5)
@@ -101,7 +108,10 @@ def test_critic_target_uses_smoothed_target_action_and_discount(agent):
 def test_lambda_is_alpha_over_mean_abs_q(agent):
     learner = TD3BC(agent, FinetuneOptions(alpha=2.5, policy_delay=1))
     data = Transitions.from_dataset(_dataset(n=64), gamma=0.99)
-    tensors = [torch.from_numpy(getattr(data, f)) for f in ("observations", "actions", "rewards", "next_observations", "discounts")]
+    tensors = [
+        torch.from_numpy(getattr(data, f))
+        for f in ("observations", "actions", "rewards", "next_observations", "discounts")
+    ]
     info = learner.update(*tensors)
     # λ is computed after the critic step, on the updated critic
     with torch.no_grad():
@@ -111,8 +121,12 @@ def test_lambda_is_alpha_over_mean_abs_q(agent):
 
 def test_alpha_zero_is_behaviour_cloning(tmp_path):
     data = _dataset(n=512, seed=3)
-    data.actions = np.clip(0.5 * data.observations[:, 2:3], -1, 1).astype(np.float32)  # a simple, learnable logged policy
-    result = finetune(SAVED_AGENT, data, tmp_path, {"alpha": 0.0, "updates": 600, "policy_delay": 1, "actor_learn_rate": 1e-3})
+    data.actions = np.clip(0.5 * data.observations[:, 2:3], -1, 1).astype(
+        np.float32
+    )  # a simple, learnable logged policy
+    result = finetune(
+        SAVED_AGENT, data, tmp_path, {"alpha": 0.0, "updates": 600, "policy_delay": 1, "actor_learn_rate": 1e-3}
+    )
     gap = result.summary["action_gap_to_logged"]["mean"]
     policy = load_policy(result.export)
     before = np.abs(load_policy(ROOT / "models" / "ddpg_qube" / "policy.npz")(data.observations) - data.actions).mean()
@@ -136,8 +150,16 @@ def test_outputs_load_and_carry_provenance(tmp_path):
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        ({"observations": np.zeros((0, 6), np.float32), "actions": np.zeros((0, 1), np.float32), "rewards": np.zeros(0, np.float32),
-          "next_observations": np.zeros((0, 6), np.float32), "terminated": np.zeros(0, bool)}, "no transitions"),
+        (
+            {
+                "observations": np.zeros((0, 6), np.float32),
+                "actions": np.zeros((0, 1), np.float32),
+                "rewards": np.zeros(0, np.float32),
+                "next_observations": np.zeros((0, 6), np.float32),
+                "terminated": np.zeros(0, bool),
+            },
+            "no transitions",
+        ),
         ({"observation_names": ("a", "b", "c", "d", "e", "f")}, "observation layout"),
         ({"env_id": "rl_hil/DCMotorTracking-v0"}, "built for"),
         ({"rewards": np.full(256, np.nan, np.float32)}, "non-finite"),
@@ -163,7 +185,9 @@ def test_sim_replay_is_mixed_into_each_batch(tmp_path):
     assert result.summary["sim_replay_transitions"] == 100
 
 
-@pytest.mark.parametrize("field", [{"alpha": -1.0}, {"updates": 0}, {"sim_replay_fraction": 1.0}, {"target_smooth_factor": 2.0}])
+@pytest.mark.parametrize(
+    "field", [{"alpha": -1.0}, {"updates": 0}, {"sim_replay_fraction": 1.0}, {"target_smooth_factor": 2.0}]
+)
 def test_options_are_validated(field):
     from rl_hil._validation import ConfigError
 

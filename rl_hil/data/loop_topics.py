@@ -13,6 +13,9 @@ Angles and signs as in :mod:`rl_hil.plants.qube` (α = 0 upright, encoder zero h
 
 from __future__ import annotations
 
+import math
+from numbers import Real
+
 ARM_JOINT = "arm_joint"
 PENDULUM_JOINT = "pendulum_joint"
 JOINT_NAMES = (ARM_JOINT, PENDULUM_JOINT)
@@ -39,3 +42,13 @@ LOOP_TOPIC_SPECS = (
 )
 """What the recorder records by default (``config/recorder.yaml``), as topic specifications
 (:func:`rl_hil.bag.topics.parse_topic_spec`) with the QoS the loop's publishers offer."""
+
+
+def stamp_ns_from_seconds(seconds: float) -> int:
+    """A device time [s] as the integer-nanosecond stamp the loop puts on it (rounded to the nearest
+    ns; ``rl_hil_nodes.messages.stamp_from_seconds`` builds the message stamp from this)."""
+    if isinstance(seconds, bool) or not isinstance(seconds, Real):
+        raise ValueError(f"a stamp must be a number of seconds, got {seconds!r}")
+    if not math.isfinite(seconds) or seconds < 0.0:
+        raise ValueError(f"a stamp must be a finite time >= 0 s, got {seconds!r}")
+    return round(seconds * 1e9)

@@ -1,0 +1,261 @@
+"""Sim-to-real loop on the virtual QUBE's real-style profile: deploy, log, fine-tune, redeploy, measure.
+
+    python bench/finetune_loop.py [--loop lockstep|ros] [--seeds 0 1 2] [--rounds 5]
+                                  [--collect-episodes 6] [--episode-s 10] [--eval-episodes 5]
+                                  [--exploration-std-v 1.0] [--alpha 2.5] [--updates 5000]
+                                  [--sim-replay-fraction 0] [--out DIR] [--json PATH]
+
+Per seed, with the shipped swing-up policy (``models/ddpg_qube``) as the start:
+
+1. **sim**: the policy on the board it trained against (tutorial profile, no real-style effects),
+   ``--eval-episodes`` greedy episodes from hanging at rest: the performance to recover.
+2. **before**: the same episodes on the real-style board (courseware plant, arm Coulomb friction,
+   0.3 V dead zone, encoder noise, 20 ms transport delay; ``config/devices/virtual_qube_real_style.yaml``).
+3. ``--rounds`` rounds of: deploy the current policy on the real-style board with bounded exploration
+   noise on its voltage (inside the safety layer: the band cutoff and the clamp see it), record
+   ``--collect-episodes`` episodes of ``--episode-s`` to a rosbag2 bag, rebuild the transitions of
+   every bag so far (:func:`rl_hil.data.dataset.build_dataset`), fine-tune the current checkpoint
+   offline (:func:`rl_hil.finetune.finetune`, TD3+BC), export, redeploy. Logged data in all rounds
+   together: rounds × collect episodes × episode length ≤ 10 min (checked).
+4. **after**: the evaluation episodes on the real-style board with the final policy.
+
+Metric: the upright fraction of an episode (share of samples with |wrap(α)| < 10°), mean over the
+evaluation episodes; also time to upright (median, of episodes that got there) and cutoffs.
+Recovered share of the gap = (after − before) / (sim − before). Target (issue 6): ≥ 0.8 on every seed.
+
+``--loop lockstep`` runs the loop in this process on the ``sim`` backend (:mod:`rl_hil.lockstep`: the
+policy runtime, safety monitor and exploration noise the policy node runs, the bag layout the recorder
+writes), many times faster than real time. ``--loop ros`` runs the same workflow through the ROS 2
+processes (virtual QUBE over slcan, plant node, policy node, recorder, started by
+:class:`rl_hil_nodes.bringup.Bringup`) in real time and redeploys through the policy node's
+lifecycle without restarting the plant node.
+
+Prints a table per seed and the wall time of the whole loop; writes JSON (``--json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from rl_hil._validation import from_mapping  # noqa: E402
+from rl_hil.data.dataset import build_dataset  # noqa: E402
+from rl_hil.finetune import FinetuneOptions, finetune  # noqa: E402
+from rl_hil.hal.virtual_qube import VirtualQubeConfig  # noqa: E402
+from rl_hil.lockstep import LockstepConfig, run_episodes  # noqa: E402
+
+START_CHECKPOINT = ROOT / "models" / "ddpg_qube" / "checkpoint.pt"
+START_POLICY = ROOT / "models" / "ddpg_qube" / "policy.npz"
+REAL_STYLE_DEVICE = ROOT / "config" / "devices" / "virtual_qube_real_style.yaml"
+MAX_LOGGED_S = 600.0
+"""Issue 6: fine-tuning on at most 10 minutes of logged real-style data."""
+TARGET_RECOVERY = 0.8
+CONTROL_PERIOD_S = 0.01
+"""The shipped policy's sample time: one transition per period."""
+
+
+def real_style_device() -> VirtualQubeConfig:
+    import yaml
+
+    return from_mapping(VirtualQubeConfig, yaml.safe_load(REAL_STYLE_DEVICE.read_text()))
+
+
+def summarize(results) -> dict:
+    """Mean upright fraction, median time to upright (of episodes that got there), cutoffs."""
+    times = [r.time_to_upright_s for r in results if r.time_to_upright_s is not None]
+    return {
+        "upright_fraction": float(np.mean([r.upright_fraction for r in results])),
+        "time_to_upright_s": float(np.median(times)) if times else None,
+        "reached_upright": len(times),
+        "held_to_end": sum(bool(r.held_to_end) for r in results),
+        "episodes": len(results),
+        "cutoffs": sorted({r.cutoff for r in results if r.cutoff}),
+        "mean_return": float(np.mean([r.episode_return for r in results])),
+    }
+
+
+class LockstepLoop:
+    """The workflow's deploy/record/measure steps on the in-process sim board."""
+
+    name = "lockstep"
+
+    def __init__(self, episode_s: float) -> None:
+        self.episode_s = episode_s
+
+    def evaluate(self, policy: Path, device: VirtualQubeConfig, episodes: int, seed: int) -> dict:
+        config = LockstepConfig(policy_file=str(policy), device=device)
+        return summarize(run_episodes(config, episodes, self.episode_s, seed))
+
+    def collect(
+        self, policy: Path, device: VirtualQubeConfig, episodes: int, seed: int, bag: Path, std_v: float
+    ) -> tuple[dict, Path]:
+        """Run with exploration noise, recording into a new bag at ``bag``: (summary, bag)."""
+        config = LockstepConfig(policy_file=str(policy), device=device, exploration_std_v=std_v)
+        return summarize(run_episodes(config, episodes, self.episode_s, seed, bag_path=bag)), bag
+
+    def close(self) -> None:
+        pass
+
+
+def run_seed(args, seed: int, loop, out: Path) -> dict:
+    started = time.perf_counter()
+    sim_device = VirtualQubeConfig()
+    real_device = real_style_device()
+    eval_seed = 10_000 + seed  # evaluation starts differ from the collection starts
+    row: dict = {"seed": seed}
+    row["sim"] = loop.evaluate(START_POLICY, sim_device, args.eval_episodes, eval_seed)
+    row["before"] = loop.evaluate(START_POLICY, real_device, args.eval_episodes, eval_seed)
+    checkpoint, policy = START_CHECKPOINT, START_POLICY
+    bags: list[Path] = []
+    rounds = []
+    for index in range(args.rounds):
+        bag = out / f"seed{seed}" / f"round{index}_bag"
+        collected, recorded = loop.collect(
+            policy, real_device, args.collect_episodes, seed * 100 + index, bag, args.exploration_std_v
+        )
+        if recorded not in bags:  # the ROS loop records one bag per session
+            bags.append(recorded)
+        dataset, drops = build_dataset(bags, policy)
+        # The ROS loop's session bag also holds the evaluation episodes: they count as logged data.
+        if len(dataset) * CONTROL_PERIOD_S > MAX_LOGGED_S:
+            raise SystemExit(
+                f"seed {seed} round {index}: {len(dataset) * CONTROL_PERIOD_S:.0f} s of logged data exceeds {MAX_LOGGED_S:g} s"
+            )
+        options = replace(args.finetune_options, seed=seed * 100 + index)
+        result = finetune(checkpoint, dataset, out / f"seed{seed}" / f"round{index}", options)
+        checkpoint, policy = result.checkpoint, result.export
+        progress = loop.evaluate(policy, real_device, args.eval_episodes, eval_seed) if args.eval_every_round else None
+        rounds.append(
+            {
+                "round": index,
+                "collect": collected,
+                "transitions": len(dataset),
+                "logged_s": len(dataset) * CONTROL_PERIOD_S,
+                "dropped": dict(getattr(drops, "counts", {}) or {}),
+                "finetune_s": result.summary["wall_time_s"],
+                "action_shift_mean": result.summary["action_shift_vs_original_policy"]["mean"],
+                "q_policy_mean": result.summary["q_policy_actions_mean"],
+                "eval": progress,
+            }
+        )
+        print(
+            f"  seed {seed} round {index}: {len(dataset)} transitions, fine-tune {result.summary['wall_time_s']:.0f} s"
+            + (f", upright fraction {progress['upright_fraction']:.2f}" if progress else ""),
+            flush=True,
+        )
+    row["after"] = loop.evaluate(policy, real_device, args.eval_episodes, eval_seed)
+    row["rounds"] = rounds
+    row["final_policy"] = str(policy)
+    gap = row["sim"]["upright_fraction"] - row["before"]["upright_fraction"]
+    row["gap"] = gap
+    row["recovered"] = (row["after"]["upright_fraction"] - row["before"]["upright_fraction"]) / gap if gap > 0 else None
+    row["wall_s"] = time.perf_counter() - started
+    return row
+
+
+def format_table(rows: list[dict]) -> str:
+    def fmt_time(value):
+        return "never" if value is None else f"{value:.2f}"
+
+    lines = [
+        "| seed | sim upright / t_up | before | after | recovered | wall s |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        recovered = "n/a" if r["recovered"] is None else f"{100 * r['recovered']:.0f} %"
+        cells = [
+            str(r["seed"]),
+            f"{r['sim']['upright_fraction']:.2f} / {fmt_time(r['sim']['time_to_upright_s'])}",
+            f"{r['before']['upright_fraction']:.2f} / {fmt_time(r['before']['time_to_upright_s'])}",
+            f"{r['after']['upright_fraction']:.2f} / {fmt_time(r['after']['time_to_upright_s'])}",
+            recovered,
+            f"{r['wall_s']:.0f}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--loop", choices=("lockstep", "ros"), default="lockstep")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--collect-episodes", type=int, default=6)
+    parser.add_argument("--episode-s", type=float, default=10.0)
+    parser.add_argument("--eval-episodes", type=int, default=5)
+    parser.add_argument(
+        "--eval-every-round", action="store_true", help="also measure after every round (not counted as logged data)"
+    )
+    parser.add_argument("--exploration-std-v", type=float, default=1.0)
+    parser.add_argument("--alpha", type=float, default=2.5)
+    parser.add_argument("--updates", type=int, default=5000)
+    parser.add_argument("--sim-replay-fraction", type=float, default=0.0)
+    parser.add_argument("--out", type=Path, default=ROOT / "out" / "bench_finetune")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    logged_s = args.rounds * args.collect_episodes * args.episode_s
+    if logged_s > MAX_LOGGED_S:
+        parser.error(
+            f"rounds × collect episodes × episode length = {logged_s:g} s of logged data; the budget is {MAX_LOGGED_S:g} s"
+        )
+    if min(args.rounds, args.collect_episodes, args.eval_episodes) < 1 or not (0 < args.episode_s <= 60):
+        parser.error("rounds, collect and eval episodes must be >= 1 and the episode length in (0, 60] s")
+    args.logged_s = logged_s
+    args.finetune_options = FinetuneOptions(
+        alpha=args.alpha, updates=args.updates, sim_replay_fraction=args.sim_replay_fraction
+    )
+    args.json = args.json or args.out / "bench_finetune_loop.json"
+    return args
+
+
+def make_loop(args):
+    if args.loop == "lockstep":
+        return LockstepLoop(args.episode_s)
+    from bench._finetune_ros import RosLoop  # rclpy only on this path
+
+    return RosLoop(args.episode_s, args.out)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    loop = make_loop(args)
+    rows = []
+    try:
+        for seed in args.seeds:
+            rows.append(run_seed(args, seed, loop, args.out))
+    finally:
+        loop.close()
+    wall = time.perf_counter() - started
+    print(format_table(rows))
+    met = all(r["recovered"] is not None and r["recovered"] >= TARGET_RECOVERY for r in rows)
+    print(
+        f"logged real-style data per seed: {args.logged_s:g} s; whole loop wall time {wall:.0f} s ({args.loop}); "
+        f"target recovered >= {TARGET_RECOVERY:.0%} on every seed: {'met' if met else 'NOT met'}"
+    )
+    payload = {
+        "loop": args.loop,
+        "options": {k: v for k, v in vars(args).items() if k not in ("finetune_options", "out", "json")},
+        "finetune_options": asdict(args.finetune_options),
+        "rows": rows,
+        "wall_s": wall,
+        "target_met": met,
+    }
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(payload, indent=2, default=str) + "\n")
+    print(f"JSON: {args.json}")
+    return 0 if met else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
