@@ -86,7 +86,10 @@ class _Session:
         self.bringup = Bringup(config)
         self.bringup.start()  # the policy is active from here: deactivate until the first episode
         self.bringup.deactivate_policy()
-        self.runs_seen = 0
+        # Those first answered samples are no episode: skip them once the recorder has closed the
+        # split that holds them.
+        self.bringup.supervise(split_s + 1.0)
+        self.runs_seen = len(episodes_from_log(read_loop_bag(self.bringup.bag_path)))
 
     def episodes(self, policy: Path, episodes: int, episode_s: float, settle_s: float, seed: int, std_v: float) -> list:
         b = self.bringup
