@@ -97,7 +97,7 @@ class _Session:
             b.supervise(settle_s)  # motor at 0 V: the pendulum comes to hang still
             # A cutoff of the last episode is re-armed only once the new policy is active and sees
             # samples (nothing re-enables the motor by itself).
-            b.redeploy(policy, rearm=True, exploration_std_v=float(std_v), exploration_seed=int(seed) * 1000 + index)
+            b.redeploy(policy, rearm=True, exploration_std_v=float(std_v), exploration_seed=(int(seed) * 1000 + index) % 2**31)
             b.supervise(episode_s)
             b.deactivate_policy()
         b.supervise(settle_s)  # the recorder closes the split holding the last episode meanwhile

@@ -10,7 +10,7 @@ calls; it decides nothing itself.
 
 Per sample: raw a = actor output, V_actor = 12·a, n = exploration noise, command = the safety
 decision: the voltage band judges V_actor (noise on a saturated actor is not a faulty actor), the
-clamp bounds V_actor + n, a latched cutoff sends 0 V whatever the noise. ``policy/detail`` carries
+clamp bounds V_actor + n to ±min(saturation_v, voltage_band_v), a latched cutoff sends 0 V whatever the noise. ``policy/detail`` carries
 [stamp, a, requested V = V_actor + n (before the clamp), command V, cutoff code]; a is the actor's
 own output, so offline replay through the same actor reproduces it whatever the noise was.
 

@@ -242,6 +242,7 @@ def run_replay_live(bags: Sequence[Path], speed: float | None) -> int:
 def run_finetune(args: argparse.Namespace) -> int:
     """``rl-hil finetune CHECKPOINT BAG…``: transitions from the bags (rebuilt with the checkpoint's own
     observation and reward), TD3+BC offline, a new checkpoint + export + report in ``--out``."""
+    import pickle
     import tempfile
 
     from rl_hil._validation import ConfigError
@@ -275,7 +276,16 @@ def run_finetune(args: argparse.Namespace) -> int:
                 )
 
         result = finetune(args.checkpoint, dataset, args.out, options, progress=progress)
-    except (ConfigError, DatasetError, FinetuneError, ValueError, OSError) as error:
+    except (
+        ConfigError,
+        DatasetError,
+        FinetuneError,
+        ValueError,
+        OSError,
+        KeyError,
+        RuntimeError,
+        pickle.UnpicklingError,
+    ) as error:
         print(f"rl-hil finetune: {error}", file=sys.stderr)
         return 2
     shift = result.summary["action_shift_vs_original_policy"]

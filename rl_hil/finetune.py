@@ -36,6 +36,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import pickle
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -354,7 +355,7 @@ def finetune(
     out_dir = Path(out_dir)
     try:
         agent, config, env, payload = agent_from_checkpoint(checkpoint)
-    except (OSError, ValueError, KeyError) as error:
+    except (OSError, ValueError, KeyError, RuntimeError, pickle.UnpicklingError) as error:
         raise FinetuneError(f"{checkpoint}: cannot load the agent to fine-tune ({error})") from None
     if config.agent not in ("ddpg", "td3"):
         raise FinetuneError(
@@ -421,6 +422,8 @@ def finetune(
     # The agent's own target copies continue from the fine-tuned ones (a later online run starts here).
     agent.actor_target.load_state_dict(learner.actor_target.state_dict())
     agent.critic_target.load_state_dict(learner.critic_targets[0].state_dict())
+    if len(learner.critic_targets) > 1:
+        agent.critic_2_target.load_state_dict(learner.critic_targets[1].state_dict())
 
     with torch.no_grad():
         actions_after = learner.actor(logged_observations).numpy()

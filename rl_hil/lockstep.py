@@ -135,7 +135,7 @@ def policy_step(
 ) -> StepOutcome:
     """One sample through the policy: order checks, state checks, actor, exploration noise, then
     the safety decision: the voltage band judges the actor's own volts (noise on a saturated actor
-    is not a faulty actor), the clamp bounds actor + noise, a latched cutoff zeroes both.
+    is not a faulty actor), the clamp bounds actor + noise to ±min(saturation, band), a latched cutoff zeroes both.
 
     ``stamp_ns``: the sample's device time [ns]; ``arrival_s``: its arrival on the host clock [s];
     ``state``: (θ, α, θ̇, α̇) [rad, rad/s], or None for a message that could not be decoded (counted

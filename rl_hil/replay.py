@@ -179,8 +179,9 @@ class ReplayReport:
     def write(self, out_dir: str | os.PathLike) -> tuple[Path, Path]:
         """Write ``replay.json`` and ``replay.png`` into ``out_dir`` (created), each atomically."""
         out = Path(out_dir)
-        json_path = write_json(out / REPORT_JSON, self.summary())
+        # The figure first: if plotting fails, no new report sits next to an old figure.
         png_path = plot_replay(self, out / REPORT_PNG)
+        json_path = write_json(out / REPORT_JSON, self.summary())
         return json_path, png_path
 
 

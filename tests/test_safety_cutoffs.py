@@ -242,3 +242,11 @@ def test_exploration_noise_is_clamped_not_judged_by_the_band():
     m2.begin_sample(1 * MS, 0.001)
     assert m2.check_state(*GOOD_STATE)
     assert m2.finish_sample(0.5, 6.0, 0.0011, exploration_v=math.nan).cutoff == "non_finite_action"
+
+
+def test_exploration_noise_never_sends_more_than_the_band():
+    m = monitor(voltage_band_v=6.0, saturation_v=12.0)
+    m.begin_sample(1 * MS, 0.001)
+    assert m.check_state(*GOOD_STATE)
+    decision = m.finish_sample(0.49, 5.9, 0.0011, exploration_v=2.0)
+    assert (decision.command_v, decision.cutoff) == (6.0, None)

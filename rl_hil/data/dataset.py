@@ -407,7 +407,10 @@ def _bag_transitions(
     sample_time_ns = runtime.sample_time_s * 1e9
 
     why_not: list[str | None] = []  # None: controlled
-    codes = np.where(pairing.detail >= 0, log.detail_cutoff_code[np.maximum(pairing.detail, 0)], 0)
+    if len(log.detail_cutoff_code):
+        codes = np.where(pairing.detail >= 0, log.detail_cutoff_code[np.maximum(pairing.detail, 0)], 0)
+    else:  # the topic is there but holds no usable detail: every sample is then "no_detail"
+        codes = np.zeros(len(pairing.detail), dtype=int)
     for index in range(n):
         detail = pairing.detail[index]
         if not pairing.has_command[index]:

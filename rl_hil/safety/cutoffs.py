@@ -191,13 +191,16 @@ class SafetyMonitor:
             self._trip("arm_limit")
         return True
 
-    def finish_sample(self, raw_action: float, requested_v: float, now_s: float, exploration_v: float = 0.0) -> Decision:
+    def finish_sample(
+        self, raw_action: float, requested_v: float, now_s: float, exploration_v: float = 0.0
+    ) -> Decision:
         """Check the actor output and the requested voltage [V], and the deadline (``now_s``: host
         time just before publishing [s]); return what to publish for this sample.
 
         ``exploration_v``: exploration noise to add to the actor's voltage [V]. The band judges the
         actor's own request (noise on a saturated actor must not read as a faulty actor); the sum
-        is clamped to ±saturation like any command, and a cutoff zeroes it with the rest."""
+        is clamped to ±min(saturation, band), so noise never sends more than the band allows, and
+        a cutoff zeroes it with the rest."""
         if not self._in_sample:
             raise RuntimeError("finish_sample without begin_sample")
         self._in_sample = False
@@ -214,7 +217,12 @@ class SafetyMonitor:
         if self._latched is not None:
             self.rejected_samples += 1
             return Decision(0.0, self._latched, self._latched_this_sample)
-        limit = self.limits.saturation_v
+        # With noise the sum may exceed what the actor asked for: it stays inside the band as well.
+        limit = (
+            self.limits.saturation_v
+            if exploration_v == 0.0
+            else min(self.limits.saturation_v, self.limits.voltage_band_v)
+        )
         return Decision(min(max(float(requested_v) + float(exploration_v), -limit), limit), None, False)
 
     def check_stale(self, now_s: float) -> Decision:
