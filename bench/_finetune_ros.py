@@ -97,7 +97,9 @@ class _Session:
             b.supervise(settle_s)  # motor at 0 V: the pendulum comes to hang still
             # A cutoff of the last episode is re-armed only once the new policy is active and sees
             # samples (nothing re-enables the motor by itself).
-            b.redeploy(policy, rearm=True, exploration_std_v=float(std_v), exploration_seed=(int(seed) * 1000 + index) % 2**31)
+            b.redeploy(
+                policy, rearm=True, exploration_std_v=float(std_v), exploration_seed=(int(seed) * 1000 + index) % 2**31
+            )
             b.supervise(episode_s)
             b.deactivate_policy()
         b.supervise(settle_s)  # the recorder closes the split holding the last episode meanwhile
@@ -124,6 +126,7 @@ class RosLoop:
         self.out = out
         self.settle_s = settle_s
         self.sessions: dict[str, _Session] = {}
+        self.sessions_started = 0
 
     def _session(self, device, policy: Path) -> _Session:
         key = repr(device)
@@ -132,7 +135,8 @@ class RosLoop:
             for other in list(self.sessions):
                 self.sessions.pop(other).close()
             split_s = min(self.settle_s - 1.0, self.episode_s)
-            self.sessions[key] = _Session(self.out / f"ros_session{len(self.sessions)}", device, policy, split_s)
+            self.sessions[key] = _Session(self.out / f"ros_session{self.sessions_started}", device, policy, split_s)
+            self.sessions_started += 1
         return self.sessions[key]
 
     def evaluate(self, policy: Path, device, episodes: int, seed: int) -> dict:
