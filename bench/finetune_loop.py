@@ -53,7 +53,9 @@ from rl_hil.finetune import FinetuneOptions, finetune  # noqa: E402
 from rl_hil.hal.virtual_qube import VirtualQubeConfig  # noqa: E402
 from rl_hil.lockstep import LockstepConfig, run_episodes  # noqa: E402
 
-START_CHECKPOINT = ROOT / "models" / "ddpg_qube" / "checkpoint.pt"
+START_CHECKPOINT = ROOT / "models" / "ddpg_qube" / "agent.pt"
+"""The shipped saved agent (weights, optimizers, options; no replay memory: --sim-replay-fraction needs a
+training checkpoint, which `rl-hil train config/train/ddpg_qube.yaml` writes)."""
 START_POLICY = ROOT / "models" / "ddpg_qube" / "policy.npz"
 REAL_STYLE_DEVICE = ROOT / "config" / "devices" / "virtual_qube_real_style.yaml"
 MAX_LOGGED_S = 600.0
