@@ -34,16 +34,15 @@ def _device_mapping(device) -> dict:
     return values
 
 
-def episodes_from_log(log, expected: int | None = None) -> list:
+def episodes_from_log(log) -> list:
     """Episode metrics of a loop bag: each maximal run of samples answered by a policy detail."""
-    answered_stamps = set(log.detail_sample_stamps_ns().tolist())
     by_stamp = {int(s): i for i, s in enumerate(log.detail_sample_stamps_ns()) if s >= 0}
     order = np.argsort(log.sample_stamp_ns, kind="stable")
     period_ns = np.median(np.diff(log.sample_stamp_ns[order])) if log.samples > 1 else 1e7
     runs, current, last = [], [], None
     for index in order:
         stamp = int(log.sample_stamp_ns[index])
-        if stamp not in answered_stamps or log.sample_problem[index]:
+        if stamp not in by_stamp or log.sample_problem[index]:
             continue
         if last is not None and stamp - last > 5 * period_ns:
             runs.append(current)
@@ -104,7 +103,7 @@ class _Session:
             b.deactivate_policy()
         b.supervise(settle_s)  # the recorder closes the split holding the last episode meanwhile
         log = read_loop_bag(b.bag_path)
-        runs = episodes_from_log(log, None)
+        runs = episodes_from_log(log)
         new = runs[self.runs_seen :]
         self.runs_seen = len(runs)
         if len(new) != episodes:

@@ -61,8 +61,6 @@ REAL_STYLE_DEVICE = ROOT / "config" / "devices" / "virtual_qube_real_style.yaml"
 MAX_LOGGED_S = 600.0
 """Issue 6: fine-tuning on at most 10 minutes of logged real-style data."""
 TARGET_RECOVERY = 0.8
-CONTROL_PERIOD_S = 0.01
-"""The shipped policy's sample time: one transition per period."""
 
 
 def real_style_device() -> VirtualQubeConfig:
@@ -128,10 +126,9 @@ def run_seed(args, seed: int, loop, out: Path) -> dict:
             bags.append(recorded)
         dataset, drops = build_dataset(bags, policy)
         # The ROS loop's session bag also holds the evaluation episodes: they count as logged data.
-        if len(dataset) * CONTROL_PERIOD_S > MAX_LOGGED_S:
-            raise SystemExit(
-                f"seed {seed} round {index}: {len(dataset) * CONTROL_PERIOD_S:.0f} s of logged data exceeds {MAX_LOGGED_S:g} s"
-            )
+        logged_s = len(dataset) * dataset.sample_time_s  # one transition per control period
+        if logged_s > MAX_LOGGED_S:
+            raise SystemExit(f"seed {seed} round {index}: {logged_s:.0f} s of logged data exceeds {MAX_LOGGED_S:g} s")
         options = replace(args.finetune_options, seed=seed * 100 + index)
         result = finetune(checkpoint, dataset, out / f"seed{seed}" / f"round{index}", options)
         checkpoint, policy = result.checkpoint, result.export
@@ -141,7 +138,7 @@ def run_seed(args, seed: int, loop, out: Path) -> dict:
                 "round": index,
                 "collect": collected,
                 "transitions": len(dataset),
-                "logged_s": len(dataset) * CONTROL_PERIOD_S,
+                "logged_s": logged_s,
                 "dropped": dict(getattr(drops, "counts", {}) or {}),
                 "finetune_s": result.summary["wall_time_s"],
                 "action_shift_mean": result.summary["action_shift_vs_original_policy"]["mean"],

@@ -5,7 +5,7 @@ The node converts messages and calls :class:`rl_hil.policy_runtime.PolicyRuntime
 the training code, actor, action → volts), :class:`rl_hil.exploration.ExplorationNoise` (optional
 bounded noise added to the actor's volts) and :class:`rl_hil.safety.cutoffs.SafetyMonitor` (order,
 repetition, arm limit, finiteness, voltage band, deadline, staleness, latching, rearm), one sample at
-a time through :func:`rl_hil.lockstep.policy_step` — the same function the in-process lockstep loop
+a time through :func:`rl_hil.policy_step.policy_step` — the same function the in-process lockstep loop
 calls; it decides nothing itself.
 
 Per sample: raw a = actor output, V_actor = 12·a, n = exploration noise, command = the safety
@@ -65,8 +65,8 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from rl_hil.exploration import ExplorationNoise
-from rl_hil.lockstep import policy_step
 from rl_hil.policy_runtime import PolicyRuntime
+from rl_hil.policy_step import policy_step
 from rl_hil.realtime import freeze_heap, request_realtime
 from rl_hil.safety.cutoffs import Decision, SafetyLimits, SafetyMonitor, cutoff_code
 from rl_hil_nodes.messages import (

@@ -12,8 +12,9 @@ Per control period (:func:`run_episodes`):
     device.write_voltage(decision.command_v)                 # HAL (plant node, behind its gate)
     record sample, command, detail                           # what the recorder would bag
 
-The middle four lines are :func:`policy_step`, which the policy node (``rl_hil_nodes.policy_node``)
-calls on every ``joint_states`` message too, so the two loops cannot drift apart.
+The middle four lines are :func:`rl_hil.policy_step.policy_step`, which the policy node
+(``rl_hil_nodes.policy_node``) calls on every ``joint_states`` message and offline replay on every
+logged sample too, so the loops cannot drift apart.
 
 What lockstep leaves out, by design: transport and scheduling. The command is written at the
 instant its sample was read (the ROS loop answers 1–3 ms later, so the board applies it a little
@@ -73,7 +74,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -90,7 +91,8 @@ from rl_hil.hal.sample import DeviceSample
 from rl_hil.hal.virtual_qube import VirtualQubeConfig
 from rl_hil.plants.qube import wrap_angle
 from rl_hil.policy_runtime import PolicyRuntime
-from rl_hil.safety.cutoffs import Decision, SafetyLimits, SafetyMonitor, cutoff_code
+from rl_hil.policy_step import StepOutcome, policy_step
+from rl_hil.safety.cutoffs import SafetyLimits, SafetyMonitor, cutoff_code
 
 EPISODE_GAP_S = 1.0
 """Least device-time gap between the last sample of an episode and the first of the next [s]."""
@@ -102,62 +104,6 @@ HOLD_S = 1.0
 """The final stretch that must stay upright for ``held_to_end`` [s] (rl_hil.validate's ``hold_s``)."""
 DIAGNOSTIC_OK, DIAGNOSTIC_WARN, DIAGNOSTIC_ERROR = 0, 1, 2
 """``diagnostic_msgs/DiagnosticStatus`` levels."""
-
-
-# -- one control period of the policy: shared with the policy node --------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class StepOutcome:
-    """What the policy did with one sample."""
-
-    raw_action: float
-    """The actor's own output a (NaN when none was computed: a non-finite state, or the actor failed)."""
-    requested_v: float
-    """Actor volts + exploration noise, before the clamp [V] (NaN when no action was computed): the
-    ``requested_v`` of ``policy/detail``."""
-    exploration_v: float
-    """The exploration noise of this sample [V] (0.0 when off or when no action was computed)."""
-    decision: Decision
-    """The safety decision: ``command_v`` is what to send."""
-    action_failed: bool
-    """The actor raised (the decision is then a ``non_finite_action`` cutoff)."""
-
-
-def policy_step(
-    monitor: SafetyMonitor,
-    runtime: PolicyRuntime,
-    exploration: ExplorationNoise,
-    stamp_ns: int,
-    arrival_s: float,
-    state: tuple[float, float, float, float] | None,
-    clock: Callable[[], float],
-) -> StepOutcome:
-    """One sample through the policy: order checks, state checks, actor, exploration noise, then
-    the safety decision: the voltage band judges the actor's own volts (noise on a saturated actor
-    is not a faulty actor), the clamp bounds actor + noise to ±min(saturation, band), a latched cutoff zeroes both.
-
-    ``stamp_ns``: the sample's device time [ns]; ``arrival_s``: its arrival on the host clock [s];
-    ``state``: (θ, α, θ̇, α̇) [rad, rad/s], or None for a message that could not be decoded (counted
-    as a non-finite observation); ``clock()``: the host clock read just before the command goes out
-    [s] (the deadline check). Noise is drawn only for samples whose action was computed, so its
-    sequence depends on the seed and the samples alone.
-    """
-    monitor.begin_sample(stamp_ns, arrival_s)
-    raw = actor_v = math.nan
-    noise = 0.0
-    failed = False
-    if state is None:
-        monitor.check_state(math.nan, math.nan, math.nan, math.nan)
-    elif monitor.check_state(*state):
-        try:
-            raw, actor_v = runtime.act(*state)
-        except Exception:  # noqa: BLE001 - whatever the actor does, the loop answers (with 0 V)
-            raw, actor_v, failed = math.nan, math.nan, True  # finish_sample cuts off on non_finite_action
-        else:
-            noise = exploration.sample()
-    decision = monitor.finish_sample(raw, actor_v, clock(), exploration_v=noise)
-    return StepOutcome(raw, actor_v + noise, noise, decision, failed)
 
 
 # -- configuration and results -----------------------------------------------------------------------
@@ -506,8 +452,6 @@ __all__ = [
     "EpisodeResult",
     "LockstepConfig",
     "LoopRecorder",
-    "StepOutcome",
     "episode_metrics",
-    "policy_step",
     "run_episodes",
 ]

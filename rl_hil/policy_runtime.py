@@ -200,9 +200,7 @@ class PolicyRuntime:
         try:
             probe = np.asarray(observe(0.1, math.pi - 0.2, 0.3, -0.4, observe_arg))
         except Exception as error:  # noqa: BLE001 - any failure means the function does not fit this state
-            raise ValueError(
-                f"{path}: observation_function {spec} fails on a (θ, α, θ̇, α̇) state: {error}"
-            ) from None
+            raise ValueError(f"{path}: observation_function {spec} fails on a (θ, α, θ̇, α̇) state: {error}") from None
         if probe.shape != (len(support.observation_names),) or not np.all(np.isfinite(probe)):
             raise ValueError(
                 f"{path}: observation_function {spec} produces shape {probe.shape}, the layout "
@@ -221,6 +219,12 @@ class PolicyRuntime:
         """
         action = float(self.policy(self.observation(theta, alpha, theta_dot, alpha_dot))[0])
         return action, float(self._action_map.denormalize(action))
+
+    def action_from_voltage(self, volts: Any) -> Any:
+        """The env action in [−1, 1] that applies ``volts`` [V] (saturated to ±voltage_limit_v first):
+        the inverse of :meth:`act`'s map, as a logged command is stored for learning (arrays too)."""
+        limit = self.voltage_limit_v
+        return np.clip(self._action_map.normalize(np.clip(volts, -limit, limit)), -1.0, 1.0)
 
     def env_voltage(self, requested_v: float) -> float:
         """The voltage the env applies for a requested one: saturated to ±voltage_limit_v [V]."""

@@ -58,9 +58,10 @@ import numpy as np
 
 from rl_hil.data.dataset import DatasetError, cutoff_reason, load_runtime, read_bag, write_json
 from rl_hil.data.loop_bag import LoopLog
-from rl_hil.envs.normalization import MinMax
+from rl_hil.exploration import ExplorationNoise
 from rl_hil.plants.qube import wrap_angle
 from rl_hil.policy_runtime import PolicyRuntime
+from rl_hil.policy_step import policy_step
 from rl_hil.safety.cutoffs import SafetyLimits, SafetyMonitor, cutoff_code
 
 REPORT_JSON = "replay.json"
@@ -212,6 +213,10 @@ def _atomic_write(target: Path, write) -> Path:
 # -- the replay ---------------------------------------------------------------------------------------
 
 
+NO_EXPLORATION = ExplorationNoise(0.0, 0.0, 0.0, 1.0, 0)
+"""Replay judges the policy's own actions: no noise (off: it draws nothing and returns 0.0)."""
+
+
 def _queues(stamps: np.ndarray) -> dict[int, deque[int]]:
     """stamp → rows with that stamp, in bag order (the n-th sample of a stamp takes the n-th)."""
     queues: dict[int, deque[int]] = defaultdict(deque)
@@ -256,15 +261,11 @@ def _replay_bag(
             previous_logged = logged_code
         last_arrival = arrival
         monitor.check_stale(arrival)
-        monitor.begin_sample(stamp, arrival)
         state = tuple(float(x) for x in log.sample_states[row])
-        raw = requested = math.nan
-        if monitor.check_state(*state):  # a malformed sample's NaN state fails here, as in the node
-            try:
-                raw, requested = runtime.act(*state)
-            except ValueError:
-                raw = requested = math.nan
-        decision = monitor.finish_sample(raw, requested, arrival)
+        # The node's own per-sample step, answering at arrival (so missed_deadline cannot fire
+        # offline); a malformed sample's NaN state fails its state check, as in the node.
+        outcome = policy_step(monitor, runtime, NO_EXPLORATION, stamp, arrival, state, lambda t=arrival: t)
+        raw, requested, decision = outcome.raw_action, outcome.requested_v, outcome.decision
         out["bag_index"].append(bag_index)
         out["stamps_ns"].append(stamp)
         out["arrival_s"].append(arrival)
@@ -311,13 +312,11 @@ def _critic_values(
         raise ReplayError(
             f"checkpoint {checkpoint} is a {config.agent} agent; Q(s, a) needs an actor-critic (ddpg, td3, sac)"
         )
-    action_map = MinMax.symmetric(runtime.voltage_limit_v)
     finite = np.all(np.isfinite(states), axis=1)
     observations = np.zeros((len(states), len(runtime.observation_names)), dtype=np.float32)
     for row in np.flatnonzero(finite):
         observations[row] = runtime.observation(*states[row])
-    saturated = np.clip(logged_v, -runtime.voltage_limit_v, runtime.voltage_limit_v)
-    logged_action = np.clip(action_map.normalize(saturated), -1.0, 1.0)
+    logged_action = runtime.action_from_voltage(logged_v)
     candidate_action = np.clip(candidate_raw, -1.0, 1.0)
     critic = agent.critic.eval()
     values = []

@@ -1,10 +1,33 @@
-"""Shared test set-up: DDS stays on this host, and slow (training) tests run only when asked."""
+"""Shared test set-up: DDS stays on this host, and slow (training) tests run only when asked; and
+:func:`load_bench` for the tests of the bench scripts."""
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from types import ModuleType
 
 import pytest
+
+BENCH_DIR = Path(__file__).resolve().parent.parent / "bench"
+
+
+def load_bench(filename: str) -> Iterator[ModuleType]:
+    """Import ``bench/<filename>`` (bench/ is not a package) as ``bench_<stem>`` for one test module:
+    ``yield from load_bench("loop_latency.py")`` in a module-scoped fixture. Registered in
+    ``sys.modules`` while in use (dataclasses resolve their module through it), removed afterwards."""
+    spec = importlib.util.spec_from_file_location(f"bench_{Path(filename).stem}", BENCH_DIR / filename)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    try:
+        spec.loader.exec_module(module)
+        yield module
+    finally:
+        sys.modules.pop(spec.name, None)
+
 
 # Any test that starts rclpy must discover only on localhost, in a domain of its own (the Makefile
 # sets these too; this covers a bare `pytest`).

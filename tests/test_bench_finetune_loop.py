@@ -3,7 +3,6 @@ lockstep run of the whole workflow (deploy with exploration, record, rebuild, fi
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import sys
@@ -11,18 +10,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_bench
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_finetune_loop", REPO / "bench/finetune_loop.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    yield module
-    sys.modules.pop(spec.name, None)
+    yield from load_bench("finetune_loop.py")
 
 
 def test_more_than_ten_minutes_of_logged_data_is_refused(bench, capsys):

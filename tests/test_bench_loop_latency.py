@@ -7,14 +7,13 @@ The pure parts run on hand-made logs (no processes); the end-to-end run is a 2 s
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_bench
 
 REPO = Path(__file__).resolve().parent.parent
 SUBPROCESS_DOMAIN_ID = 197  # the bench's range is 190-199; 197 is this suite's
@@ -22,12 +21,7 @@ SUBPROCESS_DOMAIN_ID = 197  # the bench's range is 190-199; 197 is this suite's
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_loop_latency", REPO / "bench/loop_latency.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    yield module
-    sys.modules.pop(spec.name, None)
+    yield from load_bench("loop_latency.py")
 
 
 ACCEPTED, REJECTED, ZERO = 0, 1, 2  # CommandLog.KINDS in nodes/plant_node.py

@@ -6,14 +6,13 @@ episodes, a 200-step budget: they check the plumbing, not learning.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
+from conftest import load_bench
 
 from rl_hil.agents.options import load_train_config, load_yaml
 
@@ -23,12 +22,7 @@ QUBE_CONFIG = REPO / "config/train/ddpg_qube.yaml"
 
 @pytest.fixture(scope="module")
 def peer():
-    spec = importlib.util.spec_from_file_location("bench_peer_rl", REPO / "bench/peer_rl.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve their module through sys.modules
-    spec.loader.exec_module(module)
-    yield module
-    sys.modules.pop(spec.name, None)
+    yield from load_bench("peer_rl.py")
 
 
 def tiny_config(tmp_path: Path) -> Path:

@@ -37,6 +37,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
+from test_policy_node import Probe  # noqa: E402 - the policy node tests' in-thread probe
 
 from rl_hil.policy_runtime import PolicyRuntime  # noqa: E402
 from rl_hil.safety import cutoff_code  # noqa: E402
@@ -44,14 +45,12 @@ from rl_hil_nodes.bringup import Bringup, BringupConfig, RunFailed  # noqa: E402
 from rl_hil_nodes.messages import (  # noqa: E402
     JOINT_NAMES,
     JOINT_STATES_TOPIC,
-    LOOP_QOS,
     POLICY_DETAIL_TOPIC,
     RECORD_QOS,
-    VOLTAGE_COMMAND_TOPIC,
     stamp_from_seconds,
     stamp_nanoseconds,
 )
-from rl_hil_nodes.policy_node import PolicyNode, make_executor  # noqa: E402
+from rl_hil_nodes.policy_node import PolicyNode  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 POLICY_A = REPO / "models" / "ddpg_qube" / "policy.npz"
@@ -249,34 +248,13 @@ def test_redeploy_swaps_the_policy_while_the_plant_keeps_running(tmp_path, monke
 # -- in process: the latch survives the redeploy ----------------------------------------------------
 
 
-class LocalLoop:
-    """The policy node under test and a probe node (publishes joint_states, takes the answers) on one
-    executor in this thread; transitions run between spins."""
-
-    def __init__(self, context, node: PolicyNode) -> None:
-        self.node = node
-        self.probe = rclpy.create_node("redeploy_probe", context=context)
-        self.executor = make_executor(context=context)
-        self.executor.add_node(node)
-        self.executor.add_node(self.probe)
-        self.commands: list[JointState] = []
-        self.details: list[list[float]] = []
-        self.pub = self.probe.create_publisher(JointState, JOINT_STATES_TOPIC, LOOP_QOS)
-        deep = QoSProfile(depth=50, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.probe.create_subscription(JointState, VOLTAGE_COMMAND_TOPIC, self.commands.append, deep)
-        self.probe.create_subscription(
-            Float64MultiArray, POLICY_DETAIL_TOPIC, lambda m: self.details.append(list(m.data)), RECORD_QOS
-        )
+class LocalLoop(Probe):
+    """The policy node tests' probe (publishes joint_states, takes the answers, one executor in this
+    thread; transitions run between spins), answering by stamp: a redeploy re-creates the node's
+    publishers, so answers are matched to their sample rather than taken as the newest."""
 
     def spin_until(self, condition, timeout_s: float = WAIT_S) -> bool:
-        deadline = time.monotonic() + timeout_s
-        for _ in range(100_000):
-            if condition():
-                return True
-            if time.monotonic() > deadline:
-                return False
-            self.executor.spin_once(timeout_sec=0.01)
-        return condition()
+        return super().spin_until(condition, timeout_s)
 
     def configure_and_activate(self) -> None:
         assert self.node.trigger_configure() == TransitionCallbackReturn.SUCCESS
@@ -285,25 +263,20 @@ class LocalLoop:
         assert self.spin_until(lambda: self.node._command_pub.get_subscription_count() > 0)
         assert self.spin_until(lambda: self.node._detail_pub.get_subscription_count() > 0)
 
-    def send(self, stamp_s: float, state) -> tuple[float, list[float]]:
+    def answer(self, stamp_s: float, state) -> tuple[float, list[float]]:
         """One sample; (the commanded volts, its detail)."""
         msg = JointState(name=list(JOINT_NAMES), position=state[:2], velocity=state[2:], effort=[0.0, 0.0])
         msg.header.stamp = stamp_from_seconds(stamp_s)
         stamp_ns = stamp_nanoseconds(msg.header.stamp)
 
-        def answer():
+        def answered():
             command = next((c for c in self.commands if stamp_nanoseconds(c.header.stamp) == stamp_ns), None)
             detail = next((d for d in self.details if round(d[0] * 1e9) == stamp_ns), None)
             return None if command is None or detail is None else (command.effort[0], detail)
 
         self.pub.publish(msg)
-        assert self.spin_until(lambda: answer() is not None), f"no answer to the sample at {stamp_s} s"
-        return answer()
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.probe.destroy_node()
-        self.node.destroy_node()
+        assert self.spin_until(lambda: answered() is not None), f"no answer to the sample at {stamp_s} s"
+        return answered()
 
 
 def test_a_latched_cutoff_survives_the_redeploy_until_rearm(tmp_path):
@@ -318,9 +291,9 @@ def test_a_latched_cutoff_survives_the_redeploy_until_rearm(tmp_path):
     try:
         loop.configure_and_activate()
         state = (0.1, 3.0, 0.2, 0.1)
-        volts, _ = loop.send(1.00, state)
+        volts, _ = loop.answer(1.00, state)
         assert volts != 0.0
-        volts, detail = loop.send(1.01, (math.radians(151.0), 3.0, 0.0, 0.0))
+        volts, detail = loop.answer(1.01, (math.radians(151.0), 3.0, 0.0, 0.0))
         assert volts == 0.0 and detail[4] == cutoff_code("arm_limit")
         # redeploy B, as Bringup.redeploy does it over the services
         assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
@@ -330,12 +303,12 @@ def test_a_latched_cutoff_survives_the_redeploy_until_rearm(tmp_path):
         assert node.runtime.path == policy_b and node.exploration.std_v == 0.3
         assert node.monitor.latched == "arm_limit"
         for k in range(3):  # a healthy state, and the arm back in range: still 0 V, still latched
-            volts, detail = loop.send(2.0 + 0.01 * k, state)
+            volts, detail = loop.answer(2.0 + 0.01 * k, state)
             assert volts == 0.0 and detail[4] == cutoff_code("arm_limit")
             assert detail[1] == pytest.approx(runtime_b.act(*state)[0], abs=1e-12)  # B computed it
         ok, message = node.monitor.rearm(time.monotonic())
         assert ok, message
-        volts, detail = loop.send(2.1, state)
+        volts, detail = loop.answer(2.1, state)
         assert detail[4] == 0 and volts == pytest.approx(min(max(detail[2], -12.0), 12.0)) and volts != 0.0
     finally:
         loop.close()
@@ -359,7 +332,7 @@ def test_exploration_parameters_are_read_at_each_configure_and_the_seed_repeats_
     def noise_of(first_stamp_s: float) -> list[float]:
         out = []
         for k, state in enumerate(states):
-            volts, (_, raw, requested, commanded, code) = loop.send(first_stamp_s + 0.01 * k, state)
+            volts, (_, raw, requested, commanded, code) = loop.answer(first_stamp_s + 0.01 * k, state)
             assert raw == runtime.act(*state)[0] and code == 0 and volts == commanded
             assert commanded == pytest.approx(min(max(requested, -12.0), 12.0), abs=1e-12)
             out.append(requested - runtime.act(*state)[1])

@@ -64,7 +64,6 @@ import numpy as np
 from rl_hil.agents.export import load_policy
 from rl_hil.data.loop_bag import LoopBagError, LoopLog, read_loop_bag
 from rl_hil.data.loop_topics import POLICY_DETAIL_TOPIC, VOLTAGE_COMMAND_TOPIC
-from rl_hil.envs.normalization import MinMax
 from rl_hil.envs.qube import qube_reward
 from rl_hil.plants.qube import wrap_angle
 from rl_hil.policy_runtime import PolicyRuntime
@@ -403,7 +402,6 @@ def _bag_transitions(
     report.samples_read += log.samples
     report.samples_kept += n
     config = runtime.env_config
-    action_map = MinMax.symmetric(runtime.voltage_limit_v)
     sample_time_ns = runtime.sample_time_s * 1e9
 
     why_not: list[str | None] = []  # None: controlled
@@ -462,7 +460,7 @@ def _bag_transitions(
                 end_reason = "end_of_bag" if k + 2 >= n else "gap"
             report.episode_ends[end_reason] += 1
         out["observations"].append(observe(*state))
-        out["actions"].append([min(max(float(action_map.normalize(volts)), -1.0), 1.0)])
+        out["actions"].append([float(runtime.action_from_voltage(volts))])
         out["rewards"].append(reward)
         out["next_observations"].append(observe(*next_state))
         out["terminated"].append(terminated)
