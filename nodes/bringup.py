@@ -453,7 +453,7 @@ class Bringup:
         from rl_hil_nodes.messages import DIAGNOSTICS_TOPIC, LOOP_QOS, RECORD_QOS, VOLTAGE_COMMAND_TOPIC
 
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, RECORD_QOS)
-        self.node.create_subscription(JointState, VOLTAGE_COMMAND_TOPIC, self._on_command, LOOP_QOS)
+        first_command = self.node.create_subscription(JointState, VOLTAGE_COMMAND_TOPIC, self._on_command, LOOP_QOS)
         self._start_children()
         for target in ("plant_node", "policy_node"):
             self._transition(target, Transition.TRANSITION_CONFIGURE, "configure")
@@ -466,6 +466,9 @@ class Bringup:
         # can come a second or two after activation while discovery matches the loop's topics.
         self._wait_for(lambda: self.first_command_s is not None, "the policy's first command")
         self.started_s = time.monotonic()
+        # Only the first command is wanted here. Left subscribed, this process deserialized every
+        # command (measured at 1 kHz: 28 % of a core, on a machine whose two cores the loop needs).
+        self.node.destroy_subscription(first_command)
 
     def supervise(self, seconds: float) -> None:
         """Spin and watch the children for ``seconds`` (or until a stop is requested); RunFailed if one exits."""

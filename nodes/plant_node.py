@@ -30,10 +30,13 @@ Lifecycle (the node starts unconfigured; a lifecycle client drives ``~/change_st
   again or cleaned up. Runtime faults do not use lifecycle error processing: rclpy enters that only
   from a failing transition callback.
 
-Executor: single-threaded. The device thread publishes ``joint_states`` itself (no hand-off latency),
-and with rclpy 7.1's EventsExecutor spinning, a publish from another thread blocks forever and guard
-conditions are refused (measured here), so this node does not use it. The executor thread asks for
-SCHED_FIFO (``EXECUTOR_PRIORITY``) before ``rclpy.init``, so the DDS threads made from it inherit it.
+Executor: single-threaded, for services, parameters and timers. The device thread publishes
+``joint_states`` itself (no hand-off latency), and with rclpy 7.1's EventsExecutor spinning, a
+publish from another thread blocks forever and guard conditions are refused (measured here), so this
+node does not use it. ``voltage_command`` is served by a thread of its own (``plant-commands``,
+:mod:`rl_hil_nodes.direct_subscription`: the executor's per-wake bookkeeping was two thirds of this
+node's CPU at 1 kHz). The executor thread asks for SCHED_FIFO (``EXECUTOR_PRIORITY``) before
+``rclpy.init``, so the DDS threads made from it inherit it; the command thread asks for the same.
 
 Parameters (all read at configure; changes are refused while the node is configured):
 
@@ -97,10 +100,11 @@ from rl_hil import __version__
 from rl_hil._validation import ConfigError
 from rl_hil.hal.device import CanConfig, Device, DeviceConfig, create_device
 from rl_hil.hal.errors import DeviceTimeoutError, HalError, ProtocolError
-from rl_hil.hal.sample import StatusFlags
+from rl_hil.hal.sample import DeviceSample, StatusFlags
 from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
 from rl_hil.realtime import freeze_heap, request_realtime
 from rl_hil.safety.command_gate import CommandGate, CommandGateConfig
+from rl_hil_nodes.direct_subscription import DirectSubscription
 from rl_hil_nodes.messages import (
     ARM_JOINT,
     DIAGNOSTICS_TOPIC,
@@ -427,7 +431,10 @@ class PlantNode(LifecycleNode):
         self.gate = CommandGate(settings.gate)
         self.command_log = CommandLog() if settings.command_log_file else None
         self._joint_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, LOOP_QOS)
-        self._command_sub = self.create_subscription(JointState, VOLTAGE_COMMAND_TOPIC, self._on_command, LOOP_QOS)
+        # Served by a thread of its own, not the executor (nodes/direct_subscription.py: why).
+        self._command_sub = DirectSubscription(
+            self, JointState, VOLTAGE_COMMAND_TOPIC, LOOP_QOS, self._on_command, "plant-commands", EXECUTOR_PRIORITY
+        )
         self.last_error = self.fault = ""
         self.state_label = "inactive"
         self.get_logger().info(f"configured: {settings.hardware_id} at {settings.control_rate_hz:g} Hz")
@@ -565,7 +572,7 @@ class PlantNode(LifecycleNode):
             self.device.close()  # 0 V with the amplifier off first, always
         self.device = None
         if self._command_sub is not None:
-            self.destroy_subscription(self._command_sub)
+            self._command_sub.destroy()
         if self._joint_pub is not None:
             self.destroy_publisher(self._joint_pub)
         self._command_sub = self._joint_pub = None
@@ -608,7 +615,7 @@ class PlantNode(LifecycleNode):
 
     # -- the loop --------------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:
-        """Executor thread: the gate decides; the voltage is written here when the device is free
+        """Command thread (``plant-commands``): the gate decides; the voltage is written here when the device is free
         (slcan: the device thread waits in select()), else handed to the device thread."""
         self.commands_received += 1
         if not self._active:
@@ -682,10 +689,12 @@ class PlantNode(LifecycleNode):
         lock = self._device_lock if readable_fd is not None else contextlib.nullcontext()
         self._direct_writes = readable_fd is not None
         next_tick = time.monotonic()
+        polled: DeviceSample | None = None  # a sample _serve_until_readable already took off the port
         try:
             while not self._stop.is_set():
                 with lock:
-                    sample = device.read()
+                    sample = polled if polled is not None else device.read()
+                    polled = None
                     self._write_pending(device)  # a command decided while read() waited: apply it now
                 message = joint_state_from_sample(sample, settings.joint_names)
                 stamp_ns = stamp_nanoseconds(message.header.stamp)
@@ -703,7 +712,8 @@ class PlantNode(LifecycleNode):
                             log.append(CommandLog.ZERO, stamp_ns, device.counters.commands_sent,
                                        device.command_counter, time.monotonic_ns())  # fmt: skip
                 if readable_fd is not None:
-                    self._serve_until_readable(device, readable_fd, sample.host_time_s + SELECT_WAIT_PERIODS * period)
+                    deadline = sample.host_time_s + SELECT_WAIT_PERIODS * period
+                    polled = self._serve_until_readable(device, readable_fd, deadline)
                     continue
                 if paced_here:
                     next_tick += period
@@ -745,27 +755,27 @@ class PlantNode(LifecycleNode):
             if time.monotonic() >= deadline or self._stop.is_set():
                 return
 
-    def _serve_until_readable(self, device: Device, fd: int, deadline: float) -> None:
-        """Write each decided command at once until the transport has bytes for the next sample.
+    def _serve_until_readable(self, device: Device, fd: int, deadline: float) -> DeviceSample | None:
+        """Write each decided command at once until the transport brings the next sample.
 
         One select() on the transport and the wake pipe: a command is written the moment the
-        executor decides it, and the next sample is read the moment its first frame arrives.
-        (Waiting on the condition until a fixed fraction of the period, then blocking in read(),
-        held a command that came after that point until the next sample was parsed: measured at
-        1 kHz, 0.45 ms p50 from decision to write.) At ``deadline`` (time.monotonic) it returns
-        anyway, so read() reports a silent board with its own timeout.
-
-        Known gap: the adapter acknowledges every command with 2 bytes, which also make the port
-        readable; read() then waits, lock held, for the next sample, so a second command in the
-        same period (late ones at 1 kHz) is handed over and written after that sample is read.
+        executor decides it, and the next sample is taken the moment its frames arrive. (Waiting on
+        the condition until a fixed fraction of the period, then blocking in read(), held a command
+        that came after that point until the next sample was parsed: measured at 1 kHz, 0.45 ms p50
+        from decision to write.) Bytes that complete no sample — the board's heartbeat (every
+        100 ms), an adapter reply, a sample's first frame — are taken with ``device.poll()`` and the
+        wait goes on; returning to a blocking read() on them held the lock until the next sample and
+        made that period's command late (measured at 500 Hz: 2 % of commands, every 100 ms). Returns
+        the sample polled, or None at ``deadline`` (time.monotonic) or on stop, so read() reports a
+        silent board with its own timeout.
         """
         wake = self._wake_r
         for _ in range(10_000):  # bounded: each pass ends on a command, a frame, or the deadline
             if self._stop.is_set():
-                return
+                return None
             remaining = deadline - time.monotonic()
             if remaining <= 0.0:
-                return
+                return None
             try:
                 ready, _, _ = select.select([fd, wake], [], [], remaining)
             except InterruptedError:
@@ -777,8 +787,10 @@ class PlantNode(LifecycleNode):
                     pass
             with self._device_lock:
                 self._write_pending(device)
-            if fd in ready:
-                return
+                sample = device.poll() if fd in ready else None
+            if sample is not None:
+                return sample
+        return None
 
     def _on_fault(self, error: BaseException, where: str = "device loop") -> None:
         """Device thread (or a command write in the executor, ``where``): 0 V and amplifier off

@@ -625,3 +625,34 @@ def test_can_device_open_failure_is_a_hal_error() -> None:
 def test_link_counters_as_dict() -> None:
     counters = LinkCounters(rejected=2)
     assert counters.as_dict()["rejected"] == 2
+
+
+def test_poll_takes_what_is_queued_without_waiting(channel: str, peer: can.BusABC) -> None:
+    with can_device(channel) as dev:
+        assert dev.poll() is None  # nothing queued: no wait, no timeout counted
+        send_frames(peer, [protocol.encode(Heartbeat(100, 0, 0, 1))])
+        assert dev.poll() is None  # a heartbeat completes no sample
+        assert dev.counters.heartbeats == 1
+        encoder, status = pair(1, 1_000, arm=7)
+        send_frames(peer, [encoder])
+        assert dev.poll() is None  # half a sample
+        send_frames(peer, [status])
+        sample = dev.poll()
+        assert sample is not None and sample.arm_counts == 7
+        assert dev.poll() is None  # never the same sample twice
+        assert dev.counters.timeouts == 0
+
+
+def test_poll_applies_reads_checks(channel: str, peer: can.BusABC) -> None:
+    with can_device(channel) as dev:
+        status = StatusState(1_000, 0.0, True, False, True, False, 0, 1)  # watchdog tripped
+        send_frames(peer, [protocol.encode(EncoderState(0, 0, 1)), protocol.encode(status)])
+        with pytest.raises(DeviceFaultError) as info:
+            dev.poll()
+        assert info.value.flags == ("watchdog_tripped",)
+
+
+def test_poll_on_the_sim_backend_has_nothing_queued() -> None:
+    with sim() as dev:
+        assert dev.poll() is None
+        assert dev.read() is not None

@@ -16,6 +16,7 @@ import can
 from rl_hil.hal.device import Device, DeviceConfig
 from rl_hil.hal.errors import DeviceFaultError, HalError
 from rl_hil.hal.sample import DeviceSample
+from rl_hil.hal.slcan_host import ChunkedSlcanBus
 
 
 class CanDevice(Device):
@@ -25,8 +26,13 @@ class CanDevice(Device):
 
     def _open_backend(self) -> None:
         c = self.config.can
+        kwargs = {"bitrate": c.bitrate, **c.options}
         try:
-            self.bus = can.Bus(interface=c.interface, channel=c.channel, **{"bitrate": c.bitrate, **c.options})
+            if c.interface == "slcan":
+                # python-can's slcan with a chunked reader (rl_hil.hal.slcan_host: why).
+                self.bus = ChunkedSlcanBus(channel=c.channel, **kwargs)
+            else:
+                self.bus = can.Bus(interface=c.interface, channel=c.channel, **kwargs)
         except (can.CanError, OSError, ValueError) as error:
             raise HalError(f"cannot open CAN interface {c.interface!r} channel {c.channel!r}: {error}") from error
         port = getattr(self.bus, "serialPortOrig", None)
@@ -59,10 +65,13 @@ class CanDevice(Device):
     def _more_queued(self) -> bool:
         """Whether a non-blocking receive could return something.
 
-        python-can's slcan reads its serial port one byte at a time with the port's own timeout,
-        so ``recv(timeout=0)`` on an empty port still waits that timeout (1 ms): measured, it
-        doubled the sample latency. Ask the port instead; other interfaces honour ``timeout=0``.
+        A receive on slcan waits at least the serial port's own timeout (1 ms) even with
+        ``timeout=0`` when python-can's own reader is used: measured, it doubled the sample latency.
+        Ask the bus instead (a line already buffered, or bytes on the port); other interfaces honour
+        ``timeout=0``.
         """
+        if isinstance(self.bus, ChunkedSlcanBus):
+            return self.bus.has_pending_line()
         port = getattr(self.bus, "serialPortOrig", None)
         if port is None:
             return True
@@ -78,12 +87,25 @@ class CanDevice(Device):
             self._receive(time.monotonic() + 0.02)
 
     def _receive(self, deadline: float) -> DeviceSample | None:
+        return self._take(deadline, wait=True)
+
+    def _receive_queued(self) -> DeviceSample | None:
+        return self._take(time.monotonic(), wait=False)
+
+    def _line_buffered(self) -> bool:
+        """A complete line already read off an slcan port (a receive returns it without waiting)."""
+        return isinstance(self.bus, ChunkedSlcanBus) and self.bus.has_pending_line()
+
+    def _take(self, deadline: float, wait: bool) -> DeviceSample | None:
+        """Feed every frame until the queue is empty and return the newest sample, waiting until
+        ``deadline`` (time.monotonic) for the first one if ``wait``; None if none completed."""
         assert self.bus is not None
         newest = None
-        while True:
+        # Bounded: every pass takes a frame off the bus or returns; a board sends a few frames per ms.
+        for _ in range(1_000_000):
             if newest is not None and not self._more_queued():
                 return newest
-            remaining = 0.0 if newest is not None else deadline - time.monotonic()
+            remaining = deadline - time.monotonic() if wait and newest is None else 0.0
             if remaining < 0.0:
                 return None
             try:
@@ -96,10 +118,15 @@ class CanDevice(Device):
                 self.counters.last_error = f"unparseable frame from the adapter: {error}"
                 continue
             if message is None:
-                return newest
+                # The deadline, or a line that is no frame (an adapter reply). Lines already read
+                # off the port behind it are taken now, not a period later.
+                if remaining == 0.0 and not self._line_buffered():
+                    return newest
+                continue
             if message.is_error_frame or message.is_remote_frame or message.is_extended_id:
                 self.counters.rejected += 1
                 continue
             sample = self._feed(message.arbitration_id, bytes(message.data), self._clock())
             if sample is not None:
                 newest = sample
+        return newest

@@ -233,6 +233,28 @@ class Device(ABC):
                     f"{wait * 1e3:.1f} ms; last: {c.last_error}"
                 )
             raise DeviceTimeoutError(f"no sample within {wait * 1e3:.1f} ms")
+        return self._accept(sample)
+
+    def poll(self) -> DeviceSample | None:
+        """Take the frames already queued, without waiting: the newest sample they complete, checked
+        as :meth:`read` checks it (and raising as it does for a late or faulted one), or None when
+        they complete none (a heartbeat, an adapter reply, the first frame of a sample).
+
+        For a loop that waits on the transport itself (``select`` on an slcan port) and must not block
+        in :meth:`read` when the bytes that woke it were no sample. Backends without a transport
+        queue (the in-process sim) have nothing queued and return None.
+        """
+        self._require_open()
+        sample = self._receive_queued()
+        return None if sample is None else self._accept(sample)
+
+    def _receive_queued(self) -> DeviceSample | None:
+        """The newest sample completed by frames already queued, without waiting (override)."""
+        return None
+
+    def _accept(self, sample: DeviceSample) -> DeviceSample:
+        """read()'s checks of a received sample: its age, the command echo, the board's faults."""
+        c = self.counters
         limit = self.config.max_sample_age_s
         if sample.age_s > limit:
             c.late += 1

@@ -1,0 +1,108 @@
+"""The host side of slcan: python-can's ``slcan`` interface with a reader that takes whole chunks.
+
+python-can's ``slcanBus._read`` (4.x) reads the serial port one byte at a time, each byte a pyserial
+``read(1)`` (a ``select`` and an ``os.read``), and waits out the port's own timeout (1 ms) when the
+port is empty. A 1 kHz sample line is about 22 bytes, so that is some 50,000 system calls a second
+in the control loop's thread; measured here it was the largest single cost between the board's
+sample and the HAL having it (p50 0.34 ms, p99 1.0 ms over a pseudo-terminal at 1 kHz).
+
+:class:`ChunkedSlcanBus` changes only how bytes come off the port: it waits on the port's file
+descriptor with ``select`` for the caller's timeout and reads everything that is there in one
+``os.read``, keeps the bytes after the first complete line for the next call, and hands python-can's
+own parser one line at a time, terminator included, exactly as the byte reader would. Sending,
+the open/close/bitrate commands and the line parser are python-can's. Ports without a file
+descriptor (``socket://`` and other pyserial URLs) fall back to python-can's reader.
+
+Lines are ended by ``\\r`` (frames, OK) or ``\\a`` (error), as Lawicel defines them. A run of more
+than :data:`MAX_PENDING_BYTES` without a terminator is garbage (a wrong baud rate, a dead adapter
+streaming noise): it is dropped and reported as a ``ValueError``, which the HAL counts as a rejected
+frame, instead of growing without bound.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import select
+import time
+
+import can
+from can.interfaces.slcan import slcanBus
+
+MAX_PENDING_BYTES = 4096
+"""Bytes kept without a line terminator before they are dropped as garbage (longest valid line: 30)."""
+
+_TERMINATORS = (ord("\r"), ord("\a"))
+_READ_CHUNK = 65536
+
+
+class ChunkedSlcanBus(slcanBus):
+    """python-can's slcan bus reading its port in chunks; same constructor and behaviour otherwise."""
+
+    def __init__(self, channel: str, **kwargs) -> None:
+        super().__init__(channel, **kwargs)
+        try:
+            self._fd: int | None = int(self.serialPortOrig.fileno())
+        except (AttributeError, io.UnsupportedOperation, OSError, ValueError):
+            self._fd = None
+
+    def has_pending_line(self) -> bool:
+        """Whether a receive with timeout 0 would return a line without waiting.
+
+        True when a complete line is already buffered here or queued by python-can (replies read
+        while it waited for a command's answer), or bytes are waiting on the port.
+        """
+        if self._queue.qsize() or self._first_terminator() >= 0:
+            return True
+        try:
+            return bool(self.serialPortOrig.in_waiting)
+        except (OSError, ValueError) as error:
+            raise can.CanOperationError(f"Could not read from serial device: {error}") from error
+
+    def _first_terminator(self) -> int:
+        buffer = self._buffer
+        positions = [i for i in (buffer.find(t) for t in _TERMINATORS) if i >= 0]
+        return min(positions) if positions else -1
+
+    def _pop_line(self) -> str | None:
+        end = self._first_terminator()
+        if end < 0:
+            if len(self._buffer) > MAX_PENDING_BYTES:
+                dropped = len(self._buffer)
+                self._buffer.clear()
+                raise ValueError(f"{dropped} bytes from the adapter without a line terminator; dropped")
+            return None
+        line = bytes(self._buffer[: end + 1])
+        del self._buffer[: end + 1]
+        # ASCII as python-can decodes it (bytearray.decode); a garbled byte raises UnicodeDecodeError,
+        # which the HAL counts as a rejected frame.
+        return line.decode()
+
+    def _read(self, timeout: float | None) -> str | None:
+        if self._fd is None:
+            return super()._read(timeout)
+        line = self._pop_line()
+        if line is not None:
+            return line
+        deadline = None if timeout is None else time.monotonic() + max(0.0, timeout)
+        # Bounded: each pass either returns or waits on select; a port that keeps delivering
+        # partial lines still ends at the deadline (or after this many chunks without one).
+        for _ in range(100_000):
+            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+            try:
+                readable, _, _ = select.select([self._fd], [], [], wait)
+                chunk = os.read(self._fd, _READ_CHUNK) if readable else b""
+            except BlockingIOError:  # readable, then taken by another reader: nothing this time
+                readable, chunk = [], b""
+            except (OSError, ValueError) as error:
+                raise can.CanOperationError(f"Could not read from serial device: {error}") from error
+            if readable and not chunk:
+                raise can.CanOperationError("Could not read from serial device: the port was closed")
+            if chunk:
+                self._buffer.extend(chunk)
+                line = self._pop_line()
+                if line is not None:
+                    return line
+            if deadline is not None and time.monotonic() >= deadline:
+                return None
+        return None

@@ -1,0 +1,87 @@
+"""rl_hil_nodes.direct_subscription: a subscription served by its own thread, outside the executor.
+
+In one process, one context (the conftest keeps discovery on localhost and picks the domain).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_msgs.msg import Float64
+
+from rl_hil_nodes.direct_subscription import DirectSubscription
+from rl_hil_nodes.messages import LOOP_QOS
+
+TOPIC = "direct_subscription_test"
+
+
+@pytest.fixture
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.shutdown(context=ctx)
+
+
+def _wait(predicate, timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return predicate()
+
+
+def test_messages_reach_the_callback_from_its_own_thread_and_never_the_executor(context) -> None:
+    node = Node("direct_subscription_probe", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    received: list[tuple[float, str]] = []
+
+    def callback(msg: Float64) -> None:
+        received.append((msg.data, threading.current_thread().name))
+        if msg.data == 3.0:
+            raise RuntimeError("one bad message")  # logged and counted, the thread serves on
+
+    direct = DirectSubscription(node, Float64, TOPIC, LOOP_QOS, callback, "probe-rx")
+    publisher = node.create_publisher(Float64, TOPIC, LOOP_QOS)
+    try:
+        assert direct.subscription not in node.subscriptions  # out of the executor's sight
+        assert _wait(lambda: publisher.get_subscription_count() >= 1)
+        assert node.count_subscribers(TOPIC) == 1  # still in the graph, under this node
+        for k in range(1, 6):
+            publisher.publish(Float64(data=float(k)))
+            executor.spin_once(timeout_sec=0.01)  # the executor runs too and must take none of them
+        assert _wait(lambda: len(received) == 5)
+        assert [value for value, _ in received] == [1.0, 2.0, 3.0, 4.0, 5.0]
+        assert {name for _, name in received} == {"probe-rx"}
+        assert direct.callback_failures == 1
+    finally:
+        direct.destroy()
+        executor.shutdown()
+        node.destroy_node()
+    assert not direct._thread.is_alive()
+    direct.destroy()  # idempotent
+
+
+def test_destroy_stops_the_thread_at_once_and_delivers_nothing_after(context) -> None:
+    node = Node("direct_subscription_probe2", context=context)
+    received: list[float] = []
+    direct = DirectSubscription(node, Float64, TOPIC, LOOP_QOS, lambda m: received.append(m.data), "probe-rx2")
+    publisher = node.create_publisher(Float64, TOPIC, LOOP_QOS)
+    try:
+        assert _wait(lambda: publisher.get_subscription_count() >= 1)
+        t0 = time.monotonic()
+        direct.destroy()
+        assert time.monotonic() - t0 < 0.5  # the stop guard wakes the wait; no timeout waited out
+        assert not direct._thread.is_alive()
+        publisher.publish(Float64(data=1.0))
+        time.sleep(0.05)
+        assert received == []
+    finally:
+        node.destroy_node()
