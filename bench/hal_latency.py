@@ -18,7 +18,8 @@ processes):
 ``virtual``: python-can's virtual bus, the device loop in a thread of this process (one GIL for
 both, a pessimistic setting). ``slcan``: the device as its own process (``rl-hil-virtual-qube``)
 behind an emulated USB–CAN adapter on a pseudo-terminal, the host on python-can's slcan
-interface. The device asks for SCHED_FIFO (``--device-priority``; 0 = normal scheduling).
+interface with the HAL's chunked reader (``rl_hil.hal.slcan_host``). The device asks for
+SCHED_FIFO (``--device-priority``; 0 = normal scheduling).
 
 Targets at 1 kHz: p99 ≤ 0.5 ms each way on the virtual bus, ≤ 1 ms over slcan/pty, zero device
 overruns. The table is printed and the JSON written before the exit code (1 if a target fails).

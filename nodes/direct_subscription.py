@@ -8,8 +8,16 @@ waited behind it. This thread waits on a wait set that holds only the command su
 stop guard, built once, and calls the callback directly: the same rcl take, none of the bookkeeping.
 
 The subscription is an ordinary one made by ``node.create_subscription`` (same topic resolution,
-remapping, QoS and graph entry), then taken out of the node's lists so no executor waits on it or
-takes from it. Exceptions from the callback are logged and counted; the thread keeps serving.
+remapping, QoS and graph entry), then taken out of the node's subscription list so no executor
+waits on it or takes from it. Its QoS event handlers (rclpy's incompatible-QoS and -type warnings)
+stay with the executor: they seldom fire. Make it from the executor's own thread (a transition
+callback), or before the node is spun: a spinning executor could otherwise take a message in the
+instant between creation and removal.
+
+A callback that raises is logged and counted (``callback_failures``), as ``spinning.spin_until``
+does for the executor's callbacks, and the thread serves on. A failing wait (other than the context
+shutting down) ends the thread and calls ``on_failure(error)``: the owner must treat it as a fault,
+since no message will be delivered any more.
 """
 
 from __future__ import annotations
@@ -33,8 +41,10 @@ TAKE_LIMIT = 1000
 class DirectSubscription:
     """``callback(msg)`` for each message on ``topic``, from a thread named ``name``.
 
-    ``priority``: SCHED_FIFO priority the thread asks for (where permitted; 0 = normal scheduling).
-    :meth:`destroy` stops the thread and destroys the subscription; call it before the node goes.
+    ``priority``: SCHED_FIFO priority the thread asks for where permitted; 0 leaves the scheduling
+    it inherits from the creating thread. ``on_failure(error)``: called once from the thread if its
+    wait fails while the context is still up. :meth:`destroy` stops the thread and destroys the
+    subscription; call it before the node is destroyed.
     """
 
     def __init__(
@@ -46,16 +56,16 @@ class DirectSubscription:
         callback: Callable[[Any], None],
         name: str,
         priority: int = 0,
+        on_failure: Callable[[BaseException], None] | None = None,
     ) -> None:
         self._node = node
         self._callback = callback
         self._priority = priority
+        self._on_failure = on_failure
         self.callback_failures = 0
         self.subscription = node.create_subscription(msg_type, topic, callback, qos)
-        # Out of the executor's sight (rclpy keeps no other reference that it waits on).
+        # Out of the executor's sight: it builds its wait set from this list.
         node._subscriptions.remove(self.subscription)
-        for handler in self.subscription.event_handlers:
-            node.remove_waitable(handler)
         self._stop = threading.Event()
         self._guard = _rclpy.GuardCondition(node.context.handle)
         self._wait_set = _rclpy.WaitSet(1, 1, 0, 0, 0, 0, node.context.handle)
@@ -66,11 +76,16 @@ class DirectSubscription:
     def topic_name(self) -> str:
         return self.subscription.topic_name
 
+    @property
+    def alive(self) -> bool:
+        """Whether the thread still serves the subscription."""
+        return self._thread.is_alive()
+
     def get_publisher_count(self) -> int:
         return self.subscription.get_publisher_count()
 
     def destroy(self, timeout_s: float = 1.0) -> None:
-        """Stop the thread (bounded wait), then destroy the subscription. Idempotent."""
+        """Stop the thread (bounded wait), then destroy the subscription and its handles. Idempotent."""
         if self._stop.is_set():
             return
         self._stop.set()
@@ -80,15 +95,27 @@ class DirectSubscription:
             pass
         if self._thread is not threading.current_thread():
             self._thread.join(timeout=timeout_s)
+        for handler in self.subscription.event_handlers:
+            try:
+                self._node.remove_waitable(handler)
+            except (ValueError, KeyError):  # already gone with the node
+                pass
         self.subscription.destroy()
+        if not self._thread.is_alive():  # never pull the handles from under a wait still running
+            self._wait_set.destroy_when_not_in_use()
+            self._guard.destroy_when_not_in_use()
 
     def _run(self) -> None:
-        request_realtime(self._priority)
+        if self._priority > 0:
+            request_realtime(self._priority)
         sub, msg_type, raw = self.subscription, self.subscription.msg_type, self.subscription.raw
+        context = self._node.context
         logger = self._node.get_logger()
-        while not self._stop.is_set():
+        # A context shut down (SIGINT/SIGTERM) ends the thread within one wait timeout.
+        while not self._stop.is_set() and context.ok():
             try:
-                with sub.handle, self._guard:
+                # The handles are held for the wait, as rclpy's executor holds them.
+                with context.handle, sub.handle, self._guard:
                     self._wait_set.clear_entities()
                     self._wait_set.add_subscription(sub.handle)
                     self._wait_set.add_guard_condition(self._guard)
@@ -101,9 +128,12 @@ class DirectSubscription:
                         if message_info is None:
                             break
                         taken.append(message_info[0])
-            except Exception as error:  # noqa: BLE001 - context shut down or handle destroyed: stop
-                if not self._stop.is_set():
+            except Exception as error:  # noqa: BLE001 - context shut down, handle destroyed, rcl error
+                # SIGINT/SIGTERM shut the context down before the node destroys this: not an error.
+                if not self._stop.is_set() and context.ok():
                     logger.error(f"{self._thread.name}: wait failed, no more messages served: {error}")
+                    if self._on_failure is not None:
+                        self._on_failure(error)
                 return
             for message in taken:
                 if self._stop.is_set():

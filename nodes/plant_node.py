@@ -12,7 +12,7 @@ Lifecycle (the node starts unconfigured; a lifecycle client drives ``~/change_st
 - activate: amplifier on at 0 V (``Device.enable``), then the device thread runs: ``read()`` →
   ``CommandGate.on_sample`` → publish ``joint_states`` → 0 V if the gate says so → serve commands
   until the next sample is due.
-- ``voltage_command`` (executor thread): the gate (:mod:`rl_hil.safety.command_gate`) decides; the
+- ``voltage_command`` (its own thread, ``plant-commands``): the gate (:mod:`rl_hil.safety.command_gate`) decides; the
   decided voltage (0 V for a rejected command) is written at once. The HAL device is not
   thread-safe, so one thread at a time uses it: over slcan the device thread waits for the next
   sample in ``select()`` on the serial port and a wake pipe, holding the device lock only while it
@@ -433,8 +433,9 @@ class PlantNode(LifecycleNode):
         self._joint_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, LOOP_QOS)
         # Served by a thread of its own, not the executor (nodes/direct_subscription.py: why).
         self._command_sub = DirectSubscription(
-            self, JointState, VOLTAGE_COMMAND_TOPIC, LOOP_QOS, self._on_command, "plant-commands", EXECUTOR_PRIORITY
-        )
+            self, JointState, VOLTAGE_COMMAND_TOPIC, LOOP_QOS, self._on_command, "plant-commands",
+            EXECUTOR_PRIORITY, on_failure=self._on_command_thread_failure,
+        )  # fmt: skip
         self.last_error = self.fault = ""
         self.state_label = "inactive"
         self.get_logger().info(f"configured: {settings.hardware_id} at {settings.control_rate_hz:g} Hz")
@@ -465,6 +466,9 @@ class PlantNode(LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         assert self.device is not None and self.gate is not None
+        if self._command_sub is None or not self._command_sub.alive:
+            stopped = HalError("the voltage_command thread has stopped; clean up and configure again")
+            return self._fail("activate", stopped)
         # Everything allocated so far is long-lived: moved out of the collector's reach, so a full
         # collection (tens of ms with rclpy and numpy loaded) never stalls the device loop past the
         # board's watchdog. Done before enable: nothing is being commanded yet.
@@ -482,7 +486,8 @@ class PlantNode(LifecycleNode):
         self.gate.reset()
         self.fault = self.last_error = ""
         self._fault_pending = False
-        self._pending = None
+        with self._cond:  # the command thread may be deciding one right now
+            self._pending = None
         self._stop.clear()
         self._active = True
         self.state_label = "active"
@@ -634,9 +639,9 @@ class PlantNode(LifecycleNode):
             kind = CommandLog.ACCEPTED if decision.accepted else CommandLog.REJECTED
         pending = (decision.volts, stamp_ns, kind)
         # The device is free (the device thread is waiting in select()): write now, from this
-        # thread. A hand-off costs the device thread's wake-up plus the GIL, which the executor
-        # holds for its own bookkeeping after this callback: measured 0.4 ms p50 from decision to
-        # write at 1 kHz; written here, 0.1 ms p50 (the serial write itself) at 500 Hz.
+        # thread. A hand-off costs the device thread's wake-up and the GIL: measured (when this ran
+        # on the executor) 0.4 ms p50 from decision to write at 1 kHz; written here, 0.1 ms p50
+        # (the serial write itself) at 500 Hz.
         if self._direct_writes and self._device_lock.acquire(blocking=False):
             written, error = False, None
             try:
@@ -759,7 +764,7 @@ class PlantNode(LifecycleNode):
         """Write each decided command at once until the transport brings the next sample.
 
         One select() on the transport and the wake pipe: a command is written the moment the
-        executor decides it, and the next sample is taken the moment its frames arrive. (Waiting on
+        gate decides it, and the next sample is taken the moment its frames arrive. (Waiting on
         the condition until a fixed fraction of the period, then blocking in read(), held a command
         that came after that point until the next sample was parsed: measured at 1 kHz, 0.45 ms p50
         from decision to write.) Bytes that complete no sample — the board's heartbeat (every
@@ -792,9 +797,14 @@ class PlantNode(LifecycleNode):
                 return sample
         return None
 
+    def _on_command_thread_failure(self, error: BaseException) -> None:
+        """The command thread's wait failed: no command arrives any more, so this is a fault."""
+        self._stop.set()  # the device thread leaves its loop; the executor then deactivates
+        self._on_fault(error, "command subscription")
+
     def _on_fault(self, error: BaseException, where: str = "device loop") -> None:
-        """Device thread (or a command write in the executor, ``where``): 0 V and amplifier off
-        first, then report; the executor deactivates."""
+        """Device thread (or the command thread, ``where``): 0 V and amplifier off first, then
+        report; the executor deactivates."""
         self._make_safe()
         self._active = False
         self.fault = _describe(error)
@@ -861,6 +871,7 @@ class PlantNode(LifecycleNode):
             "commands_ignored_inactive": self.commands_ignored_inactive,
             "commands_written": self.commands_written,
             "zeros_written": self.zeros_written,
+            "command_callback_failures": self._command_sub.callback_failures if self._command_sub is not None else 0,
         }
         if self.gate is not None:
             values.update({f"gate_{key}": value for key, value in self.gate.counters.as_dict().items()})

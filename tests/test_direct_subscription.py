@@ -12,10 +12,13 @@ import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 from rl_hil_nodes.direct_subscription import DirectSubscription
-from rl_hil_nodes.messages import LOOP_QOS
+
+# Reliable, deep enough for every message of a test: the tests check delivery, not the loop's QoS.
+QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 TOPIC = "direct_subscription_test"
 
@@ -48,12 +51,13 @@ def test_messages_reach_the_callback_from_its_own_thread_and_never_the_executor(
         if msg.data == 3.0:
             raise RuntimeError("one bad message")  # logged and counted, the thread serves on
 
-    direct = DirectSubscription(node, Float64, TOPIC, LOOP_QOS, callback, "probe-rx")
-    publisher = node.create_publisher(Float64, TOPIC, LOOP_QOS)
+    direct = DirectSubscription(node, Float64, TOPIC, QOS, callback, "probe-rx")
+    publisher = node.create_publisher(Float64, TOPIC, QOS)
     try:
         assert direct.subscription not in node.subscriptions  # out of the executor's sight
-        assert _wait(lambda: publisher.get_subscription_count() >= 1)
+        assert _wait(lambda: publisher.get_subscription_count() >= 1 and direct.get_publisher_count() >= 1)
         assert node.count_subscribers(TOPIC) == 1  # still in the graph, under this node
+        assert all(h in node.waitables for h in direct.subscription.event_handlers)  # QoS warnings stay
         for k in range(1, 6):
             publisher.publish(Float64(data=float(k)))
             executor.spin_once(timeout_sec=0.01)  # the executor runs too and must take none of them
@@ -65,23 +69,48 @@ def test_messages_reach_the_callback_from_its_own_thread_and_never_the_executor(
         direct.destroy()
         executor.shutdown()
         node.destroy_node()
-    assert not direct._thread.is_alive()
+    assert not direct.alive
     direct.destroy()  # idempotent
 
 
 def test_destroy_stops_the_thread_at_once_and_delivers_nothing_after(context) -> None:
     node = Node("direct_subscription_probe2", context=context)
     received: list[float] = []
-    direct = DirectSubscription(node, Float64, TOPIC, LOOP_QOS, lambda m: received.append(m.data), "probe-rx2")
-    publisher = node.create_publisher(Float64, TOPIC, LOOP_QOS)
+    direct = DirectSubscription(node, Float64, TOPIC, QOS, lambda m: received.append(m.data), "probe-rx2")
+    publisher = node.create_publisher(Float64, TOPIC, QOS)
     try:
         assert _wait(lambda: publisher.get_subscription_count() >= 1)
         t0 = time.monotonic()
         direct.destroy()
         assert time.monotonic() - t0 < 0.5  # the stop guard wakes the wait; no timeout waited out
-        assert not direct._thread.is_alive()
+        assert not direct.alive
         publisher.publish(Float64(data=1.0))
         time.sleep(0.05)
         assert received == []
     finally:
         node.destroy_node()
+
+
+def test_a_failing_wait_is_reported_and_a_shutdown_is_not(context) -> None:
+    node = Node("direct_subscription_probe3", context=context)
+    failures: list[BaseException] = []
+    direct = DirectSubscription(node, Float64, TOPIC, QOS, lambda m: None, "probe-rx3", on_failure=failures.append)
+    try:
+        # The subscription destroyed under the running thread: its next wait fails while the context
+        # is up, which the owner must hear about (no message would be delivered any more).
+        direct.subscription.destroy()
+        assert _wait(lambda: not direct.alive, 2.0)
+        assert len(failures) == 1
+    finally:
+        direct._stop.set()
+        node.destroy_node()
+
+    quiet = rclpy.Context()
+    rclpy.init(context=quiet)
+    node = Node("direct_subscription_probe4", context=quiet)
+    failures.clear()
+    direct = DirectSubscription(node, Float64, TOPIC, QOS, lambda m: None, "probe-rx4", on_failure=failures.append)
+    rclpy.shutdown(context=quiet)  # what SIGINT/SIGTERM do before the node is torn down
+    assert _wait(lambda: not direct.alive, 2.0)
+    assert failures == []
+    direct.destroy()

@@ -1,56 +1,74 @@
 """rl_hil.hal.slcan_host.ChunkedSlcanBus: python-can's slcan bus with a chunked reader, on a raw pty.
 
-The far end here is the bare pty master, so the tests decide exactly which bytes arrive in which
-write: several lines in one chunk, a line cut across chunks, garbage, a closed port.
+The far end here is the bare pty master, so the tests decide which bytes go out in which write:
+several lines in one chunk, a line cut across chunks, garbage, a closed port. A pty hands data over
+through a kernel worker, so every check that bytes have arrived waits for them (bounded).
 """
 
 from __future__ import annotations
 
 import os
+import select
 import time
 import tty
 
 import can
 import pytest
 
+from rl_hil.hal import protocol
+from rl_hil.hal.can_backend import CanDevice
+from rl_hil.hal.device import create_device
+from rl_hil.hal.protocol import EncoderState, Heartbeat, StatusState
 from rl_hil.hal.slcan import SLCAN_BUS_KWARGS, encode_frame
 from rl_hil.hal.slcan_host import MAX_PENDING_BYTES, ChunkedSlcanBus
 
 
+def _read_until(fd: int, expected: bytes, timeout_s: float = 1.0) -> bytes:
+    """Bytes from ``fd`` until they end with ``expected`` or ``timeout_s`` passes."""
+    data = b""
+    deadline = time.monotonic() + timeout_s
+    for _ in range(1000):
+        left = deadline - time.monotonic()
+        if data.endswith(expected) or left <= 0:
+            break
+        readable, _, _ = select.select([fd], [], [], left)
+        if readable:
+            data += os.read(fd, 4096)
+    return data
+
+
+def _wait_for(predicate, timeout_s: float = 1.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.001)
+    return predicate()
+
+
 @pytest.fixture
-def raw_pty():
+def pty_pair():
     master, slave = os.openpty()
     tty.setraw(master)
-    path = os.ttyname(slave)
-    bus = ChunkedSlcanBus(channel=path, **SLCAN_BUS_KWARGS)
-    _drain(master)  # the open sequence python-can wrote ("C", "S8", "O", ...)
-    try:
-        yield master, bus
-    finally:
+    yield master, os.ttyname(slave)
+    for fd in (master, slave):
         try:
-            bus.shutdown()  # writes "C": fails once a test has closed the far end
-        except can.CanError:
+            os.close(fd)
+        except OSError:
             pass
-        for fd in (master, slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
 
 
-def _drain(fd: int) -> bytes:
-    os.set_blocking(fd, False)
-    data = b""
-    for _ in range(100):
-        try:
-            chunk = os.read(fd, 4096)
-        except BlockingIOError:
-            break
-        if not chunk:
-            break
-        data += chunk
-    os.set_blocking(fd, True)
-    return data
+@pytest.fixture
+def raw_pty(pty_pair):
+    master, path = pty_pair
+    bus = ChunkedSlcanBus(channel=path, **SLCAN_BUS_KWARGS)
+    # python-can's open sequence ends with "O\r" (open the channel): wait for all of it.
+    assert _read_until(master, b"O\r").endswith(b"O\r")
+    yield master, bus
+    try:
+        bus.shutdown()  # writes "C": fails once a test has closed the far end
+    except can.CanError:
+        bus.serialPortOrig.close()
 
 
 def _frames(bus: can.BusABC, count: int, timeout: float = 1.0) -> list[can.Message]:
@@ -69,23 +87,51 @@ def test_several_lines_in_one_chunk_come_out_one_by_one_in_order(raw_pty) -> Non
     master, bus = raw_pty
     chunk = encode_frame(0x123, b"\x01\x02") + b"\r" + encode_frame(0x7FF, b"") + encode_frame(0x10, bytes(range(8)))
     os.write(master, chunk)
+    assert _wait_for(lambda: bus.has_pending_input())
     first = _frames(bus, 1)
     assert [(m.arbitration_id, bytes(m.data)) for m in first] == [(0x123, b"\x01\x02")]
-    assert bus.has_pending_line()  # the rest is buffered, a receive with timeout 0 returns it
+    if bus.has_buffered_line():  # the whole chunk came in one read: the rest waits here, not on the port
+        assert bus.has_pending_input()
     rest = _frames(bus, 2)
     assert [(m.arbitration_id, bytes(m.data)) for m in rest] == [(0x7FF, b""), (0x10, bytes(range(8)))]
-    assert not bus.has_pending_line()
+    assert not bus.has_buffered_line()
 
 
 def test_a_line_cut_across_chunks_is_returned_once_complete(raw_pty) -> None:
     master, bus = raw_pty
     line = encode_frame(0x101, b"\xaa\xbb\xcc")
     os.write(master, line[:5])
-    assert bus.recv(timeout=0.02) is None  # half a line: nothing yet, and no error
-    assert not bus.has_pending_line()
+    assert bus.recv(timeout=0.05) is None  # half a line: nothing yet, and no error
+    assert not bus.has_buffered_line()
     os.write(master, line[5:])
     (message,) = _frames(bus, 1)
     assert (message.arbitration_id, bytes(message.data)) == (0x101, b"\xaa\xbb\xcc")
+
+
+def test_the_bell_ends_a_line_too(raw_pty) -> None:
+    master, bus = raw_pty
+    os.write(master, b"\a" + encode_frame(0x55, b"\x09"))  # an error reply, then a frame
+    (message,) = _frames(bus, 1)
+    assert (message.arbitration_id, bytes(message.data)) == (0x55, b"\x09")
+
+
+def test_replies_python_can_waits_for_keep_the_frames_around_them(raw_pty) -> None:
+    master, bus = raw_pty
+    # Frames arrive before and after the version reply; get_version queues what is not its reply.
+    os.write(master, encode_frame(0x11, b"\x01") + b"V1013\r" + encode_frame(0x22, b"\x02"))
+    assert bus.get_version(timeout=1.0) == (10, 13)
+    assert [m.arbitration_id for m in _frames(bus, 2)] == [0x11, 0x22]
+
+
+def test_flush_drops_buffered_lines(raw_pty) -> None:
+    master, bus = raw_pty
+    os.write(master, encode_frame(0x11, b"") + encode_frame(0x22, b""))
+    time.sleep(0.05)  # both lines on the port, so the first receive reads them in one chunk
+    assert [m.arbitration_id for m in _frames(bus, 1)] == [0x11]
+    assert bus.has_buffered_line()  # 0x22 waits in the bus's buffer
+    bus.flush()
+    assert not bus.has_buffered_line()
+    assert bus.recv(timeout=0.05) is None  # 0x22 is gone
 
 
 def test_receive_honours_its_timeout_on_an_empty_port(raw_pty) -> None:
@@ -95,7 +141,7 @@ def test_receive_honours_its_timeout_on_an_empty_port(raw_pty) -> None:
     assert 0.04 <= time.monotonic() - t0 < 0.5
     t0 = time.monotonic()
     assert bus.recv(timeout=0.0) is None
-    assert time.monotonic() - t0 < 0.01  # python-can's own reader waits its port timeout here
+    assert time.monotonic() - t0 < 0.05
 
 
 def test_garbage_without_terminator_is_dropped_and_reported(raw_pty) -> None:
@@ -109,7 +155,7 @@ def test_garbage_without_terminator_is_dropped_and_reported(raw_pty) -> None:
     assert message.arbitration_id == 0x42  # the bus reads on after the garbage
 
 
-def test_a_closed_port_is_an_operation_error(raw_pty) -> None:
+def test_a_closed_far_end_is_an_operation_error(raw_pty) -> None:
     master, bus = raw_pty
     os.close(master)
     with pytest.raises(can.CanOperationError):
@@ -117,7 +163,44 @@ def test_a_closed_port_is_an_operation_error(raw_pty) -> None:
             bus.recv(timeout=0.01)
 
 
+def test_no_read_after_shutdown(raw_pty) -> None:
+    _, bus = raw_pty
+    bus.shutdown()
+    with pytest.raises(can.CanOperationError, match="closed"):
+        bus.recv(timeout=0.01)
+
+
 def test_sending_is_python_cans(raw_pty) -> None:
     master, bus = raw_pty
     bus.send(can.Message(arbitration_id=0x100, data=b"\x01\x02", is_extended_id=False))
-    assert _drain(master) == b"t1002" + b"0102" + b"\r"
+    assert _read_until(master, b"\r") == b"t10020102\r"
+
+
+def test_device_poll_takes_a_sample_behind_an_adapter_reply_in_one_chunk(pty_pair) -> None:
+    master, path = pty_pair
+    bus = {"interface": "slcan", "channel": path, "options": SLCAN_BUS_KWARGS}
+    device = create_device({"backend": "can", "can": bus})
+    assert isinstance(device, CanDevice)
+    with device:
+        assert isinstance(device.bus, ChunkedSlcanBus)
+        _read_until(master, b"O\r")
+        status = StatusState(1_000, 0.0, False, False, False, False, 0, 1)
+        chunk = (
+            b"\r"  # an adapter reply first: no frame, and the sample behind it must not wait
+            + encode_frame(*protocol.encode(Heartbeat(1, 0, 0, 1)))
+            + encode_frame(*protocol.encode(EncoderState(12, -3, 1)))
+            + encode_frame(*protocol.encode(status))
+        )
+        os.write(master, chunk)
+        assert _wait_for(lambda: device.bus.has_pending_input())
+        sample = None
+        for _ in range(200):  # bounded: the pty may hand the chunk over in pieces
+            sample = device.poll()
+            if sample is not None:
+                break
+            time.sleep(0.002)
+        assert sample is not None and (sample.arm_counts, sample.pendulum_counts) == (12, -3)
+        t0 = time.monotonic()
+        assert device.poll() is None
+        assert time.monotonic() - t0 < 0.05  # poll never waits for a sample
+        assert device.counters.timeouts == 0

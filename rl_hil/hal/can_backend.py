@@ -71,7 +71,7 @@ class CanDevice(Device):
         ``timeout=0``.
         """
         if isinstance(self.bus, ChunkedSlcanBus):
-            return self.bus.has_pending_line()
+            return self.bus.has_pending_input()
         port = getattr(self.bus, "serialPortOrig", None)
         if port is None:
             return True
@@ -94,7 +94,7 @@ class CanDevice(Device):
 
     def _line_buffered(self) -> bool:
         """A complete line already read off an slcan port (a receive returns it without waiting)."""
-        return isinstance(self.bus, ChunkedSlcanBus) and self.bus.has_pending_line()
+        return isinstance(self.bus, ChunkedSlcanBus) and self.bus.has_buffered_line()
 
     def _take(self, deadline: float, wait: bool) -> DeviceSample | None:
         """Feed every frame until the queue is empty and return the newest sample, waiting until
@@ -103,13 +103,15 @@ class CanDevice(Device):
         newest = None
         # Bounded: every pass takes a frame off the bus or returns; a board sends a few frames per ms.
         for _ in range(1_000_000):
-            if newest is not None and not self._more_queued():
-                return newest
-            remaining = deadline - time.monotonic() if wait and newest is None else 0.0
-            if remaining < 0.0:
-                return None
             try:
+                if newest is not None and not self._more_queued():
+                    return newest
+                remaining = deadline - time.monotonic() if wait and newest is None else 0.0
+                if remaining < 0.0:
+                    return None
                 message = self.bus.recv(timeout=remaining)
+                if message is None and remaining == 0.0 and not self._line_buffered():
+                    return newest
             except can.CanError as error:
                 raise DeviceFaultError(f"CAN receive failed: {error}", ("bus_off",)) from error
             except (ValueError, UnicodeDecodeError) as error:
@@ -118,10 +120,8 @@ class CanDevice(Device):
                 self.counters.last_error = f"unparseable frame from the adapter: {error}"
                 continue
             if message is None:
-                # The deadline, or a line that is no frame (an adapter reply). Lines already read
-                # off the port behind it are taken now, not a period later.
-                if remaining == 0.0 and not self._line_buffered():
-                    return newest
+                # The deadline, or a line that is no frame (an adapter reply): lines already read
+                # off the port behind it are taken now (above), not a period later.
                 continue
             if message.is_error_frame or message.is_remote_frame or message.is_extended_id:
                 self.counters.rejected += 1

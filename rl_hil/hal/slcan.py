@@ -478,7 +478,9 @@ class SlcanPtyAdapter:
 SLCAN_BUS_KWARGS: dict[str, Any] = {"bitrate": 1_000_000, "sleep_after_open": 0, "timeout": 0.001}
 """python-can ``slcan`` Bus options for a pty: ``sleep_after_open=0`` skips the 2 s sleep python-can
 makes for real adapters to boot; the serial ``timeout`` (s) bounds how far ``bus.recv(timeout)`` can
-overshoot, because python-can reads byte by byte and checks its own deadline only between reads."""
+overshoot with python-can's own reader, which reads byte by byte and checks its deadline only between
+reads (the HAL's :class:`rl_hil.hal.slcan_host.ChunkedSlcanBus` waits on the port with the caller's
+timeout and does not use it)."""
 
 
 def measure_round_trip(duration_s: float = 2.0, rate_hz: float = 1000.0) -> dict[str, float]:

@@ -7,21 +7,25 @@ in the control loop's thread; measured here it was the largest single cost betwe
 sample and the HAL having it (p50 0.34 ms, p99 1.0 ms over a pseudo-terminal at 1 kHz).
 
 :class:`ChunkedSlcanBus` changes only how bytes come off the port: it waits on the port's file
-descriptor with ``select`` for the caller's timeout and reads everything that is there in one
+descriptor with ``poll`` for the caller's timeout and reads everything that is there in one
 ``os.read``, keeps the bytes after the first complete line for the next call, and hands python-can's
-own parser one line at a time, terminator included, exactly as the byte reader would. Sending,
-the open/close/bitrate commands and the line parser are python-can's. Ports without a file
-descriptor (``socket://`` and other pyserial URLs) fall back to python-can's reader.
+own parser one line at a time, terminator included, as the byte reader does. Sending, the
+open/close/bitrate commands and the line parser are python-can's. Ports whose pyserial object has no
+file descriptor fall back to python-can's reader (pyserial's ``spy://`` wrapper does have one, and
+its read logging is bypassed).
 
-Lines are ended by ``\\r`` (frames, OK) or ``\\a`` (error), as Lawicel defines them. A run of more
-than :data:`MAX_PENDING_BYTES` without a terminator is garbage (a wrong baud rate, a dead adapter
-streaming noise): it is dropped and reported as a ``ValueError``, which the HAL counts as a rejected
-frame, instead of growing without bound.
+Lines are ended by ``\r`` (frames, OK) or ``\a`` (error), as Lawicel defines them. Two deliberate
+differences from python-can's reader, both so that bad bytes from the adapter are counted rather
+than taken for a dead port: a non-ASCII byte raises ``UnicodeDecodeError`` (python-can's raises
+``CanOperationError``, which the HAL treats as the adapter gone), and a run of more than
+:data:`MAX_PENDING_BYTES` without a terminator (a wrong baud rate, noise) is dropped with a
+``ValueError`` instead of growing without bound. The HAL counts both as rejected frames.
 """
 
 from __future__ import annotations
 
 import io
+import math
 import os
 import select
 import time
@@ -45,18 +49,28 @@ class ChunkedSlcanBus(slcanBus):
             self._fd: int | None = int(self.serialPortOrig.fileno())
         except (AttributeError, io.UnsupportedOperation, OSError, ValueError):
             self._fd = None
+        self._poller = select.poll()
+        if self._fd is not None:
+            self._poller.register(self._fd, select.POLLIN)
 
-    def has_pending_line(self) -> bool:
-        """Whether a receive with timeout 0 would return a line without waiting.
+    def shutdown(self) -> None:
+        # Never read the descriptor after the port is closed: the number may be reused by then.
+        self._fd = None
+        super().shutdown()
 
-        True when a complete line is already buffered here or queued by python-can (replies read
-        while it waited for a command's answer), or bytes are waiting on the port.
-        """
-        if self._queue.qsize() or self._first_terminator() >= 0:
+    def has_buffered_line(self) -> bool:
+        """A complete line already read off the port (here, or queued by python-can while it waited
+        for a command's answer): a receive returns it without touching the port."""
+        return bool(self._queue.qsize()) or self._first_terminator() >= 0
+
+    def has_pending_input(self) -> bool:
+        """Whether a receive with timeout 0 could return something: a buffered line, or bytes
+        waiting on the port (which may complete no line)."""
+        if self.has_buffered_line():
             return True
         try:
             return bool(self.serialPortOrig.in_waiting)
-        except (OSError, ValueError) as error:
+        except (OSError, ValueError, AttributeError) as error:
             raise can.CanOperationError(f"Could not read from serial device: {error}") from error
 
     def _first_terminator(self) -> int:
@@ -80,20 +94,25 @@ class ChunkedSlcanBus(slcanBus):
 
     def _read(self, timeout: float | None) -> str | None:
         if self._fd is None:
+            if not self.serialPortOrig.is_open:
+                raise can.CanOperationError("Could not read from serial device: the port is closed")
             return super()._read(timeout)
         line = self._pop_line()
         if line is not None:
             return line
         deadline = None if timeout is None else time.monotonic() + max(0.0, timeout)
-        # Bounded: each pass either returns or waits on select; a port that keeps delivering
+        # Bounded: each pass either returns or waits in poll; a port that keeps delivering
         # partial lines still ends at the deadline (or after this many chunks without one).
         for _ in range(100_000):
-            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if self._fd is None:
+                raise can.CanOperationError("Could not read from serial device: the port is closed")
+            # poll counts whole milliseconds: round up, or a sub-millisecond wait would spin.
+            wait_ms = None if deadline is None else math.ceil(max(0.0, deadline - time.monotonic()) * 1e3)
             try:
-                readable, _, _ = select.select([self._fd], [], [], wait)
+                readable = bool(self._poller.poll(wait_ms))
                 chunk = os.read(self._fd, _READ_CHUNK) if readable else b""
             except BlockingIOError:  # readable, then taken by another reader: nothing this time
-                readable, chunk = [], b""
+                readable, chunk = False, b""
             except (OSError, ValueError) as error:
                 raise can.CanOperationError(f"Could not read from serial device: {error}") from error
             if readable and not chunk:
