@@ -8,11 +8,13 @@ waited behind it. This thread waits on a wait set that holds only the command su
 stop guard, built once, and calls the callback directly: the same rcl take, none of the bookkeeping.
 
 The subscription is an ordinary one made by ``node.create_subscription`` (same topic resolution,
-remapping, QoS and graph entry), then taken out of the node's subscription list so no executor
-waits on it or takes from it. Its QoS event handlers (rclpy's incompatible-QoS and -type warnings)
-stay with the executor: they seldom fire. Make it from the executor's own thread (a transition
-callback), or before the node is spun: a spinning executor could otherwise take a message in the
-instant between creation and removal.
+remapping, QoS and graph entry), then taken out of the node's lists so no executor waits on it or
+takes from it. Its QoS event handlers (rclpy's incompatible-QoS and -type warnings) are served here
+too: left in the executor's wait set, they woke the executor on every message (with Fast DDS an
+event shares its subscription's listener), which measured at 1 kHz put back the whole cost this
+avoids (p99 1.0–1.25 ms → 2.6–3.5 ms, 1–5 % of periods missed). Make it from the executor's own
+thread (a transition callback), or before the node is spun: a spinning executor could otherwise
+take a message in the instant between creation and removal.
 
 A callback that raises is logged and counted (``callback_failures``), as ``spinning.spin_until``
 does for the executor's callbacks, and the thread serves on. A failing wait (other than the context
@@ -22,6 +24,7 @@ since no message will be delivered any more.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import traceback
 from collections.abc import Callable
@@ -64,11 +67,14 @@ class DirectSubscription:
         self._on_failure = on_failure
         self.callback_failures = 0
         self.subscription = node.create_subscription(msg_type, topic, callback, qos)
-        # Out of the executor's sight: it builds its wait set from this list.
+        # Out of the executor's sight: it builds its wait set from these lists.
         node._subscriptions.remove(self.subscription)
+        self._events = list(self.subscription.event_handlers)
+        for handler in self._events:
+            node.remove_waitable(handler)
         self._stop = threading.Event()
         self._guard = _rclpy.GuardCondition(node.context.handle)
-        self._wait_set = _rclpy.WaitSet(1, 1, 0, 0, 0, 0, node.context.handle)
+        self._wait_set = _rclpy.WaitSet(1, 1, 0, 0, 0, len(self._events), node.context.handle)
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
@@ -95,12 +101,7 @@ class DirectSubscription:
             pass
         if self._thread is not threading.current_thread():
             self._thread.join(timeout=timeout_s)
-        for handler in self.subscription.event_handlers:
-            try:
-                self._node.remove_waitable(handler)
-            except (ValueError, KeyError):  # already gone with the node
-                pass
-        self.subscription.destroy()
+        self.subscription.destroy()  # its event handlers too
         if not self._thread.is_alive():  # never pull the handles from under a wait still running
             self._wait_set.destroy_when_not_in_use()
             self._guard.destroy_when_not_in_use()
@@ -108,41 +109,54 @@ class DirectSubscription:
     def _run(self) -> None:
         if self._priority > 0:
             request_realtime(self._priority)
-        sub, msg_type, raw = self.subscription, self.subscription.msg_type, self.subscription.raw
         context = self._node.context
-        logger = self._node.get_logger()
         # A context shut down (SIGINT/SIGTERM) ends the thread within one wait timeout.
         while not self._stop.is_set() and context.ok():
             try:
-                # The handles are held for the wait, as rclpy's executor holds them.
-                with context.handle, sub.handle, self._guard:
-                    self._wait_set.clear_entities()
-                    self._wait_set.add_subscription(sub.handle)
-                    self._wait_set.add_guard_condition(self._guard)
-                    self._wait_set.wait(WAIT_TIMEOUT_NS)
-                    if sub.handle.pointer not in self._wait_set.get_ready_entities("subscription"):
-                        continue
-                    taken = []
-                    for _ in range(TAKE_LIMIT):
-                        message_info = sub.handle.take_message(msg_type, raw)
-                        if message_info is None:
-                            break
-                        taken.append(message_info[0])
+                events, messages = self._wait_and_take()
             except Exception as error:  # noqa: BLE001 - context shut down, handle destroyed, rcl error
                 # SIGINT/SIGTERM shut the context down before the node destroys this: not an error.
                 if not self._stop.is_set() and context.ok():
-                    logger.error(f"{self._thread.name}: wait failed, no more messages served: {error}")
+                    self._node.get_logger().error(f"{self._thread.name}: wait failed, no more messages served: {error}")
                     if self._on_failure is not None:
                         self._on_failure(error)
                 return
-            for message in taken:
+            for handler, data in events:
+                if data:  # rclpy's default QoS callbacks: a warning in the node's log
+                    self._call(handler.callback, data)
+            for message in messages:
                 if self._stop.is_set():
                     break
-                try:
-                    self._callback(message)
-                except Exception as error:  # noqa: BLE001 - one bad message never ends the loop
-                    self.callback_failures += 1
-                    logger.error(
-                        f"{self._thread.name}: callback raised (#{self.callback_failures}), still serving: "
-                        f"{type(error).__name__}: {error}\n" + "".join(traceback.format_exception(error)[-3:])
-                    )
+                self._call(self._callback, message)
+
+    def _wait_and_take(self) -> tuple[list[tuple[Any, Any]], list[Any]]:
+        """One wait; then the QoS events that fired and every message queued (bounded)."""
+        sub, wait_set = self.subscription, self._wait_set
+        with contextlib.ExitStack() as held:  # the handles are held for the wait, as rclpy's executor does
+            for handle in (self._node.context.handle, sub.handle, self._guard, *self._events):
+                held.enter_context(handle)
+            wait_set.clear_entities()
+            wait_set.add_subscription(sub.handle)
+            wait_set.add_guard_condition(self._guard)
+            for handler in self._events:
+                handler.add_to_wait_set(wait_set)
+            wait_set.wait(WAIT_TIMEOUT_NS)
+            events = [(handler, handler.take_data()) for handler in self._events if handler.is_ready(wait_set)]
+            messages = []
+            if sub.handle.pointer in wait_set.get_ready_entities("subscription"):
+                for _ in range(TAKE_LIMIT):
+                    message_info = sub.handle.take_message(sub.msg_type, sub.raw)
+                    if message_info is None:
+                        break
+                    messages.append(message_info[0])
+        return events, messages
+
+    def _call(self, callback: Callable[[Any], None], argument: Any) -> None:
+        try:
+            callback(argument)
+        except Exception as error:  # noqa: BLE001 - one bad message never ends the loop
+            self.callback_failures += 1
+            self._node.get_logger().error(
+                f"{self._thread.name}: callback raised (#{self.callback_failures}), still serving: "
+                f"{type(error).__name__}: {error}\n" + "".join(traceback.format_exception(error)[-3:])
+            )

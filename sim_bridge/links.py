@@ -7,11 +7,14 @@ from typing import Protocol
 import can
 
 from rl_hil.hal.device import check_can_interface
-from rl_hil.hal.slcan import SlcanPtyAdapter
+from rl_hil.hal.slcan import Frame, SlcanPtyAdapter
 
 
 class FrameLink(Protocol):
     def send(self, arbitration_id: int, data: bytes) -> bool: ...
+    def send_all(self, frames: list[tuple[int, bytes]]) -> int:
+        """Send the frames due at one instant, in order; returns how many went out."""
+        ...
     def recv(self, timeout: float) -> tuple[int, bytes] | None: ...
     def close(self) -> None: ...
 
@@ -32,6 +35,9 @@ class PythonCanLink:
         except can.CanError:
             self.dropped_tx += 1
             return False
+
+    def send_all(self, frames: list[tuple[int, bytes]]) -> int:
+        return sum(self.send(arbitration_id, data) for arbitration_id, data in frames)
 
     def recv(self, timeout: float) -> tuple[int, bytes] | None:
         message = self.bus.recv(timeout=max(0.0, timeout))
@@ -55,6 +61,11 @@ class SlcanLink:
 
     def send(self, arbitration_id: int, data: bytes) -> bool:
         return self.adapter.send(arbitration_id, data)
+
+    def send_all(self, frames: list[tuple[int, bytes]]) -> int:
+        # One write for a sample's frames (and a heartbeat due with it): the host wakes once per
+        # sample, not once per frame. A real adapter hands over what it has in one USB transfer.
+        return self.adapter.send_frames([Frame(arbitration_id, bytes(data)) for arbitration_id, data in frames])
 
     def recv(self, timeout: float) -> tuple[int, bytes] | None:
         frame = self.adapter.recv(timeout=max(0.0, timeout))

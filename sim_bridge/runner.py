@@ -99,8 +99,7 @@ class RealTimeRunner:
                     stats.overruns += int(late // dt)
                     device.counters.overruns = stats.overruns
                 stats.lateness.add(late)
-                for arbitration_id, data in device.advance(now - t0):
-                    stats.frames_sent += link.send(arbitration_id, data)
+                stats.frames_sent += link.send_all(device.advance(now - t0))
                 stats.ticks += 1
                 k = int((now - t0) // dt) + 1
                 continue

@@ -57,7 +57,7 @@ def test_messages_reach_the_callback_from_its_own_thread_and_never_the_executor(
         assert direct.subscription not in node.subscriptions  # out of the executor's sight
         assert _wait(lambda: publisher.get_subscription_count() >= 1 and direct.get_publisher_count() >= 1)
         assert node.count_subscribers(TOPIC) == 1  # still in the graph, under this node
-        assert all(h in node.waitables for h in direct.subscription.event_handlers)  # QoS warnings stay
+        assert not any(h in node.waitables for h in direct.subscription.event_handlers)  # served by the thread
         for k in range(1, 6):
             publisher.publish(Float64(data=float(k)))
             executor.spin_once(timeout_sec=0.01)  # the executor runs too and must take none of them
@@ -114,3 +114,19 @@ def test_a_failing_wait_is_reported_and_a_shutdown_is_not(context) -> None:
     assert _wait(lambda: not direct.alive, 2.0)
     assert failures == []
     direct.destroy()
+
+
+def test_an_incompatible_publisher_is_reported_by_the_thread(context) -> None:
+    node = Node("direct_subscription_probe5", context=context)
+    direct = DirectSubscription(node, Float64, TOPIC + "_qos", QOS, lambda m: None, "probe-rx5")
+    reported: list[object] = []
+    for handler in direct.subscription.event_handlers:
+        handler.callback = reported.append  # rclpy's default logs a warning; record instead
+    best_effort = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+    publisher = node.create_publisher(Float64, TOPIC + "_qos", best_effort)  # a reliable reader cannot match it
+    try:
+        assert _wait(lambda: len(reported) > 0)
+        assert publisher.get_subscription_count() == 0
+    finally:
+        direct.destroy()
+        node.destroy_node()

@@ -388,3 +388,14 @@ def test_measure_round_trip_smoke() -> None:
     result = measure_round_trip(duration_s=0.05, rate_hz=1000.0)
     assert result["lost"] == 0
     assert result["round_trip_p50_us"] > 0
+
+
+def test_send_frames_writes_them_in_one_go_in_order(adapter_and_raw_host) -> None:
+    adapter, fd = adapter_and_raw_host
+    frames = [Frame(0x201, bytes(range(8))), Frame(0x202, b"\x01\x02"), Frame(0x300, b"")]
+    assert adapter.send_frames(frames) == 0 and adapter.dropped_closed == 3  # channel not open yet
+    assert _host_exchange(fd, b"O\r", 1) == b"\r"
+    assert adapter.send_frames([]) == 0
+    assert adapter.send_frames(frames) == 3 and adapter.frames_out == 3
+    expected = b"".join(encode(f) for f in frames)
+    assert _host_exchange(fd, b"", len(expected)) == expected

@@ -318,6 +318,26 @@ class SlcanPtyAdapter:
             self.frames_out += 1
             return True
 
+    def send_frames(self, frames: list[Frame]) -> int:
+        """Send several frames in one write, as an adapter's firmware hands the host every frame it
+        has in one USB transfer; returns how many were written. As for :meth:`send_frame`, a full
+        pty drops them (counted in ``dropped_tx``), and a write the pty takes only in part queues
+        the rest, so no line is ever cut."""
+        if not frames:
+            return 0
+        timestamp_ms = int((time.monotonic() - self._epoch) * 1000.0) if self._timestamps else None
+        lines = [encode(frame, timestamp_ms) for frame in frames]
+        with self._tx_lock:
+            self._check_not_closed()
+            if not self._is_open:
+                self.dropped_closed += len(frames)
+                return 0
+            if self._write_locked(b"".join(lines), droppable=True):
+                self.frames_out += len(frames)
+                return len(frames)
+            self.dropped_tx += len(frames)
+            return 0
+
     def recv(self, timeout: float | None = None) -> Frame | None:
         """The next frame from the host, or None after ``timeout`` seconds (None: wait until a frame
         arrives or the adapter is closed). Adapter commands met on the way are answered here."""
