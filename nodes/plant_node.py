@@ -399,6 +399,7 @@ class PlantNode(LifecycleNode):
         self._board_flags = StatusFlags()
         self._joint_pub = None
         self._command_sub = None
+        self._startup: dict[str, float] | None = None
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, RECORD_QOS)
         self._last_reported: tuple | None = None
         self._next_periodic_s = 0.0
@@ -483,6 +484,9 @@ class PlantNode(LifecycleNode):
         except HalError as error:
             self._make_safe()
             return self._fail("activate", error)
+        # When the loop's first steps happen after the amplifier went on: logged once per activation,
+        # for the intermittent where nothing reached the board within its watchdog after enable.
+        self._startup = {"enabled": time.monotonic()}
         self.gate.reset()
         self.fault = self.last_error = ""
         self._fault_pending = False
@@ -694,6 +698,7 @@ class PlantNode(LifecycleNode):
         lock = self._device_lock if readable_fd is not None else contextlib.nullcontext()
         self._direct_writes = readable_fd is not None
         next_tick = time.monotonic()
+        self._mark_startup("device thread running")
         polled: DeviceSample | None = None  # a sample _serve_until_readable already took off the port
         try:
             while not self._stop.is_set():
@@ -701,6 +706,7 @@ class PlantNode(LifecycleNode):
                     sample = polled if polled is not None else device.read()
                     polled = None
                     self._write_pending(device)  # a command decided while read() waited: apply it now
+                self._mark_startup("first sample read")
                 message = joint_state_from_sample(sample, settings.joint_names)
                 stamp_ns = stamp_nanoseconds(message.header.stamp)
                 with self._cond:
@@ -713,6 +719,7 @@ class PlantNode(LifecycleNode):
                     with lock:
                         device.write_voltage(0.0)
                         self.zeros_written += 1
+                        self._mark_startup("first write (the gate's 0 V)", last=True)
                         if log is not None:
                             log.append(CommandLog.ZERO, stamp_ns, device.counters.commands_sent,
                                        device.command_counter, time.monotonic_ns())  # fmt: skip
@@ -745,9 +752,22 @@ class PlantNode(LifecycleNode):
         volts, stamp_ns, kind = pending
         device.write_voltage(volts)
         self.commands_written += 1
+        self._mark_startup("first write (a command)", last=True)
         log = self.command_log
         if log is not None:
             log.append(kind, stamp_ns, device.counters.commands_sent, device.command_counter, time.monotonic_ns())
+
+    def _mark_startup(self, step: str, last: bool = False) -> None:
+        """Note the first time ``step`` happens after enable; log the steps at the first write."""
+        startup = self._startup
+        if startup is None or step in startup:
+            return
+        startup[step] = time.monotonic()
+        if last:
+            self._startup = None
+            enabled = startup.pop("enabled")
+            steps = ", ".join(f"{name} {(t - enabled) * 1e3:.1f} ms" for name, t in startup.items())
+            self.get_logger().info(f"after enable: {steps}")
 
     def _serve_commands(self, device: Device, deadline: float) -> None:
         """Write each decided command as it comes until ``deadline`` (time.monotonic) or stop."""
