@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections import defaultdict, deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -56,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from rl_hil.atomic_file import write_atomically
 from rl_hil.data.dataset import DatasetError, cutoff_reason, load_runtime, read_bag, write_json
 from rl_hil.data.loop_bag import LoopLog
 from rl_hil.exploration import ExplorationNoise
@@ -195,19 +195,6 @@ def _stats(values: np.ndarray) -> dict[str, Any]:
         "p99": float(np.percentile(values, 99)),
         "mean": float(np.mean(values)),
     }
-
-
-def _atomic_write(target: Path, write) -> Path:
-    fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as stream:
-            write(stream)
-        os.chmod(tmp_name, 0o644)
-        os.replace(tmp_name, target)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    return target
 
 
 # -- the replay ---------------------------------------------------------------------------------------
@@ -450,8 +437,7 @@ def plot_replay(report: ReplayReport, path: str | os.PathLike) -> Path:
         axes[-1].set_xlabel("time from the first replayed sample of each bag [s] (bags end to end)")
         fig.suptitle(f"replay of {Path(report.policy_file).name} on {len(report.bag_paths)} bag(s)")
         fig.tight_layout()
-        target.parent.mkdir(parents=True, exist_ok=True)
-        _atomic_write(target, lambda stream: fig.savefig(stream, format="png", dpi=100))
+        write_atomically(target, lambda stream: fig.savefig(stream, format="png", dpi=100))
     finally:
         plt.close(fig)
     return target

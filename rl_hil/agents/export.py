@@ -33,8 +33,6 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
-import os
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -43,6 +41,7 @@ import numpy as np
 
 from rl_hil import __version__ as RL_HIL_VERSION
 from rl_hil.agents.options import normalize_layers
+from rl_hil.atomic_file import write_atomically
 
 FORMAT = "rl_hil.policy"
 FORMAT_VERSION = 1
@@ -197,20 +196,7 @@ def export_policy(
         arrays[f"layer_{index}_weight"] = weight
         arrays[f"layer_{index}_bias"] = bias
 
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez(handle, **arrays)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(tmp_name, 0o644)  # mkstemp creates 0600; a policy file is meant to be read by others
-        os.replace(tmp_name, target)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    return target
+    return write_atomically(path, lambda stream: np.savez(stream, **arrays))
 
 
 def weights_from_torch(module: Any) -> tuple[list[dict[str, Any]], list[tuple[np.ndarray, np.ndarray]]]:

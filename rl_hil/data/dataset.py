@@ -52,7 +52,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
@@ -62,6 +61,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from rl_hil.agents.export import load_policy
+from rl_hil.atomic_file import write_atomically
 from rl_hil.data.loop_bag import LoopBagError, LoopLog, read_loop_bag
 from rl_hil.data.loop_topics import POLICY_DETAIL_TOPIC, VOLTAGE_COMMAND_TOPIC
 from rl_hil.envs.qube import qube_reward
@@ -287,17 +287,7 @@ class TransitionDataset:
         }
         arrays = {name: getattr(self, name) for name in _ARRAYS}
         arrays["header"] = np.array(json.dumps(header))
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as handle:
-                np.savez(handle, **arrays)
-            os.chmod(tmp_name, 0o644)
-            os.replace(tmp_name, target)
-        except BaseException:
-            Path(tmp_name).unlink(missing_ok=True)
-            raise
-        return target
+        return write_atomically(target, lambda stream: np.savez(stream, **arrays))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> TransitionDataset:
@@ -640,19 +630,8 @@ def _finite_or_none(value: Any) -> Any:
 
 def write_json(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
     """Write ``payload`` as JSON (NaN and inf as null) atomically: a temporary file, then rename."""
-    target = Path(path)
     text = json.dumps(_finite_or_none(payload), indent=2, allow_nan=False) + "\n"
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as stream:
-            stream.write(text)
-        os.chmod(tmp_name, 0o644)
-        os.replace(tmp_name, target)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    return target
+    return write_atomically(path, lambda stream: stream.write(text), text=True)
 
 
 def format_summary(summary: dict[str, Any]) -> str:
