@@ -376,6 +376,8 @@ class PlantNode(LifecycleNode):
         self.samples_published = 0
         self.commands_received = 0
         self.commands_ignored_inactive = 0
+        # stamp [ns] of the joint state published just before enable (activate): its answer is ignored
+        self._inactive_through_ns = -1
         self.commands_written = 0
         self.zeros_written = 0
         self._cond = threading.Condition()
@@ -429,6 +431,7 @@ class PlantNode(LifecycleNode):
         except (ConfigError, HalError, OSError) as error:
             return self._fail("configure", error)
         self.settings, self.device = settings, device
+        self._inactive_through_ns = -1  # a device just opened: its stamps start again
         self.gate = CommandGate(settings.gate)
         self.command_log = CommandLog() if settings.command_log_file else None
         self._joint_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, LOOP_QOS)
@@ -478,15 +481,37 @@ class PlantNode(LifecycleNode):
         expected = 1 + int(bool(self.get_parameter("recorded").value))
         if self._joint_pub is not None and not wait_for_matches(self, [(self._joint_pub, JOINT_STATES_TOPIC, expected)]):
             self.get_logger().warning("not every subscriber of joint_states has matched yet: it may miss the first")
+        # When activation's steps and the loop's first steps happen, relative to the start of the
+        # enable sequence: logged once per activation (at the first write, or at a fault before it),
+        # for the intermittent where nothing reached the board within its watchdog after enable.
+        started = time.monotonic()
         try:
+            sample = self._catch_up(self.device)
+            # The first joint state goes out now, with the amplifier off. Fast DDS opens a
+            # subscriber's shared-memory port with the first message to it, and its health check of
+            # the port sleeps 333 ms when one of the port's listeners is busy at that instant. In the
+            # device thread's first publish that outlasted the board's 50 ms watchdog: 4 activations
+            # in about 40 at 500 Hz faulted, py-spy showing the thread in
+            # SharedMemGlobal::open_port_internal → nanosleep. Then catch up again for the time it took.
+            if self._joint_pub is not None:
+                message = joint_state_from_sample(sample, self.settings.joint_names)
+                # the answer to it is a command for the inactive node: ignored, as any before activate
+                self._inactive_through_ns = stamp_nanoseconds(message.header.stamp)
+                self._joint_pub.publish(message)
+                self.samples_published += 1
+            published = time.monotonic()
             self._catch_up(self.device)
+            enabling = time.monotonic()
             self.device.enable()
         except HalError as error:
             self._make_safe()
             return self._fail("activate", error)
-        # When the loop's first steps happen after the amplifier went on: logged once per activation,
-        # for the intermittent where nothing reached the board within its watchdog after enable.
-        self._startup = {"enabled": time.monotonic()}
+        self._startup = {
+            "enabled": enabling,
+            "catch-up began": started,
+            "first joint state sent": published,
+            "enable confirmed": time.monotonic(),
+        }
         self.gate.reset()
         self.fault = self.last_error = ""
         self._fault_pending = False
@@ -500,8 +525,8 @@ class PlantNode(LifecycleNode):
         self._report_now()
         return TransitionCallbackReturn.SUCCESS
 
-    def _catch_up(self, device: Device) -> None:
-        """Read until the newest sample is fresh (bounded by ``device_open_timeout_s``).
+    def _catch_up(self, device: Device) -> DeviceSample:
+        """Read until the newest sample is fresh (bounded by ``device_open_timeout_s``); returns it.
 
         Between configure and activate nobody reads: the adapter's buffer fills with old samples
         (at 1 kHz the pty holds ~1 s of them, and the board drops the rest). Parsing that backlog
@@ -525,11 +550,11 @@ class PlantNode(LifecycleNode):
         deadline = time.monotonic() + self.settings.open_timeout_s
         for _ in range(10_000):  # bounded: each pass parses what is queued, or waits one read timeout
             try:
-                device.read()  # parses everything queued; raises while the newest sample is stale
-                return
+                return device.read()  # parses everything queued; raises while the newest sample is stale
             except (DeviceTimeoutError, ProtocolError):
                 if time.monotonic() > deadline:
                     raise
+        raise DeviceTimeoutError(f"no fresh sample within {self.settings.open_timeout_s} s")
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._stop_loop()
@@ -627,16 +652,16 @@ class PlantNode(LifecycleNode):
         """Command thread (``plant-commands``): the gate decides; the voltage is written here when the device is free
         (slcan: the device thread waits in select()), else handed to the device thread."""
         self.commands_received += 1
-        if not self._active:
+        well_formed = len(msg.effort) == 1 and list(msg.name) in ([], [self._arm_joint()])
+        stamp_ns = stamp_nanoseconds(msg.header.stamp) if well_formed else -1
+        if not self._active or (well_formed and stamp_ns == self._inactive_through_ns):
             self.commands_ignored_inactive += 1
             return
-        well_formed = len(msg.effort) == 1 and list(msg.name) in ([], [self._arm_joint()])
         with self._cond:
             gate = self.gate
             if gate is None:
                 return
             if well_formed:
-                stamp_ns = stamp_nanoseconds(msg.header.stamp)
                 decision = gate.on_command(stamp_ns, msg.effort[0])
             else:
                 stamp_ns, decision = -1, gate.on_malformed()
@@ -764,10 +789,13 @@ class PlantNode(LifecycleNode):
             return
         startup[step] = time.monotonic()
         if last:
-            self._startup = None
-            enabled = startup.pop("enabled")
-            steps = ", ".join(f"{name} {(t - enabled) * 1e3:.1f} ms" for name, t in startup.items())
-            self.get_logger().info(f"after enable: {steps}")
+            self._log_startup(startup)
+
+    def _log_startup(self, startup: dict[str, float], ending: str = "") -> None:
+        self._startup = None
+        enabled = startup.pop("enabled")
+        steps = ", ".join(f"{name} {(t - enabled) * 1e3:+.1f} ms" for name, t in startup.items())
+        self.get_logger().info(f"after the enable sequence began: {steps}{ending}")
 
     def _serve_commands(self, device: Device, deadline: float) -> None:
         """Write each decided command as it comes until ``deadline`` (time.monotonic) or stop."""
@@ -827,6 +855,10 @@ class PlantNode(LifecycleNode):
         report; the executor deactivates."""
         self._make_safe()
         self._active = False
+        startup = self._startup
+        if startup is not None:  # a fault before the loop's first write: say how far it got
+            startup["fault"] = time.monotonic()
+            self._log_startup(startup, " (no write before the fault)")
         self.fault = _describe(error)
         self.last_error = f"{where} stopped: {self.fault}"
         sample = getattr(error, "sample", None)

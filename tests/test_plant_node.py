@@ -21,6 +21,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from rl_hil.hal.virtual_qube import VirtualQube
@@ -263,6 +264,33 @@ def test_without_commands_missing_samples_are_counted_and_the_node_feeds_the_boa
     assert model.applied_voltage_v == 0.0
     assert model.amplifier_on and model.counters.watchdog_trips == 0  # the zeros kept the watchdog fed
     wait_for(lambda: any(s.level == DiagnosticStatus.WARN for s in h.diagnostics), 2.0, "a WARN diagnostic")
+
+
+def test_activate_publishes_a_first_joint_state_before_enable_and_ignores_its_answer(harness):
+    """Fast DDS may sleep 333 ms in the first message to a subscriber (its shared-memory port check):
+    that message goes out before the amplifier is on. A policy's answer to it is a command for the
+    inactive node (ignored and counted), never a rejection, and never reaches the board."""
+    h = harness()
+    assert h.node.trigger_configure() == SUCCESS, h.node.last_error
+    model = board(h)
+    model.log_commands = True
+    received: list[JointState] = []
+
+    def answer_the_first(msg: JointState) -> None:  # a policy that answers only the first sample, with 1 V
+        received.append(msg)
+        if len(received) == 1:
+            h.commands.publish(voltage_command(msg.header.stamp, 1.0))
+
+    every_sample = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+    h.probe.create_subscription(JointState, JOINT_STATES_TOPIC, answer_the_first, every_sample)
+    wait_for(lambda: h.commands.get_subscription_count() > 0, 10.0, "the command subscription to match")
+    wait_for(lambda: h.node._joint_pub.get_subscription_count() > 1, 10.0, "both probes to match joint_states")
+    assert h.node.trigger_activate() == SUCCESS, h.node.last_error
+    wait_for(lambda: h.node.commands_ignored_inactive >= 1, 5.0, "the answer to the first sample to be ignored")
+    assert stamp_nanoseconds(received[0].header.stamp) == h.node._inactive_through_ns  # the one sent before enable
+    h.wait_samples(10)
+    assert gate_counts(h)["rejected"] == 0
+    assert 1.0 not in [volts for _, _, volts in model.command_log] and model.amplifier_on
 
 
 def test_deactivate_commands_zero_volts_and_turns_the_amplifier_off(harness):
