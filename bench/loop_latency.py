@@ -35,7 +35,9 @@ checked too). The window runs from the first answered sample to the end of the s
 Targets on this machine: 500 Hz p99 ≤ 1.5 ms and no missed period; 1000 Hz p99 ≤ 2 ms and
 ≤ 0.1 % missed. The table is printed and the JSON written before the exit code (1 if a target
 fails, or a run failed). The load average (``os.getloadavg``) before and after each run is in
-both: other work on the machine is the first suspect of a miss.
+both: other work on the machine is the first suspect of a miss. So is the host: ``cpu spread``
+(``cpu_speed``) is the slowest CPU's time for one fixed workload over the fastest's, before and
+after each run; on this VM one virtual CPU sometimes runs about 1.5× slower for minutes.
 """
 
 from __future__ import annotations
@@ -251,6 +253,40 @@ def load_text() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
+def _fixed_work() -> int:
+    total = 0
+    for i in range(20_000):  # about 1 ms of pure Python on this machine
+        total += i * i
+    return total
+
+
+def cpu_speed(repeats: int = 60, rest_s: float = 0.002) -> dict[str, Any]:
+    """Time one fixed pure-Python workload on each CPU this process may use (pinned there in turn).
+
+    A rest between repeats lets the CPU go idle, as it does between the loop's samples. On this VM
+    the host sometimes runs one virtual CPU about 1.5× slower than the other for minutes (no steal
+    time shows in /proc/stat): seen as a 500 Hz run whose every stage on that CPU took longer. The
+    figure says which runs met such a phase; it changes nothing in the run. Returns the p50 time
+    [µs] per CPU and the slowest p50 over the fastest.
+    """
+    allowed = sorted(os.sched_getaffinity(0))
+    per_cpu: dict[str, float] = {}
+    try:
+        for cpu in allowed:
+            os.sched_setaffinity(0, {cpu})
+            times = []
+            for _ in range(repeats):  # bounded: repeats × (≈1 ms + rest)
+                start = time.perf_counter()
+                _fixed_work()
+                times.append(time.perf_counter() - start)
+                time.sleep(rest_s)
+            per_cpu[str(cpu)] = round(float(np.median(times)) * 1e6, 1)
+    finally:
+        os.sched_setaffinity(0, allowed)
+    values = list(per_cpu.values())
+    return {"p50_us": per_cpu, "slowest_over_fastest": round(max(values) / min(values), 3) if values else math.nan}
+
+
 def run_rate(
     rate_hz: float, seconds: float, domain_id: int, run_root: Path, policy: Path, record: bool = True
 ) -> dict[str, Any]:
@@ -272,6 +308,7 @@ def run_rate(
     )
     bringup = Bringup(config)
     load_before = load_text()
+    speed_before = cpu_speed()
     failure: str | None = None
     window_end = math.nan
     try:
@@ -283,6 +320,7 @@ def run_rate(
         window_end = time.monotonic()  # shutdown (the policy's last 0 V, the plant's zeros) is outside
         bringup.stop()
     load_after = load_text()
+    speed_after = cpu_speed()
     row: dict[str, Any] = {
         "rate_hz": rate_hz,
         "recorder": record,
@@ -291,6 +329,8 @@ def run_rate(
         "failure": failure,
         "load_before": load_before,
         "load_after": load_after,
+        "cpu_speed_before": speed_before,
+        "cpu_speed_after": speed_after,
         "cutoffs": list(bringup.cutoffs_seen),
         "run_dir": str(bringup.run_dir),
         "exit_codes": {name: child.process.returncode for name, child in bringup.children.items()},
@@ -314,7 +354,7 @@ def run_rate(
 def format_table(rows: list[dict[str, Any]]) -> str:
     header = (
         f"{'rate':>5}  {'p50':>7} {'p99':>7} {'max':>8}  {'samples':>7} {'late':>6} {'missed':>6} {'missed%':>7}  "
-        f"{'lost':>4} {'rej':>4} {'zeros':>5}  {'dev jit p99':>11}  {'load 1m':>11}  cutoffs"
+        f"{'lost':>4} {'rej':>4} {'zeros':>5}  {'dev jit p99':>11}  {'load 1m':>11}  {'cpu spread':>10}  cutoffs"
     )
     lines = [header, "-" * len(header)]
     for r in rows:
@@ -323,18 +363,22 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             continue
         lat, join = r["latency"], r["join"]
         load = f"{r['load_before'][0]:.2f}->{r['load_after'][0]:.2f}"
+        spread = "-"
+        if "cpu_speed_before" in r:
+            spread = f"{r['cpu_speed_before']['slowest_over_fastest']:.2f}/{r['cpu_speed_after']['slowest_over_fastest']:.2f}"
         lines.append(
             f"{r['rate_hz']:>5.0f}  {lat['p50_ms']:>7.3f} {lat['p99_ms']:>7.3f} {lat['max_ms']:>8.3f}  "
             f"{r['samples']:>7d} {r['late']:>6d} {r['missed']:>6d} {100 * r['missed_fraction']:>6.3f}%  "
             f"{join['unlatched']:>4d} {join['rejected']:>4d} {join['zeros']:>5d}  "
-            f"{r['device_run']['jitter_p99_us'] / 1e3:>8.3f} ms  {load:>11}  {', '.join(r['cutoffs']) or 'none'}"
+            f"{r['device_run']['jitter_p99_us'] / 1e3:>8.3f} ms  {load:>11}  {spread:>10}  {', '.join(r['cutoffs']) or 'none'}"
             + (f"  (failed: {r['failure']})" if r["failure"] else "")
         )
     lines.append(
         "(ms, device time; latency = board took the sample → board latched the policy command answering it;\n"
         " late = applied after the next sample was taken; missed = a sample whose policy command the board never\n"
         " applied; lost = accepted commands the board never\n"
-        " latched; rej = commands the plant gate refused; zeros = the plant's own 0 V writes)"
+        " latched; rej = commands the plant gate refused; zeros = the plant's own 0 V writes;\n"
+        " cpu spread = slowest CPU's time for a fixed workload over the fastest's, before/after the run)"
     )
     return "\n".join(lines)
 

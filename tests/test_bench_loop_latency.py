@@ -183,6 +183,16 @@ def test_targets_fail_a_failed_run_and_a_slow_one(bench):
     assert not all(ok for _, ok in bench.check_targets([{"rate_hz": 100.0, "failure": "plant fault"}]))
 
 
+def test_cpu_speed_times_the_workload_on_every_allowed_cpu_and_restores_the_affinity(bench):
+    import os
+
+    allowed = os.sched_getaffinity(0)
+    speed = bench.cpu_speed(repeats=3, rest_s=0.0)
+    assert sorted(speed["p50_us"]) == sorted(str(cpu) for cpu in allowed)
+    assert all(t > 0 for t in speed["p50_us"].values()) and speed["slowest_over_fastest"] >= 1.0
+    assert os.sched_getaffinity(0) == allowed
+
+
 def test_two_seconds_of_the_whole_loop_at_100_hz(bench, tmp_path):
     """The bench end to end: four processes, the logs joined, the table printed, the JSON written."""
     out = tmp_path / "loop_latency.json"
@@ -201,6 +211,7 @@ def test_two_seconds_of_the_whole_loop_at_100_hz(bench, tmp_path):
     assert 0.0 < row["latency"]["p50_ms"] < 10.0
     assert row["missed_fraction"] < 0.1
     assert len(row["load_before"]) == 3 and len(row["load_after"]) == 3
+    assert row["cpu_speed_before"]["slowest_over_fastest"] >= 1.0 and row["cpu_speed_after"]["p50_us"]
     assert (tmp_path / "runs/100hz/plant_commands.json").is_file()
 
 
