@@ -21,16 +21,12 @@ reason. The trigger sample of a policy cutoff is read from the policy node's cut
 (``last_stamp_s``), which Bringup's node receives reliably; the bag is not used, as a recorder that
 matched the policy node's publishers late (measured: not within a 1.5 s run) misses the cutoff.
 
-Known and not yet understood: now and then the plant node writes nothing for longer than the
-board's (200 ms) watchdog right after it enabled the amplifier, before the trigger, and the run
-ends in a plant fault (the board's log of one: enabled at 4.192 s, next command at 4.554 s,
-watchdog at 4.392 s). Seen about once in ten runs of one test, and once in a fresh-clone CI run.
-A trace of the plant's device thread in one such run put the 333 ms between its first read()
-returning and that sample's joint_states being published (building the message, the gate's lock,
-which the executor thread shares, or rclpy's publish); it did not recur in 30 traced runs after.
-That is the loop's own fault path working (0 V, amplifier off), not a cutoff missing; each test is
-therefore re-run once, with fresh processes, by pytest-rerunfailures, and the first failure stays
-in the report ("R" and "rerun"), as tests/test_hil_loop.py does for its own intermittent.
+The plant node used to write nothing for 333 ms right after it enabled the amplifier, now and
+then (about once in ten runs of one test), and the run ended in a board watchdog fault. Found: the
+device thread's first joint_states publish slept in Fast DDS's health check of the subscriber's
+shared-memory port (docs/ros2.md, plant node, activate). The plant now sends its first joint
+state before enable; these tests ran 15 times in a row (120 tests) without a failure and are no
+longer re-run.
 """
 
 from __future__ import annotations
@@ -98,7 +94,6 @@ PLANT_GATE_S = 2 * PERIOD_S + 0.020
 """The policy node is gone: the sample after the first unanswered one makes the plant write 0 V
 itself (``missing_commands_to_zero`` = 1), within two periods of the last command; plus 20 ms."""
 
-pytestmark = pytest.mark.flaky(reruns=1)
 
 
 # -- the board's record -------------------------------------------------------------------------

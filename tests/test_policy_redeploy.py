@@ -67,7 +67,6 @@ TOLERANT = {
 EXPLORATION = {"exploration_std_v": 0.5, "exploration_max_v": 1.0, "exploration_seed": 3}
 """Deployed with B: noise up to 1 V (clamped with the actor's volts to ±12 V; the band judges the actor alone)."""
 
-pytestmark = pytest.mark.flaky(reruns=1)  # the loop's known intermittent plant stall (test_e2e_cutoffs)
 
 
 def make_policy_b(path: Path) -> Path:
