@@ -273,7 +273,11 @@ def cpu_speed(repeats: int = 60, rest_s: float = 0.002) -> dict[str, Any]:
     per_cpu: dict[str, float] = {}
     try:
         for cpu in allowed:
-            os.sched_setaffinity(0, {cpu})
+            try:
+                os.sched_setaffinity(0, {cpu})
+            except OSError:  # the CPU went away (cpuset change, hotplug): no figure for it
+                per_cpu[str(cpu)] = math.nan
+                continue
             times = []
             for _ in range(repeats):  # bounded: repeats × (≈1 ms + rest)
                 start = time.perf_counter()
@@ -282,8 +286,11 @@ def cpu_speed(repeats: int = 60, rest_s: float = 0.002) -> dict[str, Any]:
                 time.sleep(rest_s)
             per_cpu[str(cpu)] = round(float(np.median(times)) * 1e6, 1)
     finally:
-        os.sched_setaffinity(0, allowed)
-    values = list(per_cpu.values())
+        try:
+            os.sched_setaffinity(0, allowed)
+        except OSError:  # some CPU went away: every CPU, as the kernel keeps only the usable ones
+            os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))  # (bringup's children inherit it)
+    values = [v for v in per_cpu.values() if math.isfinite(v)]
     return {"p50_us": per_cpu, "slowest_over_fastest": round(max(values) / min(values), 3) if values else math.nan}
 
 
@@ -359,7 +366,11 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     lines = [header, "-" * len(header)]
     for r in rows:
         if "latency" not in r:
-            lines.append(f"{r['rate_hz']:>5.0f}  run failed: {r['failure']}")
+            spread = ""
+            if "cpu_speed_before" in r:
+                before, after = r["cpu_speed_before"], r["cpu_speed_after"]
+                spread = f" (cpu spread {before['slowest_over_fastest']:.2f}/{after['slowest_over_fastest']:.2f})"
+            lines.append(f"{r['rate_hz']:>5.0f}  run failed: {r['failure']}{spread}")
             continue
         lat, join = r["latency"], r["join"]
         load = f"{r['load_before'][0]:.2f}->{r['load_after'][0]:.2f}"

@@ -376,8 +376,8 @@ class PlantNode(LifecycleNode):
         self.samples_published = 0
         self.commands_received = 0
         self.commands_ignored_inactive = 0
-        # stamp [ns] of the joint state published just before enable (activate): its answer is ignored
-        self._inactive_through_ns = -1
+        # stamp [ns] of the joint state published just before enable (activate): an answer to it is ignored
+        self._pre_enable_stamp_ns = -1
         self.commands_written = 0
         self.zeros_written = 0
         self._cond = threading.Condition()
@@ -431,7 +431,7 @@ class PlantNode(LifecycleNode):
         except (ConfigError, HalError, OSError) as error:
             return self._fail("configure", error)
         self.settings, self.device = settings, device
-        self._inactive_through_ns = -1  # a device just opened: its stamps start again
+        self._pre_enable_stamp_ns = -1  # a device just opened: its stamps start again
         self.gate = CommandGate(settings.gate)
         self.command_log = CommandLog() if settings.command_log_file else None
         self._joint_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, LOOP_QOS)
@@ -496,14 +496,14 @@ class PlantNode(LifecycleNode):
             if self._joint_pub is not None:
                 message = joint_state_from_sample(sample, self.settings.joint_names)
                 # the answer to it is a command for the inactive node: ignored, as any before activate
-                self._inactive_through_ns = stamp_nanoseconds(message.header.stamp)
+                self._pre_enable_stamp_ns = stamp_nanoseconds(message.header.stamp)
                 self._joint_pub.publish(message)
                 self.samples_published += 1
             published = time.monotonic()
             self._catch_up(self.device)
             enabling = time.monotonic()
             self.device.enable()
-        except HalError as error:
+        except Exception as error:  # noqa: BLE001 - the HAL's errors, or the publish: amplifier off, named
             self._make_safe()
             return self._fail("activate", error)
         self._startup = {
@@ -654,7 +654,7 @@ class PlantNode(LifecycleNode):
         self.commands_received += 1
         well_formed = len(msg.effort) == 1 and list(msg.name) in ([], [self._arm_joint()])
         stamp_ns = stamp_nanoseconds(msg.header.stamp) if well_formed else -1
-        if not self._active or (well_formed and stamp_ns == self._inactive_through_ns):
+        if not self._active or (well_formed and stamp_ns == self._pre_enable_stamp_ns):
             self.commands_ignored_inactive += 1
             return
         with self._cond:
@@ -789,12 +789,16 @@ class PlantNode(LifecycleNode):
             return
         startup[step] = time.monotonic()
         if last:
-            self._log_startup(startup)
+            self._log_startup()
 
-    def _log_startup(self, startup: dict[str, float], ending: str = "") -> None:
-        self._startup = None
-        enabled = startup.pop("enabled")
-        steps = ", ".join(f"{name} {(t - enabled) * 1e3:+.1f} ms" for name, t in startup.items())
+    def _log_startup(self, ending: str = "") -> None:
+        """Log the startup steps once: the first caller takes the dict (the device thread at its first
+        write, or a fault on either thread), a second finds None."""
+        startup, self._startup = self._startup, None  # one bytecode-level swap: no second logger
+        if startup is None:
+            return
+        enabled = startup.get("enabled", math.nan)
+        steps = ", ".join(f"{name} {(t - enabled) * 1e3:+.1f} ms" for name, t in startup.items() if name != "enabled")
         self.get_logger().info(f"after the enable sequence began: {steps}{ending}")
 
     def _serve_commands(self, device: Device, deadline: float) -> None:
@@ -857,8 +861,11 @@ class PlantNode(LifecycleNode):
         self._active = False
         startup = self._startup
         if startup is not None:  # a fault before the loop's first write: say how far it got
-            startup["fault"] = time.monotonic()
-            self._log_startup(startup, " (no write before the fault)")
+            try:
+                startup["fault"] = time.monotonic()
+                self._log_startup(" (no write before the fault)")
+            except Exception:  # noqa: BLE001 - a log line must not keep the fault from being reported
+                pass
         self.fault = _describe(error)
         self.last_error = f"{where} stopped: {self.fault}"
         sample = getattr(error, "sample", None)

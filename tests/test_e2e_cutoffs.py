@@ -95,7 +95,6 @@ PLANT_GATE_S = 2 * PERIOD_S + 0.020
 itself (``missing_commands_to_zero`` = 1), within two periods of the last command; plus 20 ms."""
 
 
-
 # -- the board's record -------------------------------------------------------------------------
 
 

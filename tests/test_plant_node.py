@@ -14,6 +14,7 @@ import uuid
 
 import pytest
 import rclpy
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.context import Context
 from rclpy.exceptions import InvalidParameterValueException
@@ -267,13 +268,22 @@ def test_without_commands_missing_samples_are_counted_and_the_node_feeds_the_boa
 
 
 def test_activate_publishes_a_first_joint_state_before_enable_and_ignores_its_answer(harness):
-    """Fast DDS may sleep 333 ms in the first message to a subscriber (its shared-memory port check):
+    """Fast DDS may sleep 333 ms in the first message to a participant (its shared-memory port check):
     that message goes out before the amplifier is on. A policy's answer to it is a command for the
     inactive node (ignored and counted), never a rejection, and never reaches the board."""
     h = harness()
     assert h.node.trigger_configure() == SUCCESS, h.node.last_error
     model = board(h)
     model.log_commands = True
+    device = h.node.device
+    at_enable: list[tuple[int, bool]] = []
+    enable = device.enable
+
+    def recording_enable():
+        at_enable.append((h.node.samples_published, model.amplifier_on))
+        return enable()
+
+    device.enable = recording_enable
     received: list[JointState] = []
 
     def answer_the_first(msg: JointState) -> None:  # a policy that answers only the first sample, with 1 V
@@ -286,8 +296,15 @@ def test_activate_publishes_a_first_joint_state_before_enable_and_ignores_its_an
     wait_for(lambda: h.commands.get_subscription_count() > 0, 10.0, "the command subscription to match")
     wait_for(lambda: h.node._joint_pub.get_subscription_count() > 1, 10.0, "both probes to match joint_states")
     assert h.node.trigger_activate() == SUCCESS, h.node.last_error
+    assert at_enable == [(1, False)]  # one joint state out, amplifier still off, when enable began
     wait_for(lambda: h.node.commands_ignored_inactive >= 1, 5.0, "the answer to the first sample to be ignored")
-    assert stamp_nanoseconds(received[0].header.stamp) == h.node._inactive_through_ns  # the one sent before enable
+    pre_enable = h.node._pre_enable_stamp_ns
+    assert stamp_nanoseconds(received[0].header.stamp) == pre_enable
+    # The same answer arriving now, with the node active, is still ignored (not rejected).
+    ignored = h.node.commands_ignored_inactive
+    late_answer = voltage_command(Time(sec=pre_enable // 10**9, nanosec=pre_enable % 10**9), 1.0)
+    h.node._on_command(late_answer)
+    assert h.node.commands_ignored_inactive == ignored + 1
     h.wait_samples(10)
     assert gate_counts(h)["rejected"] == 0
     assert 1.0 not in [volts for _, _, volts in model.command_log] and model.amplifier_on

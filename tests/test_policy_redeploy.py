@@ -68,7 +68,6 @@ EXPLORATION = {"exploration_std_v": 0.5, "exploration_max_v": 1.0, "exploration_
 """Deployed with B: noise up to 1 V (clamped with the actor's volts to ±12 V; the band judges the actor alone)."""
 
 
-
 def make_policy_b(path: Path) -> Path:
     """Actor B: A with its output layer scaled by 0.3 (tanh(0.3 z) ≠ tanh(z) wherever z ≠ 0)."""
     with np.load(POLICY_A, allow_pickle=False) as npz:
