@@ -402,6 +402,7 @@ class PlantNode(LifecycleNode):
         self._joint_pub = None
         self._command_sub = None
         self._startup: dict[str, float] | None = None
+        self._startup_lock = threading.Lock()
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, RECORD_QOS)
         self._last_reported: tuple | None = None
         self._next_periodic_s = 0.0
@@ -487,8 +488,8 @@ class PlantNode(LifecycleNode):
         started = time.monotonic()
         try:
             sample = self._catch_up(self.device)
-            # The first joint state goes out now, with the amplifier off. Fast DDS opens a
-            # subscriber's shared-memory port with the first message to it, and its health check of
+            # The first joint state goes out now, with the amplifier off. Fast DDS opens a participant's
+            # (a process's) shared-memory port with the first message to it, and its health check of
             # the port sleeps 333 ms when one of the port's listeners is busy at that instant. In the
             # device thread's first publish that outlasted the board's 50 ms watchdog: 4 activations
             # in about 40 at 500 Hz faulted, py-spy showing the thread in
@@ -791,14 +792,16 @@ class PlantNode(LifecycleNode):
         if last:
             self._log_startup()
 
-    def _log_startup(self, ending: str = "") -> None:
+    def _log_startup(self, ending: str = "", **more_steps: float) -> None:
         """Log the startup steps once: the first caller takes the dict (the device thread at its first
-        write, or a fault on either thread), a second finds None."""
-        startup, self._startup = self._startup, None  # one bytecode-level swap: no second logger
+        write, or a fault on either thread), a later one finds None. ``more_steps``: name → time.monotonic()."""
+        with self._startup_lock:
+            startup, self._startup = self._startup, None
         if startup is None:
             return
-        enabled = startup.get("enabled", math.nan)
-        steps = ", ".join(f"{name} {(t - enabled) * 1e3:+.1f} ms" for name, t in startup.items() if name != "enabled")
+        steps_at = dict(startup) | more_steps  # a copy (taken in C, under the GIL): the device thread may still add
+        enabled = steps_at.pop("enabled", math.nan)
+        steps = ", ".join(f"{name} {(t - enabled) * 1e3:+.1f} ms" for name, t in steps_at.items())
         self.get_logger().info(f"after the enable sequence began: {steps}{ending}")
 
     def _serve_commands(self, device: Device, deadline: float) -> None:
@@ -859,13 +862,10 @@ class PlantNode(LifecycleNode):
         report; the executor deactivates."""
         self._make_safe()
         self._active = False
-        startup = self._startup
-        if startup is not None:  # a fault before the loop's first write: say how far it got
-            try:
-                startup["fault"] = time.monotonic()
-                self._log_startup(" (no write before the fault)")
-            except Exception:  # noqa: BLE001 - a log line must not keep the fault from being reported
-                pass
+        try:  # a fault before the loop's first write: say how far it got (no-op after the first write)
+            self._log_startup(" (no write before the fault)", fault=time.monotonic())
+        except Exception:  # noqa: BLE001 - a log line must not keep the fault from being reported
+            pass
         self.fault = _describe(error)
         self.last_error = f"{where} stopped: {self.fault}"
         sample = getattr(error, "sample", None)
