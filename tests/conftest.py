@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
@@ -27,6 +28,17 @@ def load_bench(filename: str) -> Iterator[ModuleType]:
         yield module
     finally:
         sys.modules.pop(spec.name, None)
+
+
+def wait_until(predicate, timeout_s: float = 1.0, poll_s: float = 0.002) -> bool:
+    """Poll ``predicate()`` every ``poll_s`` until it is true or ``timeout_s`` has passed (bounded in
+    count too); returns its last value."""
+    deadline = time.monotonic() + timeout_s
+    for _ in range(int(timeout_s / poll_s) + 2):
+        if predicate() or time.monotonic() >= deadline:
+            break
+        time.sleep(poll_s)
+    return bool(predicate())
 
 
 # Any test that starts rclpy must discover only on localhost, in a domain of its own (the Makefile

@@ -10,6 +10,7 @@ import time
 
 import pytest
 import rclpy
+from conftest import wait_until
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -31,15 +32,6 @@ def context():
     rclpy.shutdown(context=ctx)
 
 
-def _wait(predicate, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return predicate()
-
-
 def test_messages_reach_the_callback_from_its_own_thread_and_never_the_executor(context) -> None:
     node = Node("direct_subscription_probe", context=context)
     executor = SingleThreadedExecutor(context=context)
@@ -55,13 +47,14 @@ def test_messages_reach_the_callback_from_its_own_thread_and_never_the_executor(
     publisher = node.create_publisher(Float64, TOPIC, QOS)
     try:
         assert direct.subscription not in node.subscriptions  # out of the executor's sight
-        assert _wait(lambda: publisher.get_subscription_count() >= 1 and direct.get_publisher_count() >= 1)
+        matched = lambda: publisher.get_subscription_count() >= 1 and direct.get_publisher_count() >= 1  # noqa: E731
+        assert wait_until(matched, 5.0, poll_s=0.005)
         assert node.count_subscribers(TOPIC) == 1  # still in the graph, under this node
         assert not any(h in node.waitables for h in direct.subscription.event_handlers)  # served by the thread
         for k in range(1, 6):
             publisher.publish(Float64(data=float(k)))
             executor.spin_once(timeout_sec=0.01)  # the executor runs too and must take none of them
-        assert _wait(lambda: len(received) == 5)
+        assert wait_until(lambda: len(received) == 5, 5.0, poll_s=0.005)
         assert [value for value, _ in received] == [1.0, 2.0, 3.0, 4.0, 5.0]
         assert {name for _, name in received} == {"probe-rx"}
         assert direct.callback_failures == 1
@@ -79,7 +72,7 @@ def test_destroy_stops_the_thread_at_once_and_delivers_nothing_after(context) ->
     direct = DirectSubscription(node, Float64, TOPIC, QOS, lambda m: received.append(m.data), "probe-rx2")
     publisher = node.create_publisher(Float64, TOPIC, QOS)
     try:
-        assert _wait(lambda: publisher.get_subscription_count() >= 1)
+        assert wait_until(lambda: publisher.get_subscription_count() >= 1, 5.0, poll_s=0.005)
         t0 = time.monotonic()
         direct.destroy()
         assert time.monotonic() - t0 < 0.5  # the stop guard wakes the wait; no timeout waited out
@@ -99,7 +92,7 @@ def test_a_failing_wait_is_reported_and_a_shutdown_is_not(context) -> None:
         # The subscription destroyed under the running thread: its next wait fails while the context
         # is up, which the owner must hear about (no message would be delivered any more).
         direct.subscription.destroy()
-        assert _wait(lambda: not direct.alive, 2.0)
+        assert wait_until(lambda: not direct.alive, 2.0, poll_s=0.005)
         assert len(failures) == 1
     finally:
         direct._stop.set()
@@ -111,7 +104,7 @@ def test_a_failing_wait_is_reported_and_a_shutdown_is_not(context) -> None:
     failures.clear()
     direct = DirectSubscription(node, Float64, TOPIC, QOS, lambda m: None, "probe-rx4", on_failure=failures.append)
     rclpy.shutdown(context=quiet)  # what SIGINT/SIGTERM do before the node is torn down
-    assert _wait(lambda: not direct.alive, 2.0)
+    assert wait_until(lambda: not direct.alive, 2.0, poll_s=0.005)
     assert failures == []
     direct.destroy()
 
@@ -125,7 +118,7 @@ def test_an_incompatible_publisher_is_reported_by_the_thread(context) -> None:
     best_effort = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
     publisher = node.create_publisher(Float64, TOPIC + "_qos", best_effort)  # a reliable reader cannot match it
     try:
-        assert _wait(lambda: len(reported) > 0)
+        assert wait_until(lambda: len(reported) > 0, 5.0, poll_s=0.005)
         assert publisher.get_subscription_count() == 0
     finally:
         direct.destroy()

@@ -9,6 +9,7 @@ import time
 
 import can
 import pytest
+from conftest import wait_until
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -208,10 +209,10 @@ def test_send_while_closed_is_dropped_and_unread_frames_flushed_on_close(adapter
     assert _host_exchange(fd, b"O\r", 1) == b"\r"
     for _ in range(5):
         assert adapter.send(0x20, b"\x01")
-    assert _wait_for(lambda: bool(select.select([fd], [], [], 0)[0]))
+    assert wait_until(lambda: bool(select.select([fd], [], [], 0)[0]))
     # The host closes without reading them and reopens: it sees only the two acks and the new frame.
     os.write(fd, b"C\r")
-    assert _wait_for(lambda: not adapter.is_open)
+    assert wait_until(lambda: not adapter.is_open)
     assert _host_exchange(fd, b"O\r", 2) == b"\r\r"
     assert adapter.send(0x10, b"")
     assert _host_exchange(fd, b"", 6) == b"t0100\r"
@@ -288,15 +289,6 @@ def _open_bus(adapter: SlcanPtyAdapter) -> can.BusABC:
     return bus
 
 
-def _wait_for(predicate, timeout: float = 1.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.002)
-    return predicate()
-
-
 def _recv_data_frame(bus: can.BusABC, timeout: float = 1.0) -> can.Message | None:
     """The next frame, skipping the empty 'messages' python-can makes of the adapter's acks."""
     deadline = time.monotonic() + timeout
@@ -322,7 +314,7 @@ def test_python_can_bus_talks_to_adapter(served_adapter) -> None:
         ]
         for msg in sent:
             bus.send(msg)
-        assert _wait_for(lambda: len(received) == len(sent))
+        assert wait_until(lambda: len(received) == len(sent))
         assert received == [
             Frame(0x123, b"\x01\x02\x03"),
             Frame(0x1ABCDEF0, bytes(range(8)), extended=True),
@@ -338,7 +330,7 @@ def test_python_can_bus_talks_to_adapter(served_adapter) -> None:
         assert (second.arbitration_id, bytes(second.data), second.is_extended_id) == (0x1000, b"\x00", True)
     finally:
         bus.shutdown()
-    assert _wait_for(lambda: not adapter.is_open)
+    assert wait_until(lambda: not adapter.is_open)
     assert adapter.malformed == 0
 
 
@@ -357,7 +349,7 @@ def test_burst_of_200_frames_arrives_in_order(served_adapter) -> None:
 
         for i in range(200):
             bus.send(can.Message(arbitration_id=0x300, data=i.to_bytes(2, "little"), is_extended_id=False))
-        assert _wait_for(lambda: len(received) == 200, timeout=2.0)
+        assert wait_until(lambda: len(received) == 200, timeout_s=2.0)
         assert [int.from_bytes(f.data, "little") for f in received] == list(range(200))
     finally:
         bus.shutdown()
@@ -370,13 +362,13 @@ def test_bus_shutdown_and_reopen_against_same_adapter(served_adapter) -> None:
         bus = _open_bus(adapter)
         try:
             bus.send(can.Message(arbitration_id=0x10 + session, data=b"", is_extended_id=False))
-            assert _wait_for(lambda n=session: len(received) == n + 1)
+            assert wait_until(lambda n=session: len(received) == n + 1)
             assert adapter.send(0x400, bytes([session]))
             msg = _recv_data_frame(bus)
             assert msg is not None and bytes(msg.data) == bytes([session])
         finally:
             bus.shutdown()
-        assert _wait_for(lambda: not adapter.is_open)
+        assert wait_until(lambda: not adapter.is_open)
         # While no host listens, the device's frames are dropped, not queued for the next session.
         assert not adapter.send(0x400, b"\xff")
     assert adapter.port_path == path

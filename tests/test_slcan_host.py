@@ -14,6 +14,7 @@ import tty
 
 import can
 import pytest
+from conftest import wait_until
 
 from rl_hil.hal import protocol
 from rl_hil.hal.can_backend import CanDevice
@@ -35,15 +36,6 @@ def _read_until(fd: int, expected: bytes, timeout_s: float = 1.0) -> bytes:
         if readable:
             data += os.read(fd, 4096)
     return data
-
-
-def _wait_for(predicate, timeout_s: float = 1.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.001)
-    return predicate()
 
 
 @pytest.fixture
@@ -87,7 +79,7 @@ def test_several_lines_in_one_chunk_come_out_one_by_one_in_order(raw_pty) -> Non
     master, bus = raw_pty
     chunk = encode_frame(0x123, b"\x01\x02") + b"\r" + encode_frame(0x7FF, b"") + encode_frame(0x10, bytes(range(8)))
     os.write(master, chunk)
-    assert _wait_for(lambda: bus.has_pending_input())
+    assert wait_until(lambda: bus.has_pending_input(), poll_s=0.001)
     first = _frames(bus, 1)
     assert [(m.arbitration_id, bytes(m.data)) for m in first] == [(0x123, b"\x01\x02")]
     if bus.has_buffered_line():  # the whole chunk came in one read: the rest waits here, not on the port
@@ -192,7 +184,7 @@ def test_device_poll_takes_a_sample_behind_an_adapter_reply_in_one_chunk(pty_pai
             + encode_frame(*protocol.encode(status))
         )
         os.write(master, chunk)
-        assert _wait_for(lambda: device.bus.has_pending_input())
+        assert wait_until(lambda: device.bus.has_pending_input(), poll_s=0.001)
         sample = None
         for _ in range(200):  # bounded: the pty may hand the chunk over in pieces
             sample = device.poll()
