@@ -303,20 +303,7 @@ class SlcanPtyAdapter:
 
     def send_frame(self, frame: Frame) -> bool:
         """Send any :class:`Frame` (remote frames too); True if written, False if dropped."""
-        timestamp_ms = None
-        if self._timestamps:
-            timestamp_ms = int((time.monotonic() - self._epoch) * 1000.0)
-        line = encode(frame, timestamp_ms)
-        with self._tx_lock:
-            self._check_not_closed()
-            if not self._is_open:
-                self.dropped_closed += 1
-                return False
-            if not self._write_locked(line, droppable=True):
-                self.dropped_tx += 1
-                return False
-            self.frames_out += 1
-            return True
+        return self.send_frames([frame]) == 1
 
     def send_frames(self, frames: list[Frame]) -> int:
         """Send several frames in one write, as an adapter's firmware hands the host every frame it
