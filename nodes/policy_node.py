@@ -109,7 +109,8 @@ def _stamp_from_nanoseconds(nanoseconds: int) -> Time:
 
 
 EXECUTOR_PRIORITY = 15
-"""SCHED_FIFO priority of the executor thread (between the board's 10 and the plant's 20)."""
+"""SCHED_FIFO priority of the executor thread and of the threads started after it (DDS's): below
+the plant's 16 and 20 and the virtual board's 40, which stand nearer the hardware."""
 
 FIRST_SAMPLE_GRACE_S = 5.0
 """Longest wait for the first sample after activation before the stale cutoff [s]."""
@@ -478,6 +479,14 @@ def main(args: list[str] | None = None) -> int:
 def _run(args: list[str] | None) -> int:
     # A busy pure-Python thread otherwise holds the GIL for 5 ms, far beyond a 1 kHz period.
     sys.setswitchinterval(0.0005)
+    # Before rclpy.init, as in the plant node: every thread made from here on starts with
+    # SCHED_FIFO where permitted, Fast DDS's shared-memory receiver too, which takes each sample
+    # off the wire and wakes the executor. Left under normal scheduling it shared a core with the
+    # recorder (which takes every message of the loop) on equal terms: at 500 Hz, phases of
+    # seconds in which a third of the commands came 0.45-1.1 ms late (p99 1.64 ms against 0.9-1.2).
+    # The executor thread answers every sample; it blocks between samples, so it leaves the core
+    # to others, and a loaded machine does not delay it past max_sample_gap_s.
+    request_realtime(EXECUTOR_PRIORITY)
     # Our own SIGINT/SIGTERM handling: rclpy's would shut the context down at once, before the
     # node could publish its 0 V; here the loop ends, the node deactivates (0 V), then shutdown.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -493,9 +502,6 @@ def _run(args: list[str] | None) -> int:
             return 2
         executor = make_executor()
         executor.add_node(node)
-        # The executor thread answers every sample: SCHED_FIFO where permitted (it blocks between
-        # samples), so a loaded machine does not delay it past max_sample_gap_s.
-        request_realtime(EXECUTOR_PRIORITY)
         try:
             spin_until(executor, node, stop)
         except ExternalShutdownException:

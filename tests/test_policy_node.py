@@ -382,12 +382,28 @@ def test_per_sample_path_fits_a_1khz_period(context, tmp_path):
         node.destroy_node()
 
 
+def thread_scheduling_policies(pid: int) -> dict[int, tuple[str, int]]:
+    """Thread id → (name, scheduling policy: 0 normal, 1 SCHED_FIFO) of every thread of process
+    ``pid``, from ``/proc/<pid>/task/<tid>/stat``."""
+    import os
+
+    policies = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+        except OSError:  # the thread ended meanwhile
+            continue
+        name = stat[stat.index("(") + 1 : stat.rindex(")")]
+        policies[int(tid)] = (name, int(stat[stat.rindex(")") + 2 :].split()[38]))  # field 41, proc_pid_stat(5)
+    return policies
+
+
 SUBPROCESS_DOMAIN_ID = 146  # in this suite's range (140-149), so concurrent suites do not collide
 
 
 def test_entry_point_runs_the_lifecycle_and_stops_at_zero_volts(tmp_path):
     """``main`` as a process: --params-file, lifecycle over ~/change_state, a sample answered, and
-    on SIGINT a final 0 V before a clean exit."""
+    on SIGINT a final 0 V before a clean exit; its DDS threads are scheduled like its executor thread."""
     import os
     import signal
     import subprocess
@@ -438,6 +454,14 @@ def test_entry_point_runs_the_lifecycle_and_stops_at_zero_volts(tmp_path):
         pub.publish(msg)
         assert spin_until(lambda: len(commands) > 0), "no command from the node process"
         assert commands[0].effort[0] == pytest.approx(expected_volts(), abs=1e-12)
+        # Fast DDS's receive threads take each sample off the wire and wake the executor: they must
+        # run under the executor thread's scheduling (SCHED_FIFO where permitted), or a busy
+        # normal-priority process (the recorder) delays every sample on its way in.
+        threads = thread_scheduling_policies(process.pid)
+        dds = {tid: policy for tid, (name, policy) in threads.items() if name.startswith("dds.")}
+        assert dds, f"no Fast DDS threads among {threads}"
+        executor_policy = threads[process.pid][1]
+        assert all(policy == executor_policy for policy in dds.values()), (executor_policy, threads)
         process.send_signal(signal.SIGINT)
         assert spin_until(lambda: any(c.effort[0] == 0.0 for c in commands[1:]), 15.0, while_running=False), (
             "no 0 V on shutdown"
