@@ -105,6 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.stats_json:
         payload = {
             "run": stats.summary(),
+            "overrun_ticks": stats.overrun_ticks,  # (due device time s, lateness s), the first 10,000
             "start_monotonic_s": stats.start_monotonic_s,
             "device": device.counters.as_dict(),
             "realtime_scheduling": realtime,

@@ -54,6 +54,17 @@ class RunStats:
     frames_sent: int = 0
     frames_received: int = 0
     lateness: LatenessHistogram = field(default_factory=LatenessHistogram)
+    overrun_ticks: list[tuple[float, float]] = field(default_factory=list)
+    """(due time [s, device time], lateness [s]) of the first ``MAX_OVERRUN_TICKS`` ticks served more
+    than a period late: a sample due in such a stall goes out together with the next one, and the
+    host, which answers the newest sample, never answers it (the benchmark attributes it here)."""
+
+    MAX_OVERRUN_TICKS = 10_000
+
+    def note_overrun(self, due_s: float, late_s: float, periods: int) -> None:
+        self.overruns += periods
+        if len(self.overrun_ticks) < self.MAX_OVERRUN_TICKS:
+            self.overrun_ticks.append((due_s, late_s))
 
     def summary(self) -> dict[str, float | int]:
         late = self.lateness
@@ -96,7 +107,7 @@ class RealTimeRunner:
             if now >= deadline:
                 late = now - deadline
                 if late > dt:
-                    stats.overruns += int(late // dt)
+                    stats.note_overrun(deadline - t0, late, int(late // dt))
                     device.counters.overruns = stats.overruns
                 stats.lateness.add(late)
                 stats.frames_sent += link.send_all(device.advance(now - t0))

@@ -147,6 +147,22 @@ def test_analyse_uses_the_board_clock_for_the_window(bench):
     assert row["samples"] == 50 and row["missed"] == 0
     assert row["latency"]["p50_ms"] == pytest.approx(1.2)
     assert row["answered_nonzero_fraction"] == 1.0
+    assert row["missed_board_stalled"] == 0 and row["missed_by_loop"] == 0
+
+
+def test_analyse_attributes_a_missed_sample_to_a_board_stall(bench):
+    period = 0.002
+    plant, board = _loop(period_s=period, n=50)
+    # Samples 10 and 20 were never answered; the board served the tick due at sample 20's time
+    # 2.5 ms late (samples 20 and 21 left together), and was on time at sample 10.
+    plant = [row for row in plant if round((row[1] * 1e-9 - 0.01) / period) not in (10, 20)]
+    start = 1000.0
+    stamp_20 = 0.01 + 20 * period
+    board_stats = {"commands": board, "start_monotonic_s": start, "overrun_ticks": [(stamp_20, 0.0025)]}
+    row = bench.analyse({"rows": plant, "dropped": 0}, board_stats, 500.0, start + 0.01 + 50 * period)
+    assert row["missed"] == 2 and row["missed_board_stalled"] == 1 and row["missed_by_loop"] == 1
+    assert row["missed_board_times_s"] == pytest.approx([0.01 + 10 * period, stamp_20])
+    assert row["board_overrun_ticks"] == 1
 
 
 def test_policy_for_rate_copies_with_the_sample_time(bench, tmp_path):
@@ -171,16 +187,40 @@ def test_targets_fail_a_failed_run_and_a_slow_one(bench):
         "rate_hz": 500.0,
         "failure": None,
         "latency": {"p99_ms": 1.2},
+        "samples": 10_000,
         "missed": 0,
         "missed_fraction": 0.0,
+        "missed_board_stalled": 0,
+        "missed_by_loop": 0,
         "join": {"counter_mismatch": 0},
     }
     assert all(ok for _, ok in bench.check_targets([ok_row]))
     slow = {**ok_row, "latency": {"p99_ms": 1.6}}
     assert not all(ok for _, ok in bench.check_targets([slow]))
-    kilo = {**ok_row, "rate_hz": 1000.0, "latency": {"p99_ms": 1.9}, "missed": 5, "missed_fraction": 0.0005}
+    one_missed = {**ok_row, "missed": 1, "missed_fraction": 1e-4, "missed_by_loop": 1}
+    assert not all(ok for _, ok in bench.check_targets([one_missed]))
+    # A period the board itself stalled through is shown, not counted against the loop.
+    board_missed = {**one_missed, "missed_board_stalled": 1, "missed_by_loop": 0}
+    results = bench.check_targets([board_missed])
+    assert all(ok for _, ok in results)
+    assert any("all missed 1, the board stalled on 1" in text for text, _ in results)
+    kilo = {**ok_row, "rate_hz": 1000.0, "latency": {"p99_ms": 1.9}, "missed": 5, "missed_fraction": 0.0005,
+            "missed_by_loop": 5}  # fmt: skip
     assert all(ok for _, ok in bench.check_targets([kilo]))
+    assert not all(ok for _, ok in bench.check_targets([{**kilo, "missed": 11, "missed_by_loop": 11}]))
     assert not all(ok for _, ok in bench.check_targets([{"rate_hz": 100.0, "failure": "plant fault"}]))
+
+
+def test_board_stalled_counts_a_missed_sample_only_when_it_left_with_the_next_one(bench):
+    period = 0.002
+    # The board served a tick due at 1.000 s at 1.0025 s: the samples due at 1.000 and 1.002 left
+    # together; the one due at 1.002 was the newest then, the one due at 1.004 was on time.
+    overruns = [(1.000, 0.0025)]
+    assert bench.board_stalled([1.000], overruns, period) == 1
+    assert bench.board_stalled([1.002], overruns, period) == 0  # left at 1.0025, the newest
+    assert bench.board_stalled([0.998, 1.004], overruns, period) == 0
+    assert bench.board_stalled([1.000], [(1.000, 0.0015)], period) == 0  # late, but before the next one
+    assert bench.board_stalled([1.000, 5.0], [], period) == 0
 
 
 def test_cpu_speed_times_the_workload_on_every_allowed_cpu_and_restores_the_affinity(bench):

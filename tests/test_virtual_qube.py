@@ -411,3 +411,48 @@ def test_config_accepts_a_dataclass_or_a_mapping() -> None:
     cfg = VirtualQubeConfig(plant="motor", state_rate_hz=500.0)
     assert VirtualQube(cfg).config is cfg
     assert VirtualQube({"plant": "motor", "state_rate_hz": 500.0}).config == cfg
+
+
+class _StallingLink:
+    """A FrameLink that holds the runner up ``stall_s`` once, at its ``stall_at``-th wait."""
+
+    def __init__(self, stall_at: int, stall_s: float):
+        self.waits, self.stall_at, self.stall_s = 0, stall_at, stall_s
+        self.writes: list[list[tuple[int, bytes]]] = []
+
+    def send(self, arbitration_id: int, data: bytes) -> bool:
+        return bool(self.send_all([(arbitration_id, data)]))
+
+    def send_all(self, frames: list[tuple[int, bytes]]) -> int:
+        self.writes.append(list(frames))
+        return len(frames)
+
+    def recv(self, timeout: float):
+        import time
+
+        self.waits += 1
+        time.sleep(self.stall_s if self.waits == self.stall_at else max(timeout, 0.0))
+        return None
+
+    def close(self) -> None:
+        pass
+
+
+def test_runner_records_each_overrun_tick_and_sends_the_samples_due_in_it_together() -> None:
+    """A stall of the board's loop is logged (due time, lateness) so a benchmark can tell the
+    board's lost periods from the host's; the samples due during it go out in one write."""
+    from rl_hil_sim_bridge.runner import RealTimeRunner, RunStats
+
+    qube = VirtualQube(VirtualQubeConfig(physics_rate_hz=1000.0, state_rate_hz=500.0))
+    link = _StallingLink(stall_at=20, stall_s=0.0075)
+    stats = RealTimeRunner(qube, link).run(duration_s=0.06)
+    assert stats.overruns >= 5 and stats.overrun_ticks, stats.summary()  # 7.5 ms held, 1 ms steps
+    due_s, late_s = max(stats.overrun_ticks, key=lambda tick: tick[1])
+    assert late_s >= 0.005 and 0.0 < due_s < 0.06
+    encoders_per_write = [len(of_type(decoded(frames), EncoderState)) for frames in link.writes]
+    assert max(encoders_per_write) >= 2  # the samples due in the stall left together
+    capped = RunStats()
+    for k in range(RunStats.MAX_OVERRUN_TICKS + 5):
+        capped.note_overrun(k * 1e-3, 2e-3, 2)
+    assert len(capped.overrun_ticks) == RunStats.MAX_OVERRUN_TICKS  # the record is capped,
+    assert capped.overruns == 2 * (RunStats.MAX_OVERRUN_TICKS + 5)  # the count is not
