@@ -37,9 +37,10 @@ checked too). The window runs from the first answered sample to the end of the s
 (before shutdown starts); latencies are of samples in that window.
 
 Targets on this machine: 500 Hz p99 ≤ 1.5 ms and no missed period; 1000 Hz p99 ≤ 2 ms and
-≤ 0.1 % missed. The missed-period targets are judged on the loop's misses (all missed − board-stalled;
-the pass line prints both); latencies are always from the sample's stamp, so a board stall counts
-against the p99. The table is printed and the JSON written before the exit code (1 if a target
+≤ 0.1 % missed. The missed-period targets are judged on the loop's misses (all missed − board-stalled,
+board-stalled only when the board ran at its real-time priority, above the loop's threads; the pass
+line prints both). A board-stalled sample has no latency; its successor's, from its stamp, carries
+the rest of the stall. The table is printed and the JSON written before the exit code (1 if a target
 fails, or a run failed). The load average (``os.getloadavg``) before and after each run is in
 both: other work on the machine is the first suspect of a miss. So is the host: ``cpu spread``
 (``cpu_speed``) is the slowest CPU's time for one fixed workload over the fastest's, before and
@@ -224,12 +225,13 @@ def board_stalled(missed_board_s: Sequence[float], overrun_ticks: Sequence[Seque
     takes every sample due in [d, d + late] at once and writes them in one go; a sample due at s
     with s + period ≤ d + late left together with its successor, and the host, which answers the
     newest sample it has, had no way to answer it. Such a period is the board's (the stand-in for
-    hardware was not running), not the loop's: counted apart, never hidden.
+    hardware was not running), not the loop's: counted apart, never hidden. Only meaningful when the
+    board ran at its real-time priority, above every thread of the loop (``analyse`` checks):
+    under normal scheduling the loop itself can hold the board up.
     """
-    tolerance = 1e-6
+    tolerance = 1e-6  # a stamp is its tick's time rounded to whole µs; none where it would excuse more
     return sum(
-        any(due - tolerance <= s and s + period_s <= due + late + tolerance for due, late in overrun_ticks)
-        for s in missed_board_s
+        any(due - tolerance <= s and s + period_s <= due + late for due, late in overrun_ticks) for s in missed_board_s
     )
 
 
@@ -246,7 +248,10 @@ def analyse(
     missed = missed_periods(joined["answers"], period, end_board_s - offset)
     latencies = missed.pop("latencies_s")
     missed_board_s = [stamp + offset for stamp in missed.pop("missed_stamps_s")]
-    stalled = board_stalled(missed_board_s, device_stats.get("overrun_ticks", []), period)
+    # A board without its SCHED_FIFO (refused) can be held up by the loop's own threads: then
+    # every miss is the loop's.
+    board_realtime = bool(device_stats.get("realtime_scheduling", False))
+    stalled = board_stalled(missed_board_s, device_stats.get("overrun_ticks", []), period) if board_realtime else 0
     volts = [v for _, v in joined["answers"].values()]
     return {
         "latency": percentiles(latencies),
@@ -255,6 +260,7 @@ def analyse(
         "missed_by_loop": missed["missed"] - stalled,
         "missed_board_times_s": missed_board_s[:100],
         "board_overrun_ticks": len(device_stats.get("overrun_ticks", [])),
+        "board_realtime": board_realtime,
         "answered_nonzero_fraction": float(np.mean(np.abs(volts) > 0.0)) if volts else math.nan,
         "join": {k: v for k, v in joined.items() if k not in ("answers",)},
         "plant_log_rows": len(plant_log["rows"]),
@@ -449,7 +455,8 @@ def check_targets(rows: list[dict[str, Any]]) -> list[tuple[str, bool]]:
         results.append(
             (
                 f"{rate:.0f} Hz missed periods by the loop {by_loop} ({100 * fraction:.3f} %) <= {100 * missed_limit:g} %"
-                f" (all missed {r['missed']}, the board stalled on {r['missed_board_stalled']})",
+                f" (all missed {r['missed']}, the board stalled on {r['missed_board_stalled']}"
+                f"{'' if r.get('board_realtime', True) else '; the board had no real-time priority: none excused'})",
                 fraction <= missed_limit,
             )
         )

@@ -483,7 +483,7 @@ def _run(args: list[str] | None) -> int:
     # SCHED_FIFO where permitted, Fast DDS's shared-memory receiver too, which takes each sample
     # off the wire and wakes the executor. Left under normal scheduling it shared a core with the
     # recorder (which takes every message of the loop) on equal terms: at 500 Hz, phases of
-    # seconds in which a third of the commands came 0.45-1.1 ms late (p99 1.64 ms against 0.9-1.2).
+    # seconds in which 43 % of the commands came 0.4-1.2 ms late (p99 1.64 ms against 0.9-1.2).
     # The executor thread answers every sample; it blocks between samples, so it leaves the core
     # to others, and a loaded machine does not delay it past max_sample_gap_s.
     request_realtime(EXECUTOR_PRIORITY)

@@ -152,17 +152,30 @@ def test_analyse_uses_the_board_clock_for_the_window(bench):
 
 def test_analyse_attributes_a_missed_sample_to_a_board_stall(bench):
     period = 0.002
-    plant, board = _loop(period_s=period, n=50)
+    stamp_offset = -2 * bench.WRAP_S + 3e-6  # the host's stamps unwrapped from an earlier wrap
+    plant, board = _loop(period_s=period, n=50, stamp_offset_s=stamp_offset)
     # Samples 10 and 20 were never answered; the board served the tick due at sample 20's time
     # 2.5 ms late (samples 20 and 21 left together), and was on time at sample 10.
-    plant = [row for row in plant if round((row[1] * 1e-9 - 0.01) / period) not in (10, 20)]
+    plant = [row for row in plant if round((row[1] * 1e-9 - stamp_offset - 0.01) / period) not in (10, 20)]
     start = 1000.0
-    stamp_20 = 0.01 + 20 * period
-    board_stats = {"commands": board, "start_monotonic_s": start, "overrun_ticks": [(stamp_20, 0.0025)]}
+    board_20 = 0.01 + 20 * period  # board time
+    board_stats = {
+        "commands": board,
+        "start_monotonic_s": start,
+        "overrun_ticks": [(board_20, 0.0025)],
+        "realtime_scheduling": True,
+    }
     row = bench.analyse({"rows": plant, "dropped": 0}, board_stats, 500.0, start + 0.01 + 50 * period)
     assert row["missed"] == 2 and row["missed_board_stalled"] == 1 and row["missed_by_loop"] == 1
-    assert row["missed_board_times_s"] == pytest.approx([0.01 + 10 * period, stamp_20])
-    assert row["board_overrun_ticks"] == 1
+    assert row["missed_board_times_s"] == pytest.approx([0.01 + 10 * period, board_20], abs=5e-6)
+    assert row["board_overrun_ticks"] == 1 and row["board_realtime"]
+    # A board that ran without its real-time priority may have been held up by the loop itself.
+    unprivileged = bench.analyse(
+        {"rows": plant, "dropped": 0}, {**board_stats, "realtime_scheduling": False}, 500.0, start + 0.01 + 50 * period
+    )
+    assert unprivileged["missed_board_stalled"] == 0 and unprivileged["missed_by_loop"] == 2
+    texts = [text for text, _ in bench.check_targets([{**unprivileged, "rate_hz": 500.0, "failure": None}])]
+    assert any("none excused" in text for text in texts)
 
 
 def test_policy_for_rate_copies_with_the_sample_time(bench, tmp_path):
@@ -220,6 +233,9 @@ def test_board_stalled_counts_a_missed_sample_only_when_it_left_with_the_next_on
     assert bench.board_stalled([1.002], overruns, period) == 0  # left at 1.0025, the newest
     assert bench.board_stalled([0.998, 1.004], overruns, period) == 0
     assert bench.board_stalled([1.000], [(1.000, 0.0015)], period) == 0  # late, but before the next one
+    # 1 kHz physics, 500 Hz samples: a stall from the step before the sample must outlast it by a period.
+    assert bench.board_stalled([1.000], [(0.999, 0.0029)], period) == 0
+    assert bench.board_stalled([1.000], [(0.999, 0.0031)], period) == 1
     assert bench.board_stalled([1.000, 5.0], [], period) == 0
 
 

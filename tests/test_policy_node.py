@@ -38,7 +38,7 @@ from rl_hil_nodes.messages import (  # noqa: E402
     stamp_from_seconds,
     stamp_nanoseconds,
 )
-from rl_hil_nodes.policy_node import PolicyNode, make_executor  # noqa: E402
+from rl_hil_nodes.policy_node import EXECUTOR_PRIORITY, PolicyNode, make_executor  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 POLICY = REPO / "models" / "ddpg_qube" / "policy.npz"
@@ -398,6 +398,15 @@ def thread_scheduling_policies(pid: int) -> dict[int, tuple[str, int]]:
     return policies
 
 
+def fifo_permitted() -> bool:
+    """Whether a process of this user may take SCHED_FIFO at the policy node's priority (asked of a child)."""
+    import subprocess
+    import sys
+
+    probe = f"import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({EXECUTOR_PRIORITY}))"
+    return subprocess.run([sys.executable, "-c", probe], capture_output=True, timeout=30).returncode == 0
+
+
 SUBPROCESS_DOMAIN_ID = 146  # in this suite's range (140-149), so concurrent suites do not collide
 
 
@@ -461,6 +470,7 @@ def test_entry_point_runs_the_lifecycle_and_stops_at_zero_volts(tmp_path):
         dds = {tid: policy for tid, (name, policy) in threads.items() if name.startswith("dds.")}
         assert dds, f"no Fast DDS threads among {threads}"
         executor_policy = threads[process.pid][1]
+        assert executor_policy == (1 if fifo_permitted() else 0), threads  # 1 = SCHED_FIFO
         assert all(policy == executor_policy for policy in dds.values()), (executor_policy, threads)
         process.send_signal(signal.SIGINT)
         assert spin_until(lambda: any(c.effort[0] == 0.0 for c in commands[1:]), 15.0, while_running=False), (
