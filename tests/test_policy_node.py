@@ -403,7 +403,7 @@ def fifo_permitted() -> bool:
     import subprocess
     import sys
 
-    probe = f"import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({EXECUTOR_PRIORITY}))"
+    probe = f"import sys; from rl_hil.realtime import request_realtime; sys.exit(not request_realtime({EXECUTOR_PRIORITY}))"
     return subprocess.run([sys.executable, "-c", probe], capture_output=True, timeout=30).returncode == 0
 
 
