@@ -25,6 +25,7 @@ from rl_hil.envs.motor import (
 from rl_hil.envs.qube import (
     QubeObservationScales,
     QubeRewardWeights,
+    pendulum_energy_error,
     qube_cost,
     qube_observation,
     qube_reward,
@@ -342,6 +343,38 @@ def test_qube_cost_terms_are_quadratic(x: float) -> None:
         assert single > 0
 
 
+def test_pendulum_energy_error_is_minus_one_hanging_zero_upright_and_matches_the_plant() -> None:
+    w = TUTORIAL.constants()
+    omega = math.sqrt(w.gravity_torque / w.pendulum_inertia)
+    assert QubeRewardWeights().pendulum_frequency_rad_s == pytest.approx(omega, rel=1e-4)
+    assert pendulum_energy_error(math.pi, 0.0, omega) == pytest.approx(-1.0, abs=1e-12)
+    assert pendulum_energy_error(-math.pi, 0.0, omega) == pytest.approx(-1.0, abs=1e-12)
+    assert pendulum_energy_error(0.0, 0.0, omega) == 0.0
+    # (E - E_up) / (2 m g l) with E = J_p α̇²/2 + m g l cos α, from the plant's own constants
+    for alpha, alpha_dot in ((2.0, 3.0), (-0.4, -11.0), (math.pi, 21.6)):
+        energy = w.pendulum_inertia * alpha_dot**2 / 2 + w.gravity_torque * math.cos(alpha)
+        expected = (energy - w.gravity_torque) / (2 * w.gravity_torque)
+        assert pendulum_energy_error(alpha, alpha_dot, omega) == pytest.approx(expected, rel=1e-12)
+    # hanging, swung with exactly the upright energy: no energy error left
+    assert pendulum_energy_error(math.pi, 2 * omega, omega) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_qube_energy_term_is_off_by_default_and_adds_its_weight_times_the_squared_error() -> None:
+    state = (0.3, 2.5, 1.0, -4.0, 3.0)
+    off = qube_cost(*state, QubeRewardWeights())
+    on = qube_cost(*state, QubeRewardWeights(energy=0.1))
+    e = pendulum_energy_error(state[1], state[3], QubeRewardWeights().pendulum_frequency_rad_s)
+    assert on - off == pytest.approx(0.1 * e * e, rel=1e-12)
+    assert qube_cost(0.0, 0.0, 0.0, 0.0, 0.0, QubeRewardWeights(energy=0.1)) == 0.0
+    assert qube_cost(0.0, math.pi, 0.0, 0.0, 0.0, QubeRewardWeights(energy=0.1)) == pytest.approx(
+        QubeRewardWeights().alpha * math.pi**2 + 0.1
+    )
+    with pytest.raises(ConfigError, match="energy"):
+        QubeRewardWeights(energy=-0.1)
+    with pytest.raises(ConfigError, match="pendulum_frequency_rad_s"):
+        QubeRewardWeights(pendulum_frequency_rad_s=0.0)
+
+
 def test_qube_arm_cost_is_bounded_and_the_limit_is_charged() -> None:
     w = QUBE_WEIGHTS
     limit = w.arm_limit_rad
@@ -528,6 +561,29 @@ def test_qube_default_reset_is_near_hanging() -> None:
         _, info = env.reset(seed=seed)
         deviation = np.array(info["state"]) - np.array(HANGING)
         assert np.all(np.abs(deviation) <= env.config.initial_noise)
+
+
+def test_qube_exploring_starts_spread_alpha_over_the_circle_and_leave_the_rest_as_it_was() -> None:
+    plain = QubeSwingUpEnv({"initial_noise": 0.3})
+    exploring = QubeSwingUpEnv({"initial_noise": 0.3, "exploring_starts": True})
+    alphas = []
+    for seed in range(200):
+        _, a = plain.reset(seed=seed)
+        _, b = exploring.reset(seed=seed)
+        # θ and the rates are the draws a run without exploring starts makes, from the same seed
+        np.testing.assert_array_equal(b["state"][[0, 2, 3]], a["state"][[0, 2, 3]])
+        alphas.append(b["state"][1])
+    alphas = np.array(alphas)
+    assert np.all((alphas >= -math.pi) & (alphas < math.pi))
+    # uniform over the circle: every quarter holds a fair share (200 draws, 50 expected per quarter)
+    counts = np.histogram(alphas, bins=4, range=(-math.pi, math.pi))[0]
+    assert counts.min() >= 30, counts
+    vec = QubeSwingUpVectorEnv(num_envs=500, config={"exploring_starts": True})
+    _, _ = vec.reset(seed=3)
+    assert np.histogram(vec.state[1], bins=4, range=(-math.pi, math.pi))[0].min() >= 90
+    assert np.all(np.abs(vec.state[[0, 2, 3]]) <= vec.config.initial_noise)
+    with pytest.raises(ConfigError, match="exploring_starts"):
+        QubeSwingUpEnv({"exploring_starts": "yes"})
 
 
 # --- vector env ------------------------------------------------------------------------------------

@@ -4,7 +4,8 @@ they do what issue 4 asks of them in simulation.
 Each ``models/<name>/`` is written by ``rl-hil train config/train/<name>.yaml --output-dir
 models/<name>`` (README): ``agent.pt`` (the saved agent, no replay memory), ``policy.npz`` (its numpy
 export), the Episode Manager log and figure. The slow test trains each config again and checks
-that the command regenerates the shipped agent bit for bit.
+that the command regenerates the shipped agent bit for bit; that holds only on the kind of CPU the
+agent trained on (torch's and MKL's kernels differ per CPU in the last bits: docs/training.md).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import torch
 
 from rl_hil.agents.export import load_policy
 from rl_hil.training.deploy import agent_from_checkpoint
+from rl_hil.training.trainer import cpu_model
 from rl_hil.training.validation import is_success, scenarios
 from rl_hil.validate import pendulum_metrics, simulate, tracking_metrics
 
@@ -116,7 +118,13 @@ def test_the_train_command_regenerates_the_shipped_agent(tmp_path, name):
         check=True, timeout=3600,
     )  # fmt: skip
     fresh = torch.load(out / "agent.pt", weights_only=False)["agent_state"]["networks"]
-    ours = torch.load(shipped(name) / "agent.pt", weights_only=False)["agent_state"]["networks"]
-    for net, state in ours.items():
+    payload = torch.load(shipped(name) / "agent.pt", weights_only=False)
+    # Bit for bit holds on the kind of CPU the shipped agent trained on (docs/training.md): say which.
+    where = (
+        f"shipped agent trained on {payload['versions'].get('cpu', 'a CPU the checkpoint does not name')} "
+        f"({payload['versions'].get('cpu_capability', '?')}), this run on {cpu_model()} "
+        f"({torch.backends.cpu.get_cpu_capability()})"
+    )
+    for net, state in payload["agent_state"]["networks"].items():
         for key, tensor in state.items():
-            assert torch.equal(fresh[net][key], tensor), (net, key)
+            assert torch.equal(fresh[net][key], tensor), (net, key, where)

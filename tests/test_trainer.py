@@ -74,7 +74,8 @@ def test_checkpoint_holds_what_resume_and_deploy_need(tmp_path):
     _, result = train(tiny(tmp_path), tmp_path)
     payload = load_checkpoint(result.checkpoint)
     assert payload["env_id"] == "rl_hil/QubeSwingUp-v0" and payload["episode"] == 4
-    assert {"rl_hil", "torch", "numpy", "gymnasium", "python"} <= set(payload["versions"])
+    assert {"rl_hil", "torch", "numpy", "gymnasium", "python", "cpu", "cpu_capability", "mkl_cbwr"} <= set(payload["versions"])
+    assert payload["versions"]["cpu"] and payload["versions"]["cpu_capability"]
     assert payload["agent_state"]["buffer"] is not None and payload["config"]["seed"] == 5
     assert (tmp_path / "training.png").stat().st_size > 5_000
     assert len((tmp_path / "episodes.csv").read_text().splitlines()) == 5
@@ -294,3 +295,10 @@ def test_training_flushes_subnormals_and_clears_the_flag_after(tmp_path):
     trainer.run(on_episode=lambda record: seen.append(flushed()))
     assert seen == [True, True]  # fast arithmetic while training
     assert not flushed()  # IEEE subnormals again for everything else in the process
+
+
+def test_validation_starts_hanging_even_when_training_used_exploring_starts():
+    from rl_hil.training.validation import scenarios
+
+    for scenario in scenarios("rl_hil/QubeSwingUp-v0", {"plant": "tutorial", "exploring_starts": True}):
+        assert scenario.env_config["exploring_starts"] is False, scenario.name

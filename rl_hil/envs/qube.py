@@ -39,6 +39,11 @@ Two deliberate departures from a plain quadratic, both found necessary in traini
   [−1.2, 1], so the critic's targets at γ = 0.99 stay within ±100 and the default learning rates
   and gradient thresholds fit. Only the scale changed; the ratios of the quadratic weights did not.
 
+Two optional terms, off by default and off in the shipped config (tried in issue 4 to get training
+out of the hanging optimum; docs/training.md has the runs): an energy term q_E e², e the pendulum's
+normalized energy error (−1 hanging at rest, 0 upright at rest), and ``exploring_starts`` (α drawn
+over the whole circle at reset).
+
 Episodes: 2000 steps (20 s), truncated. With ``terminate_on_safety_limits`` (the real rig's
 isDone): |θ| beyond the arm limit (±150°) or a requested action outside [−1, 1] terminates, and the
 last reward is charged ``termination_penalty`` (100). The tutorial trains without termination
@@ -89,6 +94,14 @@ class QubeRewardWeights:
     arm_limit_rad: float = math.radians(150.0)
     """|θ| beyond this costs ``arm_penalty`` per step (the rig's cutoff, :attr:`QubeParameters.arm_limit_rad`)."""
     arm_penalty: float = 1.0
+    energy: float = 0.0
+    """q_E on the squared energy error e² of the pendulum alone, e = (E − E_upright)/(2 m_p g l) =
+    (cos α − 1)/2 + α̇²/(4 ω_p²): −1 hanging at rest, 0 upright at rest, dimensionless. 0 (off) is
+    the tutorial's reward."""
+    pendulum_frequency_rad_s: float = 10.8016
+    """ω_p = √(m_p g l / J_p) in e, the tutorial plant's 10.80 rad/s (the courseware's is 10.68). A
+    constant of the reward, not read from the plant, so the reward of a logged run is the one training
+    used whatever rig produced it."""
     termination_penalty: float = 100.0
     """Charged once when an episode ends on a safety limit (only with ``terminate_on_safety_limits``):
     worth the flag for 1/(1 − γ) steps at γ = 0.99, so ending an episode on the arm limit is never
@@ -97,24 +110,33 @@ class QubeRewardWeights:
     def __post_init__(self) -> None:
         require_non_negative(
             self, "theta", "alpha", "theta_dot", "alpha_dot", "voltage", "upright_band_rad", "flag", "arm_penalty",
-            "termination_penalty",
+            "termination_penalty", "energy",
         )  # fmt: skip
-        require_positive(self, "arm_limit_rad")
+        require_positive(self, "arm_limit_rad", "pendulum_frequency_rad_s")
 
 
 def qube_cost(theta: Any, alpha: Any, theta_dot: Any, alpha_dot: Any, voltage: Any, weights: QubeRewardWeights) -> Any:
-    """q_θ min(|θ|, π)² + q_α α² + q_θ̇ θ̇² + q_α̇ α̇² + r_V V² + penalty·[|θ| > limit], α wrapped
-    (scalars or arrays)."""
+    """q_θ min(|θ|, π)² + q_α α² + q_θ̇ θ̇² + q_α̇ α̇² + r_V V² + q_E e² + penalty·[|θ| > limit], α
+    wrapped, e the pendulum's normalized energy error (:func:`pendulum_energy_error`; scalars or arrays)."""
     a = wrap_angle(alpha)
     th = np.minimum(np.abs(theta), math.pi)
+    e = pendulum_energy_error(alpha, alpha_dot, weights.pendulum_frequency_rad_s)
     return (
         weights.theta * th * th
         + weights.alpha * a * a
         + weights.theta_dot * theta_dot * theta_dot
         + weights.alpha_dot * alpha_dot * alpha_dot
         + weights.voltage * voltage * voltage
+        + weights.energy * e * e
         + weights.arm_penalty * (np.abs(theta) > weights.arm_limit_rad)
     )
+
+
+def pendulum_energy_error(alpha: Any, alpha_dot: Any, frequency_rad_s: float) -> Any:
+    """(E − E_upright)/(2 m_p g l) of the pendulum alone (α from upright, rad; α̇ rad/s; ω_p rad/s):
+    (cos α − 1)/2 + α̇²/(4 ω_p²). −1 hanging at rest, 0 upright at rest, > 0 with more energy than
+    upright needs."""
+    return (np.cos(alpha) - 1.0) / 2.0 + alpha_dot * alpha_dot / (4.0 * frequency_rad_s * frequency_rad_s)
 
 
 def qube_reward(
@@ -179,6 +201,11 @@ class QubeEnvConfig:
     initial_alpha_rad: float = math.pi
     initial_noise: float = 0.05
     """Half-width of the uniform noise added to each state entry at reset (rad and rad/s)."""
+    exploring_starts: bool = False
+    """At reset draw α uniformly from [−π, π) instead of ``initial_alpha_rad`` ± noise (θ and the rates
+    keep ±``initial_noise``): a training aid, as gymnasium's Pendulum-v1 resets, so the critic meets
+    the upright states from the first episode. ``rl-hil sim`` turns it off; the trainer's evaluator
+    inherits the training env_config, so set ``exploring_starts: false`` in ``evaluator.env_config``."""
     actuator_noise_std_v: float = 0.0
     reward: QubeRewardWeights = field(default_factory=QubeRewardWeights)
     observation: QubeObservationScales = field(default_factory=QubeObservationScales)
@@ -197,8 +224,9 @@ class QubeEnvConfig:
         require_int(self, "episode_steps", minimum=1)
         require_finite(self, "initial_alpha_rad")
         require_non_negative(self, "initial_noise", "actuator_noise_std_v")
-        if not isinstance(self.terminate_on_safety_limits, bool):
-            raise ConfigError("QubeEnvConfig.terminate_on_safety_limits must be true or false")
+        for name in ("terminate_on_safety_limits", "exploring_starts"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"QubeEnvConfig.{name} must be true or false")
         for name, cls in (("reward", QubeRewardWeights), ("observation", QubeObservationScales)):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"QubeEnvConfig.{name} must be a {cls.__name__}")
@@ -249,7 +277,10 @@ class QubeSwingUpEnv(gym.Env):
                 raise ValueError(f"options['state'] must be 4 finite numbers, got {options['state']!r}")
         else:
             noise = self.np_random.uniform(-cfg.initial_noise, cfg.initial_noise, size=4)
-            state = (float(noise[0]), cfg.initial_alpha_rad + float(noise[1]), float(noise[2]), float(noise[3]))
+            alpha = cfg.initial_alpha_rad + float(noise[1])
+            if cfg.exploring_starts:  # drawn after the noise, so runs without it draw what they always drew
+                alpha = float(self.np_random.uniform(-math.pi, math.pi))
+            state = (float(noise[0]), alpha, float(noise[2]), float(noise[3]))
         self.state = state  # type: ignore[assignment]
         self._step = 0
         return qube_observation(*state, cfg.observation), {"state": np.array(state)}
@@ -309,6 +340,8 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
         cfg = self.config
         states = self._rng.uniform(-cfg.initial_noise, cfg.initial_noise, size=(4, count))
         states[1] += cfg.initial_alpha_rad
+        if cfg.exploring_starts:
+            states[1] = self._rng.uniform(-math.pi, math.pi, size=count)
         return states
 
     def _observe(self, state: np.ndarray) -> np.ndarray:

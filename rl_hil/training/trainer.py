@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import platform
 import signal
 import threading
@@ -89,7 +90,25 @@ class TrainResult:
     records: list[EpisodeRecord]
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux /proc/cpuinfo; else what :mod:`platform` knows)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def versions() -> dict[str, str]:
+    """Library versions and the CPU a run trained on.
+
+    The CPU is recorded because a seed fixes a run only on one kind of CPU: torch's and MKL's kernels
+    are chosen per CPU (``cpu_capability``; MKL's branch, ``MKL_CBWR`` when set), and their float
+    results differ in the last bits, which a chaotic task such as the swing-up grows into another run
+    (docs/training.md).
+    """
     import torch
 
     return {
@@ -98,6 +117,9 @@ def versions() -> dict[str, str]:
         "torch": torch.__version__,
         "numpy": np.__version__,
         "gymnasium": gym.__version__,
+        "cpu": cpu_model(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "mkl_cbwr": os.environ.get("MKL_CBWR", "auto"),
     }
 
 
