@@ -26,7 +26,7 @@ from rl_hil.training.validation import is_success, scenarios
 from rl_hil.validate import pendulum_metrics, simulate, tracking_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
-MODELS = ("ddpg_motor", "ddpg_qube", "dqn_motor")
+MODELS = ("ddpg_motor", "ddpg_qube", "ddpg_qube_exploring", "dqn_motor")
 
 
 def shipped(name: str) -> Path:
@@ -57,8 +57,8 @@ def test_the_export_is_the_shipped_agent(name):
             assert np.allclose(mine, theirs, atol=1e-5)
 
 
-def _swing_up_runs(scenario_name: str) -> list[dict]:
-    policy = load_policy(shipped("ddpg_qube") / "policy.npz")
+def _swing_up_runs(scenario_name: str, name: str = "ddpg_qube") -> list[dict]:
+    policy = load_policy(shipped(name) / "policy.npz")
     header = policy.metadata
     (scenario,) = [s for s in scenarios(header["env_id"], header["env_config"]) if s.name == scenario_name]
     env = gym.make(header["env_id"], config=scenario.env_config).unwrapped
@@ -78,6 +78,16 @@ def test_the_swing_up_policy_from_randomized_starts():
     # This guards what it does; the shortfall is reported, not hidden (docs/training.md).
     assert sum(is_success(m) for m in runs) >= 9, runs
     assert all(m["held_to_end"] and m["max_abs_theta_deg"] < 150.0 for m in runs), runs
+
+
+def test_the_exploring_starts_swing_up_policy_meets_the_acceptance_from_every_start():
+    (nominal,) = _swing_up_runs("nominal", "ddpg_qube_exploring")
+    assert is_success(nominal) and nominal["time_to_upright_s"] <= 1.5 * 1.36, nominal
+    runs = _swing_up_runs("randomized starts", "ddpg_qube_exploring")
+    assert len(runs) == 10
+    # issue 4: upright within 5 s, held (|α| < 10°) to the end with |θ| < 150°, from 10 of 10
+    assert all(is_success(m) for m in runs), runs
+    assert all(m["time_to_upright_s"] <= 5.0 and m["max_abs_theta_deg"] < 150.0 for m in runs), runs
 
 
 @pytest.mark.parametrize("name", ["ddpg_motor", "dqn_motor"])

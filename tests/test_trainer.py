@@ -74,7 +74,9 @@ def test_checkpoint_holds_what_resume_and_deploy_need(tmp_path):
     _, result = train(tiny(tmp_path), tmp_path)
     payload = load_checkpoint(result.checkpoint)
     assert payload["env_id"] == "rl_hil/QubeSwingUp-v0" and payload["episode"] == 4
-    assert {"rl_hil", "torch", "numpy", "gymnasium", "python", "cpu", "cpu_capability", "mkl_cbwr"} <= set(payload["versions"])
+    assert {"rl_hil", "torch", "numpy", "gymnasium", "python", "cpu", "cpu_capability", "mkl_cbwr"} <= set(
+        payload["versions"]
+    )
     assert payload["versions"]["cpu"] and payload["versions"]["cpu_capability"]
     assert payload["agent_state"]["buffer"] is not None and payload["config"]["seed"] == 5
     assert (tmp_path / "training.png").stat().st_size > 5_000
