@@ -39,10 +39,11 @@ Two deliberate departures from a plain quadratic, both found necessary in traini
   [−1.2, 1], so the critic's targets at γ = 0.99 stay within ±100 and the default learning rates
   and gradient thresholds fit. Only the scale changed; the ratios of the quadratic weights did not.
 
-Two optional terms, off by default and off in the shipped config (tried in issue 4 to get training
-out of the hanging optimum; docs/training.md has the runs): an energy term q_E e², e the pendulum's
-normalized energy error (−1 hanging at rest, 0 upright at rest), and ``exploring_starts`` (α drawn
-over the whole circle at reset).
+Two options, both off by default, tried in issue 4 to get training out of the hanging optimum
+(docs/training.md has the runs): an energy term q_E e² in the cost, e the pendulum's normalized
+energy error (−1 hanging at rest, 0 upright at rest; no shipped config uses it), and
+``exploring_starts`` (α drawn over the whole circle at reset), which
+``config/train/ddpg_qube_exploring.yaml`` trains with.
 
 Episodes: 2000 steps (20 s), truncated. With ``terminate_on_safety_limits`` (the real rig's
 isDone): |θ| beyond the arm limit (±150°) or a requested action outside [−1, 1] terminates, and the
