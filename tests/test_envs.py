@@ -579,9 +579,15 @@ def test_qube_exploring_starts_spread_alpha_over_the_circle_and_leave_the_rest_a
     counts = np.histogram(alphas, bins=4, range=(-math.pi, math.pi))[0]
     assert counts.min() >= 30, counts
     vec = QubeSwingUpVectorEnv(num_envs=500, config={"exploring_starts": True})
-    _, _ = vec.reset(seed=3)
+    plain_vec = QubeSwingUpVectorEnv(num_envs=500)
+    vec.reset(seed=3)
+    plain_vec.reset(seed=3)
     assert np.histogram(vec.state[1], bins=4, range=(-math.pi, math.pi))[0].min() >= 90
-    assert np.all(np.abs(vec.state[[0, 2, 3]]) <= vec.config.initial_noise)
+    np.testing.assert_array_equal(vec.state[[0, 2, 3]], plain_vec.state[[0, 2, 3]])
+    # a sub-env that ends is reset with exploring starts as well
+    vec.steps[:] = vec.config.episode_steps - 1
+    vec.step(np.zeros(500))
+    assert np.histogram(vec.state[1], bins=4, range=(-math.pi, math.pi))[0].min() >= 90
     with pytest.raises(ConfigError, match="exploring_starts"):
         QubeSwingUpEnv({"exploring_starts": "yes"})
 

@@ -121,6 +121,14 @@ def test_the_dqn_policy_holds_the_step_from_both_starts_with_a_voltage_that_foll
 @pytest.mark.slow
 @pytest.mark.parametrize("name", MODELS)
 def test_the_train_command_regenerates_the_shipped_agent(tmp_path, name):
+    recorded = torch.load(shipped(name) / "agent.pt", weights_only=False)["versions"]
+    here = (cpu_model(), torch.backends.cpu.get_cpu_capability())
+    if "cpu" in recorded and (recorded["cpu"], recorded["cpu_capability"]) != here:
+        # Bit for bit is promised only on the kind of CPU that trained it; an agent that does not
+        # record its CPU (trained before checkpoints did) is compared anyway and names both on failure.
+        pytest.skip(
+            f"{name} trained on {recorded['cpu']} ({recorded['cpu_capability']}), this is {here[0]} ({here[1]})"
+        )
     out = tmp_path / name
     subprocess.run(
         [sys.executable, "-m", "rl_hil.cli", "train", str(ROOT / "config" / "train" / f"{name}.yaml"),

@@ -304,3 +304,14 @@ def test_validation_starts_hanging_even_when_training_used_exploring_starts():
 
     for scenario in scenarios("rl_hil/QubeSwingUp-v0", {"plant": "tutorial", "exploring_starts": True}):
         assert scenario.env_config["exploring_starts"] is False, scenario.name
+
+
+def test_the_exploring_starts_config_evaluates_from_hanging(tmp_path):
+    """The evaluator inherits the training env_config; the shipped config turns exploring starts back off."""
+    from pathlib import Path
+
+    raw = yaml.safe_load((Path(__file__).resolve().parents[1] / "config/train/ddpg_qube_exploring.yaml").read_text())
+    raw["agent_options"]["ExperienceBufferLength"] = 1000
+    trainer = Trainer(train_config_from_mapping(raw), raw, tmp_path, progress=False)
+    assert trainer.env.config.exploring_starts is True
+    assert trainer.eval_env.config.exploring_starts is False and trainer.eval_env.config.initial_noise == 0.3

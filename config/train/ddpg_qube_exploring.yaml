@@ -1,9 +1,10 @@
 # Tutorial §6: DDPG swing-up and balance of the QUBE-Servo 2, trained with exploring starts.
 #   rl-hil train config/train/ddpg_qube_exploring.yaml --output-dir models/ddpg_qube_exploring
-# ddpg_qube.yaml plus two changes (docs/training.md, "On another CPU"): exploring_starts (training
-# episodes start with the pendulum at any angle; evaluation and validation start hanging) and
-# NumStepsToLookAhead 5, with MaxEpisodes 200. On the 2026-12-21 machine ddpg_qube.yaml hung on
-# seeds 0, 5 and 6; this config reaches 10 of 10 randomized starts.
+# ddpg_qube.yaml plus three changes (docs/training.md, "On another CPU"): exploring_starts (training
+# episodes start with the pendulum at any angle; the evaluator below and validation start hanging),
+# NumStepsToLookAhead 5, and MaxEpisodes 200 (it needs 130,000 steps). On the 2026-12-21 machine
+# (AMD EPYC) ddpg_qube.yaml hung on seeds 0, 5 and 6; this config, seed 0, stopped at episode 130
+# with an agent that succeeds from 10 of 10 randomized starts. Which seeds train depends on the CPU.
 # Networks, batch, buffer, L2 and gradient thresholds are the tutorial's. Departures, each found
 # necessary in training here (docs/training.md has the evidence):
 #   DiscountFactor 0.99 (tutorial 0.95: a 0.2 s horizon, shorter than the 1.3 s swing-up);
@@ -42,9 +43,9 @@ training_options:
   # The tutorial stops at EpisodeReward >= 10000 (about 1 s upright with its +100 flag). Training
   # episodes carry exploration noise and our greedy policy's quality swings between episodes, so we
   # stop on the evaluator instead: every 5 episodes, 10 greedy 20 s runs from randomized starts; stop
-  # when the worst scores >= 1790 (upright by about 1.5 s and held, arm inside its limit: a run
-  # upright from 1.3 s scores about 1865; one whose arm passes 150 deg loses 1 per step beyond).
-  # 1790 as in ddpg_qube.yaml (same reward, same evaluator).
+  # when the worst scores >= 1790, as in ddpg_qube.yaml (same reward, same evaluator). For this
+  # agent 1790 means upright by about 1.95 s and held, arm inside its limit (its worst evaluation
+  # run, 1796, was upright at 1.93 s; one whose arm passes 150 deg loses 1 per step beyond).
   StopTrainingCriteria: EvaluationStatistic
   StopTrainingValue: 1790
   SaveAgentCriteria: EvaluationStatistic
