@@ -339,7 +339,9 @@ def test_a_device_fault_ends_at_zero_volts_with_an_error_diagnostic_and_the_node
     wait_for(lambda: any(s.level == DiagnosticStatus.ERROR for s in h.diagnostics), 2.0, "an ERROR diagnostic")
     error = next(s for s in h.diagnostics if s.level == DiagnosticStatus.ERROR)
     assert "DeviceTimeoutError" in error.message
-    assert h.node._state_machine.current_state[1] == "inactive"
+    # state_label is set inside on_deactivate; rclpy's state machine leaves "deactivating" only after
+    # the callback returns, a moment later on a loaded machine
+    wait_for(lambda: h.node._state_machine.current_state[1] == "inactive", 2.0, "the lifecycle to reach inactive")
 
 
 def test_diagnostics_carry_the_gate_and_link_counters(harness):
