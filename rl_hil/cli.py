@@ -8,6 +8,7 @@
     rl-hil dataset BAG... --policy EXPORT          transitions rebuilt from loop bags (docs/data.md)
     rl-hil replay BAG... --policy EXPORT           a candidate policy replayed offline on logged runs
     rl-hil finetune CHECKPOINT BAG... [--out DIR]  TD3+BC fine-tuning from logged runs (docs/finetune.md)
+    rl-hil identify BAG... --policy EXPORT         the plant, friction, dead zone and delay fitted to logged runs
 
 Each prints a metrics table, writes a PNG of the response and a JSON of the metrics under --out.
 """
@@ -189,6 +190,36 @@ def run_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_identify(args: argparse.Namespace) -> int:
+    """``rl-hil identify``: fit the QUBE's parameters, friction, dead zone and delay to the bags' samples."""
+    from rl_hil._validation import ConfigError
+    from rl_hil.data.dataset import DatasetError, build_dataset, write_json
+    from rl_hil.identification import (
+        IdentificationError,
+        IdentificationOptions,
+        format_identification,
+        identify_dataset,
+    )
+
+    try:
+        options = IdentificationOptions(
+            horizon_steps=args.horizon_steps,
+            max_windows=args.max_windows,
+            screening_windows=min(IdentificationOptions.screening_windows, args.max_windows),
+            delay_steps=tuple(args.delay_steps),
+        )
+        dataset, report = build_dataset(args.bags, args.policy)
+        result = identify_dataset(dataset, options)
+    except (ConfigError, DatasetError, IdentificationError) as error:
+        print(f"rl-hil identify: {error}", file=sys.stderr)
+        return 2
+    print(format_identification(result))
+    if args.json:
+        write_json(args.json, {**result.as_dict(), "bags": [str(b) for b in args.bags], "dropped": report.as_dict()})
+        print(f"identification: {args.json}")
+    return 0
+
+
 def run_replay(args: argparse.Namespace) -> int:
     """``rl-hil replay``: offline (table, replay.json, replay.png under --out) or ``--live``."""
     if args.live:
@@ -354,6 +385,16 @@ def build_parser() -> argparse.ArgumentParser:
     dataset.add_argument("--json", type=Path, help="write the summary as JSON here")
     dataset.add_argument("--save", type=Path, help="write the transitions here (.npz)")
 
+    identify = sub.add_parser("identify", help="fit the plant, friction, dead zone and delay to logged loop bags")
+    identify.add_argument("bags", nargs="+", type=Path, metavar="BAG", help="rosbag2 bag directories of the loop")
+    identify.add_argument("--policy", type=Path, required=True, help="the exported policy (.npz) that ran")
+    identify.add_argument("--json", type=Path, help="write the fitted values and every candidate fit as JSON here")
+    identify.add_argument("--horizon-steps", type=int, default=20, help="samples predicted from each window's start")
+    identify.add_argument("--max-windows", type=int, default=600, help="windows of the final fit")
+    identify.add_argument(
+        "--delay-steps", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="whole-period delays to screen"
+    )
+
     replay = sub.add_parser("replay", help="replay a candidate policy on logged runs (offline, or --live into ROS)")
     replay.add_argument("bags", nargs="+", type=Path, metavar="BAG", help="rosbag2 bag directories of the loop")
     replay.add_argument("--policy", type=Path, help="the candidate export (.npz); required offline")
@@ -392,6 +433,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_dataset(args)
     if args.command == "replay":
         return run_replay(args)
+    if args.command == "identify":
+        return run_identify(args)
     profiles = tuple(args.profile) if args.profile else PROFILE_NAMES
     if args.command == "swingup":
         payload = run_validation("qube-swingup", args.out, profiles, args.seed, 0.0, "swingup")

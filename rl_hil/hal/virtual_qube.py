@@ -49,6 +49,7 @@ from rl_hil._validation import (
 )
 from rl_hil.hal import protocol
 from rl_hil.hal.errors import ProtocolError
+from rl_hil.plants.actuator import FRICTION_SMOOTHING_RAD_S, coulomb_friction_volts, dead_zone
 from rl_hil.plants.dc_motor import DCMotorParameters
 from rl_hil.plants.dc_motor import continuous_model as motor_model
 from rl_hil.plants.qube import integrate, motor_current, profile
@@ -71,9 +72,9 @@ class RealStyleConfig:
     profile: str = "courseware"
     """Parameter set of the 'real' plant (pendulum)."""
     coulomb_friction_nm: float = 0.002
-    """Arm Coulomb friction torque [N·m] (smoothed with tanh(θ̇ / 0.05 rad/s))."""
+    """Arm Coulomb friction torque [N·m] (:func:`rl_hil.plants.actuator.coulomb_friction_volts`)."""
     dead_zone_v: float = 0.3
-    """|V| below this does nothing; above it the voltage is reduced by it [V]."""
+    """|V| below this does nothing; above it the voltage is reduced by it [V] (:func:`rl_hil.plants.actuator.dead_zone`)."""
     encoder_noise_counts: float = 0.5
     """Standard deviation of Gaussian noise on both encoder readings [counts]."""
     transport_delay_s: float = 0.02
@@ -287,8 +288,8 @@ class VirtualQube:
         limit = self.config.voltage_limit_v
         volts = min(max(command.voltage_v, -limit), limit)
         rs = self.config.real_style
-        if rs.enabled and rs.dead_zone_v > 0.0:
-            volts = 0.0 if abs(volts) <= rs.dead_zone_v else volts - math.copysign(rs.dead_zone_v, volts)
+        if rs.enabled:
+            volts = dead_zone(float(volts), rs.dead_zone_v)
         if not self.amplifier_on:
             volts = 0.0  # a gated amplifier latches nothing that could act later
         effect_s = now_s + (rs.transport_delay_s if rs.enabled else 0.0)
@@ -364,11 +365,12 @@ class VirtualQube:
         if self.config.plant == "pendulum":
             if friction:
                 # Friction torque as the equivalent voltage it cancels (torque = g_V·V − …).
-                volts -= rs.coulomb_friction_nm / self._k.torque_per_volt * math.tanh(self.state[2] / 0.05)
+                volts -= coulomb_friction_volts(float(self.state[2]), rs.coulomb_friction_nm, self._k.torque_per_volt)
             self.state = integrate(self.state, volts, dt, 1, self._k)
         else:
             if friction:
-                volts -= rs.coulomb_friction_nm * self._motor_volts_per_nm * math.tanh(self._motor_state[0] / 0.05)
+                smoothing = math.tanh(self._motor_state[0] / FRICTION_SMOOTHING_RAD_S)
+                volts -= rs.coulomb_friction_nm * self._motor_volts_per_nm * smoothing
             speed_before = float(self._motor_state[0])
             self._motor_state = _rk4_linear(self._motor_A, self._motor_B, self._motor_state, volts, dt)
             self._motor_angle += 0.5 * (speed_before + float(self._motor_state[0])) * dt

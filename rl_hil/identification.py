@@ -1,0 +1,455 @@
+"""Plant identification from logged runs: which QUBE the logs came from.
+
+Given a rig's logged samples (angles θ, α at the control rate) and the voltages commanded, fit
+
+- the plant's physical parameters that the dynamics can tell apart (``FITTED_PARAMETERS``: motor
+  resistance, arm and pendulum damping, arm and pendulum length; the rest stay at the start
+  profile's values — the dynamics only see the lumped coefficients of
+  :class:`rl_hil.plants.qube.QubeConstants`, up to one common scale, and these five move them),
+- arm Coulomb friction [N·m] and the voltage dead zone [V] (:mod:`rl_hil.plants.actuator`, the
+  functions the virtual board's real-style profile runs),
+- the transport delay from command to effect [s],
+
+by **simulation error over short windows**: from each window's first sample the model
+(:func:`rl_hil.plants.qube.rk4_step`, ``substeps`` RK4 steps per control period, the delayed,
+dead-zoned voltage minus friction held per sub-step as the board does) predicts the angles of the
+next ``horizon_steps`` samples, and the residual is the predicted minus the logged angle in
+encoder counts. The window's initial velocities are fitted too (one pair per window, a sparse
+Jacobian): a velocity estimated from quantized angles is too poor a start for a 0.2 s prediction,
+and an error in it would bias the parameters.
+
+Why these choices:
+
+- Equation error (regressing measured accelerations on the model's terms) is linear and fast but
+  the twice-differentiated encoder angles make its regressors noisy, and the estimate is biased;
+  on real-style logs it was off by factors. Simulation error is unbiased for noise on the angles.
+- The cost has local minima far from the truth (a plant whose pendulum damping is 60× another's is
+  a long way in parameter space), so the fit starts from every named profile
+  (``start_profiles``) and every delay in ``delay_steps`` on a subset of windows, and the best
+  start is refined on all windows, with the delay refined to a tenth of a period. A good fit's
+  residual is at the encoder's quantization and noise (0.3–0.7 counts rms); ``rms_counts`` well
+  above that says the model does not explain the logs.
+- Only angles enter the residual: they are what the encoders measure; logged velocities are the
+  HAL's estimates.
+
+Everything here is plain numpy and scipy, without ROS or a bus; ``rl-hil identify`` reads the bags.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.sparse import coo_matrix, csr_matrix
+
+from rl_hil._validation import ConfigError, require_int
+from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone
+from rl_hil.plants.qube import PROFILES, QubeParameters, profile, rk4_step
+
+FITTED_PARAMETERS = (
+    "motor_resistance_ohm",
+    "arm_damping_nms",
+    "pendulum_damping_nms",
+    "arm_length_m",
+    "pendulum_length_m",
+)
+"""Physical parameters fitted, as log-factors on the start profile's values."""
+LOG_FACTOR_BOUNDS = {
+    "motor_resistance_ohm": 2.0,
+    "arm_damping_nms": 5.0,
+    "pendulum_damping_nms": 5.0,
+    "arm_length_m": 1.0,
+    "pendulum_length_m": 1.0,
+}
+"""|log(fitted / start)| ≤ this: lengths within e (2.7×), resistance e² (7.4×), damping e⁵ (150×)."""
+FRICTION_BOUNDS_NM = (1e-6, 0.05)
+DEAD_ZONE_BOUNDS_V = (1e-4, 2.0)
+FD_STEP = 1.5e-8
+"""Relative forward-difference step of the Jacobian (√ of float64's epsilon, scipy's default)."""
+FRICTION_START_NM = 1e-3
+DEAD_ZONE_START_V = 0.1
+
+
+class IdentificationError(ValueError):
+    """The logs cannot be fitted: too few usable windows, non-finite values, a bad option."""
+
+
+@dataclass(frozen=True)
+class IdentificationOptions:
+    """How :func:`identify` fits; the defaults fit 10 minutes of 100 Hz logs in a minute or two."""
+
+    horizon_steps: int = 20
+    """Samples predicted from each window's start (0.2 s at 100 Hz)."""
+    window_stride: int = 10
+    """A window starts every this many samples."""
+    max_windows: int = 600
+    """At most this many windows in the refinement (evenly spread over the logs)."""
+    screening_windows: int = 60
+    """Windows of the screening fits (every start profile and delay)."""
+    screening_evaluations: int = 40
+    """Residual evaluations per screening fit (scipy ``max_nfev``)."""
+    delay_steps: tuple[int, ...] = (0, 1, 2, 3, 4)
+    """Whole-period delays screened; the best is refined to a tenth of a period."""
+    delay_refinement_periods: tuple[float, ...] = (-0.4, -0.2, 0.0, 0.2, 0.4)
+    """Delays tried around the best screened one in the final fit [control periods]; (0.0,) keeps it."""
+    start_profiles: tuple[str, ...] = tuple(PROFILES)
+    substeps: int = 10
+    """RK4 steps per control period (the board runs 1 kHz physics under 100 Hz control)."""
+    max_evaluations: int = 100
+    """Residual evaluations per refinement fit (scipy ``max_nfev``)."""
+
+    def __post_init__(self) -> None:
+        require_int(self, "horizon_steps")
+        require_int(self, "window_stride")
+        require_int(self, "max_windows")
+        require_int(self, "screening_windows")
+        require_int(self, "substeps")
+        require_int(self, "max_evaluations")
+        require_int(self, "screening_evaluations")
+        delays = tuple(self.delay_steps)
+        if not delays or any(isinstance(d, bool) or not isinstance(d, int) or d < 0 for d in delays):
+            raise ConfigError(f"IdentificationOptions.delay_steps must be integers >= 0, got {self.delay_steps!r}")
+        object.__setattr__(self, "delay_steps", delays)
+        refinement = tuple(self.delay_refinement_periods)
+        if not refinement or not all(isinstance(f, (int, float)) and math.isfinite(f) for f in refinement):
+            raise ConfigError(
+                f"IdentificationOptions.delay_refinement_periods must be finite numbers, got {self.delay_refinement_periods!r}"
+            )
+        object.__setattr__(self, "delay_refinement_periods", refinement)
+        starts = tuple(self.start_profiles)
+        if not starts:
+            raise ConfigError("IdentificationOptions.start_profiles must name at least one profile")
+        for name in starts:
+            try:
+                profile(name)
+            except ConfigError as error:
+                raise ConfigError(f"IdentificationOptions.start_profiles: {error}") from None
+        object.__setattr__(self, "start_profiles", starts)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One screening or refinement fit."""
+
+    start_profile: str
+    delay_substeps: int
+    windows: int
+    rms_counts: float
+    evaluations: int
+
+
+@dataclass(frozen=True)
+class Identification:
+    """The fitted plant and actuator, and how well they explain the logs."""
+
+    params: QubeParameters
+    """The start profile with ``FITTED_PARAMETERS`` replaced by the fitted values (name "identified")."""
+    start_profile: str
+    coulomb_friction_nm: float
+    dead_zone_v: float
+    transport_delay_s: float
+    rms_counts: float
+    """Residual of the refined fit, rms over all predicted angles [encoder counts]."""
+    windows: int
+    samples: int
+    """Samples the windows cover (each counted once)."""
+    wall_s: float
+    candidates: tuple[Candidate, ...] = field(default_factory=tuple)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready: fitted values, the start profile's values beside them, the lumped constants."""
+        start = profile(self.start_profile)
+        constants = self.params.constants()
+        return {
+            "start_profile": self.start_profile,
+            "parameters": {
+                name: {"fitted": getattr(self.params, name), "start": getattr(start, name)}
+                for name in FITTED_PARAMETERS
+            },
+            "coulomb_friction_nm": self.coulomb_friction_nm,
+            "dead_zone_v": self.dead_zone_v,
+            "transport_delay_s": self.transport_delay_s,
+            "constants_per_gravity_torque": {
+                name: getattr(constants, name) / constants.gravity_torque for name in constants._fields
+            },
+            "rms_counts": self.rms_counts,
+            "windows": self.windows,
+            "samples": self.samples,
+            "wall_s": self.wall_s,
+            "candidates": [c.__dict__ for c in self.candidates],
+        }
+
+
+@dataclass
+class _Windows:
+    """Window starts and the arrays they index (one contiguous run of samples per episode)."""
+
+    starts: np.ndarray  # (W,) index of each window's first sample
+    angles: np.ndarray  # (N, 2) θ, α [rad]
+    volts: np.ndarray  # (N,) command of each sample [V]
+    velocity_guess: np.ndarray  # (N, 2) central-difference velocities [rad/s]
+
+    def subset(self, count: int) -> _Windows:
+        if len(self.starts) <= count:
+            return self
+        pick = np.linspace(0, len(self.starts) - 1, count).round().astype(int)
+        return _Windows(self.starts[pick], self.angles, self.volts, self.velocity_guess)
+
+
+def _windows(
+    angles: np.ndarray, volts: np.ndarray, episode_ids: np.ndarray, options: IdentificationOptions
+) -> _Windows:
+    history = max(options.delay_steps) + 1  # commands before the window that a delay can bring in
+    horizon = options.horizon_steps
+    guess = np.zeros_like(angles)
+    starts: list[np.ndarray] = []
+    boundaries = np.flatnonzero(np.diff(episode_ids) != 0) + 1
+    for lo, hi in zip(np.r_[0, boundaries], np.r_[boundaries, len(episode_ids)]):
+        if hi - lo >= 3:
+            guess[lo:hi] = np.gradient(np.unwrap(angles[lo:hi], axis=0), axis=0)
+        first, last = lo + history, hi - 1 - horizon
+        if last >= first:
+            starts.append(np.arange(first, last + 1, options.window_stride))
+    start_array = np.concatenate(starts) if starts else np.zeros(0, dtype=int)
+    return _Windows(start_array, angles, volts, guess)
+
+
+class _Model:
+    """Residual of one (start profile, delay) fit; x = [log factors, log F_c, log dead zone, θ̇₀ (W), α̇₀ (W)]."""
+
+    def __init__(self, start: QubeParameters, delay_substeps: int, windows: _Windows, options: IdentificationOptions,
+                 sample_time_s: float, counts_per_rev: int) -> None:  # fmt: skip
+        self.start = start
+        self.delay_substeps = delay_substeps
+        self.w = windows
+        self.options = options
+        self.dt = sample_time_s / options.substeps
+        self.counts_per_rad = counts_per_rev / (2.0 * math.pi)
+        self.n_global = len(FITTED_PARAMETERS) + 2
+        # Command in effect at each sub-step of each window: issued at sample s, it acts from
+        # s·substeps + delay on; so sub-step m after the window start sees the command of sample
+        # start + floor((m − delay) / substeps).
+        m = np.arange(options.horizon_steps * options.substeps)
+        offsets = np.floor_divide(m - delay_substeps, options.substeps)
+        self.command_index = windows.starts[None, :] + offsets[:, None]  # (H·substeps, W)
+
+    def params(self, x: np.ndarray) -> QubeParameters:
+        values = {name: getattr(self.start, name) * math.exp(float(v)) for name, v in zip(FITTED_PARAMETERS, x)}
+        return replace(self.start, name="identified", **values)
+
+    def actuator(self, x: np.ndarray) -> tuple[float, float]:
+        k = len(FITTED_PARAMETERS)
+        return math.exp(float(x[k])), math.exp(float(x[k + 1]))
+
+    def x0(self) -> np.ndarray:
+        starts = self.w.starts
+        return np.concatenate(
+            [
+                np.zeros(len(FITTED_PARAMETERS)),
+                [math.log(FRICTION_START_NM), math.log(DEAD_ZONE_START_V)],
+                self.w.velocity_guess[starts, 0] / (self.dt * self.options.substeps),
+                self.w.velocity_guess[starts, 1] / (self.dt * self.options.substeps),
+            ]
+        )
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        count = len(self.w.starts)
+        factors = np.array([LOG_FACTOR_BOUNDS[name] for name in FITTED_PARAMETERS])
+        low = np.concatenate(
+            [-factors, np.log([FRICTION_BOUNDS_NM[0], DEAD_ZONE_BOUNDS_V[0]]), np.full(2 * count, -np.inf)]
+        )
+        high = np.concatenate(
+            [factors, np.log([FRICTION_BOUNDS_NM[1], DEAD_ZONE_BOUNDS_V[1]]), np.full(2 * count, np.inf)]
+        )
+        return low, high
+
+    def simulate(self, xs: np.ndarray) -> np.ndarray:
+        """Residuals (P, 2·H·W) of P candidate vectors ``xs`` (P, n), all simulated as one batch.
+
+        Row order within a candidate: for each predicted step, θ of every window, then α.
+        """
+        candidates, count = len(xs), len(self.w.starts)
+        per = [self.params(x).constants() for x in xs]
+        k = type(per[0])(*(np.repeat([getattr(c, f) for c in per], count) for f in per[0]._fields))
+        actuators = np.array([self.actuator(x) for x in xs])
+        friction_nm = np.repeat(actuators[:, 0], count)
+        dead_zone_v = np.repeat(actuators[:, 1], count)
+        starts = np.tile(self.w.starts, candidates)
+        theta = self.w.angles[starts, 0].copy()
+        alpha = self.w.angles[starts, 1].copy()
+        theta_dot = xs[:, self.n_global : self.n_global + count].reshape(-1).copy()
+        alpha_dot = xs[:, self.n_global + count :].reshape(-1).copy()
+        volts = dead_zone(self.w.volts[np.tile(self.command_index, (1, candidates))], dead_zone_v)
+        out = []
+        substep = 0
+        for step in range(1, self.options.horizon_steps + 1):
+            for _ in range(self.options.substeps):
+                applied = volts[substep] - coulomb_friction_volts(theta_dot, friction_nm, k.torque_per_volt)
+                theta, alpha, theta_dot, alpha_dot = rk4_step(
+                    theta, alpha, theta_dot, alpha_dot, applied, self.dt, k, np.sin, np.cos
+                )
+                substep += 1
+            logged = self.w.angles[starts + step]
+            out.append(((theta - logged[:, 0]) * self.counts_per_rad).reshape(candidates, count))
+            out.append((np.angle(np.exp(1j * (alpha - logged[:, 1]))) * self.counts_per_rad).reshape(candidates, count))
+        residual = np.concatenate(out, axis=1)
+        # A diverging candidate (far-off parameters) gives inf/NaN: a large finite cost instead.
+        return np.nan_to_num(residual, nan=1e6, posinf=1e6, neginf=-1e6)
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        return self.simulate(x[None, :])[0]
+
+    def jacobian(self, x: np.ndarray) -> csr_matrix:
+        """Forward differences, every perturbation in one batch: each global parameter alone, then
+        every window's θ̇₀ together and every α̇₀ together (a window's residual sees only its own)."""
+        count, n_global = len(self.w.starts), self.n_global
+        steps = FD_STEP * np.maximum(1.0, np.abs(x))
+        xs = np.repeat(x[None, :], n_global + 3, axis=0)
+        xs[1 + np.arange(n_global), np.arange(n_global)] += steps[:n_global]
+        xs[n_global + 1, n_global : n_global + count] += steps[n_global : n_global + count]
+        xs[n_global + 2, n_global + count :] += steps[n_global + count :]
+        residuals = self.simulate(xs)
+        base = residuals[0]
+        dense = (residuals[1 : n_global + 1] - base).T / steps[:n_global]  # (R, n_global)
+        rows = np.arange(len(base))
+        window = rows % count
+        d_theta = (residuals[n_global + 1] - base) / steps[n_global + window]
+        d_alpha = (residuals[n_global + 2] - base) / steps[n_global + count + window]
+        shape = (len(base), len(x))
+        velocity = coo_matrix(
+            (np.r_[d_theta, d_alpha], (np.r_[rows, rows], np.r_[n_global + window, n_global + count + window])),
+            shape=shape,
+        )
+        global_part = coo_matrix(
+            (dense.ravel(), (np.repeat(rows, n_global), np.tile(np.arange(n_global), len(rows)))), shape=shape
+        )
+        return (global_part + velocity).tocsr()
+
+    def fit(self, x0: np.ndarray | None, max_evaluations: int) -> tuple[np.ndarray, float, int]:
+        low, high = self.bounds()
+        start = self.x0() if x0 is None else x0
+        start = np.clip(start, low + 1e-9, high - 1e-9)
+        result = least_squares(
+            self.residual,
+            start,
+            jac=self.jacobian,
+            bounds=(low, high),
+            tr_solver="lsmr",
+            max_nfev=max_evaluations,
+        )
+        rms = float(np.sqrt(np.mean(result.fun**2)))
+        return result.x, rms, int(result.nfev)
+
+
+def identify(
+    states: np.ndarray,
+    command_v: np.ndarray,
+    episode_ids: np.ndarray,
+    sample_time_s: float,
+    options: IdentificationOptions | None = None,
+    counts_per_rev: int = 2048,
+) -> Identification:
+    """Fit plant, friction, dead zone and delay to logged samples (module docstring).
+
+    ``states`` (N, ≥2) holds [θ, α, …] of consecutive samples [rad] (only the angles are used);
+    ``command_v`` (N,) the voltage commanded at each sample [V]; ``episode_ids`` (N,) marks runs of
+    consecutive samples (a window never crosses from one to the next). A
+    :class:`rl_hil.data.dataset.TransitionDataset` provides all three.
+
+    Raises :class:`IdentificationError` for non-finite or mismatched arrays and for logs with no
+    window of ``horizon_steps`` + the longest delay consecutive samples.
+    """
+    options = options or IdentificationOptions()
+    started = time.perf_counter()
+    states = np.asarray(states, dtype=np.float64)
+    volts = np.asarray(command_v, dtype=np.float64).reshape(-1)
+    episodes = np.asarray(episode_ids).reshape(-1)
+    if states.ndim != 2 or states.shape[1] < 2:
+        raise IdentificationError(f"states must be (N, >=2) [θ, α, …], got shape {states.shape}")
+    if not (len(states) == len(volts) == len(episodes)):
+        raise IdentificationError(
+            f"states, command_v and episode_ids need one row per sample, got {len(states)}, {len(volts)}, {len(episodes)}"
+        )
+    if not (np.all(np.isfinite(states[:, :2])) and np.all(np.isfinite(volts))):
+        raise IdentificationError("states and command_v must be finite")
+    if not (isinstance(sample_time_s, (int, float)) and math.isfinite(sample_time_s) and sample_time_s > 0):
+        raise IdentificationError(f"sample_time_s must be a positive time, got {sample_time_s!r}")
+    windows = _windows(states[:, :2], volts, episodes, options)
+    need = options.horizon_steps + max(options.delay_steps) + 2
+    if len(windows.starts) < 2 * (len(FITTED_PARAMETERS) + 2):
+        raise IdentificationError(
+            f"only {len(windows.starts)} windows of {need} consecutive samples in {len(volts)} samples: "
+            f"log longer runs (at least {2 * (len(FITTED_PARAMETERS) + 2)} windows, one every "
+            f"{options.window_stride} samples)"
+        )
+
+    def model(start: str, delay_substeps: int, subset: _Windows) -> _Model:
+        return _Model(profile(start), delay_substeps, subset, options, float(sample_time_s), counts_per_rev)
+
+    candidates: list[Candidate] = []
+    screening = windows.subset(options.screening_windows)
+    best: tuple[float, str, int, np.ndarray] | None = None
+    for start in options.start_profiles:
+        for delay in options.delay_steps:
+            fit = model(start, delay * options.substeps, screening)
+            x, rms, evaluations = fit.fit(None, options.screening_evaluations)
+            candidates.append(Candidate(start, delay * options.substeps, len(screening.starts), rms, evaluations))
+            if best is None or rms < best[0]:
+                best = (rms, start, delay * options.substeps, x)
+    assert best is not None
+    _, start, delay_substeps, x_screen = best
+    refine = windows.subset(options.max_windows)
+    n_global = len(FITTED_PARAMETERS) + 2
+    final: tuple[float, int, np.ndarray, _Model] | None = None
+    offsets = {round(f * options.substeps) for f in options.delay_refinement_periods}
+    for delay in sorted({max(0, delay_substeps + d) for d in offsets}):
+        fit = model(start, delay, refine)
+        x0 = fit.x0()
+        x0[:n_global] = x_screen[:n_global]
+        x, rms, evaluations = fit.fit(x0, options.max_evaluations)
+        candidates.append(Candidate(start, delay, len(refine.starts), rms, evaluations))
+        if final is None or rms < final[0]:
+            final = (rms, delay, x, fit)
+    assert final is not None
+    rms, delay, x, fit = final
+    friction_nm, dead_zone_v = fit.actuator(x)
+    covered = np.unique((refine.starts[:, None] + np.arange(options.horizon_steps + 1)[None, :]).ravel())
+    return Identification(
+        params=fit.params(x),
+        start_profile=start,
+        coulomb_friction_nm=friction_nm,
+        dead_zone_v=dead_zone_v,
+        transport_delay_s=delay * float(sample_time_s) / options.substeps,
+        rms_counts=rms,
+        windows=len(refine.starts),
+        samples=int(len(covered)),
+        wall_s=time.perf_counter() - started,
+        candidates=tuple(candidates),
+    )
+
+
+def identify_dataset(dataset: Any, options: IdentificationOptions | None = None) -> Identification:
+    """:func:`identify` on a :class:`rl_hil.data.dataset.TransitionDataset` (its states, commands, episodes)."""
+    if len(dataset) == 0:
+        raise IdentificationError("the dataset holds no transitions")
+    return identify(dataset.states, dataset.command_v, dataset.episode_ids, dataset.sample_time_s, options)
+
+
+def format_identification(result: Identification) -> str:
+    """A table: fitted vs start-profile values, actuator, delay, residual."""
+    start = profile(result.start_profile)
+    lines = [
+        f"identified from {result.samples} samples ({result.windows} windows), start profile {result.start_profile!r}, "
+        f"residual {result.rms_counts:.2f} counts rms, {result.wall_s:.0f} s",
+        f"{'parameter':24s} {'fitted':>12s} {result.start_profile:>12s}",
+    ]
+    for name in FITTED_PARAMETERS:
+        lines.append(f"{name:24s} {getattr(result.params, name):12.5g} {getattr(start, name):12.5g}")
+    lines.append(f"{'coulomb_friction_nm':24s} {result.coulomb_friction_nm:12.5g}")
+    lines.append(f"{'dead_zone_v':24s} {result.dead_zone_v:12.5g}")
+    lines.append(f"{'transport_delay_s':24s} {result.transport_delay_s:12.5g}")
+    return "\n".join(lines)

@@ -1,0 +1,186 @@
+"""rl_hil.identification: the plant, arm friction, dead zone and delay fitted to logged runs come back
+as the board that produced them (real-style and plain); the board and the fit share one actuator
+model; bad logs and options are refused with a message."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_loop_bag import POLICY, lockstep_bag
+
+from rl_hil._validation import ConfigError
+from rl_hil.cli import main
+from rl_hil.data.dataset import build_dataset
+from rl_hil.hal.virtual_qube import RealStyleConfig, VirtualQubeConfig
+from rl_hil.identification import (
+    FITTED_PARAMETERS,
+    Identification,
+    IdentificationError,
+    IdentificationOptions,
+    format_identification,
+    identify,
+    identify_dataset,
+)
+from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone
+from rl_hil.plants.qube import COURSEWARE, TUTORIAL, QubeParameters
+
+REAL_STYLE = RealStyleConfig(enabled=True)  # courseware plant, 2 mN·m friction, 0.3 V dead zone, 0.5-count noise, 20 ms
+FAST = IdentificationOptions(
+    delay_steps=(0, 1, 2, 3), delay_refinement_periods=(0.0,), start_profiles=("tutorial",),
+    max_windows=100, screening_windows=30, screening_evaluations=25, max_evaluations=40,
+)  # fmt: skip
+"""Fewer windows, delays and starts than the defaults, to keep the tests short: every fit starts from the
+tutorial profile, also the one of the courseware-based board (the harder start)."""
+
+
+def _per_gravity(params: QubeParameters) -> dict[str, float]:
+    """The lumped coefficients up to the common scale that the dynamics cannot see."""
+    k = params.constants()
+    return {name: getattr(k, name) / k.gravity_torque for name in k._fields}
+
+
+@pytest.fixture(scope="module")
+def logged(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Two minutes of explored runs on each board: what the sim-to-real loop logs in two rounds."""
+    root = tmp_path_factory.mktemp("identify")
+    bags = {}
+    for name, real_style in (("real_style", REAL_STYLE), ("plain", RealStyleConfig())):
+        path = root / name
+        lockstep_bag(
+            path,
+            episodes=6,
+            episode_s=10.0,
+            seed=3,
+            exploration_std_v=1.0,
+            device=VirtualQubeConfig(real_style=real_style),
+        )
+        bags[name] = path
+    return bags
+
+
+@pytest.fixture(scope="module")
+def fits(logged: dict[str, Path]) -> dict[str, Identification]:
+    return {name: identify_dataset(build_dataset([bag], POLICY)[0], FAST) for name, bag in logged.items()}
+
+
+def test_the_fit_recovers_the_real_style_board(fits: dict[str, Identification]) -> None:
+    result = fits["real_style"]
+    fitted, truth = _per_gravity(result.params), _per_gravity(COURSEWARE)
+    for name in truth:
+        assert fitted[name] == pytest.approx(truth[name], rel=0.04), name
+    assert result.coulomb_friction_nm == pytest.approx(REAL_STYLE.coulomb_friction_nm, rel=0.15)
+    assert result.dead_zone_v == pytest.approx(REAL_STYLE.dead_zone_v, abs=0.06)
+    assert result.transport_delay_s == pytest.approx(REAL_STYLE.transport_delay_s, abs=1e-9)
+    # At the encoders' quantization and noise: the model explains the logs.
+    assert result.rms_counts < 1.0
+    # The whole-period screening saw a much worse fit at every other delay.
+    screened = {c.delay_substeps: c.rms_counts for c in result.candidates if c.windows == FAST.screening_windows}
+    assert all(rms > 2 * result.rms_counts for delay, rms in screened.items() if delay != 20)
+    text = format_identification(result)
+    assert all(name in text for name in FITTED_PARAMETERS) and "transport_delay_s" in text
+
+
+def test_the_fit_of_a_plain_board_finds_the_tutorial_plant_and_no_actuator_effects(
+    fits: dict[str, Identification],
+) -> None:
+    result = fits["plain"]
+    fitted, truth = _per_gravity(result.params), _per_gravity(TUTORIAL)
+    for name in truth:
+        assert fitted[name] == pytest.approx(truth[name], rel=0.04, abs=1e-4), name
+    assert result.transport_delay_s == 0.0
+    assert result.coulomb_friction_nm < 2e-4 and result.dead_zone_v < 0.03
+    assert result.rms_counts < 0.6  # quantization only: no encoder noise on this board
+    payload = result.as_dict()
+    assert set(payload["parameters"]) == set(FITTED_PARAMETERS)
+    assert payload["parameters"]["motor_resistance_ohm"]["fitted"] == result.params.motor_resistance_ohm
+
+
+def test_rl_hil_identify_prints_the_fit_and_writes_json(logged: dict[str, Path], tmp_path: Path, capsys) -> None:
+    out = tmp_path / "identified.json"
+    quick = ["--horizon-steps", "10", "--max-windows", "60", "--delay-steps", "2"]
+    assert main(["identify", str(logged["real_style"]), "--policy", str(POLICY), "--json", str(out), *quick]) == 0
+    printed = capsys.readouterr().out
+    assert "dead_zone_v" in printed and str(out) in printed
+    payload = json.loads(out.read_text())
+    assert payload["transport_delay_s"] == pytest.approx(0.02)
+    assert payload["bags"] == [str(logged["real_style"])] and payload["candidates"]
+
+
+def test_rl_hil_identify_refuses_a_bag_that_is_not_a_loop_bag(tmp_path: Path, capsys) -> None:
+    (tmp_path / "empty").mkdir()
+    assert main(["identify", str(tmp_path / "empty"), "--policy", str(POLICY)]) == 2
+    assert "rl-hil identify:" in capsys.readouterr().err
+
+
+def _synthetic(samples: int = 400) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(0)
+    states = np.zeros((samples, 4))
+    states[:, 0] = np.cumsum(rng.normal(0, 0.01, samples))
+    states[:, 1] = math.pi + 0.1 * np.sin(np.arange(samples) * 0.1)
+    return states, rng.uniform(-5, 5, samples), np.zeros(samples, dtype=int)
+
+
+def test_logs_without_enough_windows_are_refused_with_what_to_do() -> None:
+    states, volts, episodes = _synthetic(samples=60)
+    with pytest.raises(IdentificationError, match="windows .* log longer runs"):
+        identify(states, volts, episodes, 0.01)
+    # Many short episodes are no better: a window never crosses an episode boundary.
+    states, volts, _ = _synthetic(samples=400)
+    with pytest.raises(IdentificationError, match="windows"):
+        identify(states, volts, np.arange(400) // 20, 0.01)
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda s, v, e: (s[:, :1], v, e), "shape"),
+        (lambda s, v, e: (s, v[:-1], e), "one row per sample"),
+        (lambda s, v, e: (np.where(np.arange(len(s))[:, None] == 5, np.nan, s), v, e), "finite"),
+        (lambda s, v, e: (s, np.where(np.arange(len(v)) == 7, np.inf, v), e), "finite"),
+    ],
+)
+def test_malformed_logs_are_refused(edit, match: str) -> None:
+    with pytest.raises(IdentificationError, match=match):
+        identify(*edit(*_synthetic()), 0.01)
+
+
+def test_a_bad_sample_time_is_refused() -> None:
+    with pytest.raises(IdentificationError, match="sample_time_s"):
+        identify(*_synthetic(), 0.0)
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"delay_steps": ()}, "delay_steps"),
+        ({"delay_steps": (1, -1)}, "delay_steps"),
+        ({"start_profiles": ("lab",)}, "unknown QUBE profile"),
+        ({"horizon_steps": 0}, "horizon_steps"),
+    ],
+)
+def test_bad_options_name_the_field(change: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        dataclasses.replace(IdentificationOptions(), **change)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.floats(-15.0, 15.0, allow_nan=False),
+    st.floats(0.0, 1.0, allow_nan=False),
+    st.floats(-50.0, 50.0, allow_nan=False),
+)
+def test_the_boards_scalar_actuator_path_and_the_fits_array_path_agree(volts: float, zone: float, rate: float) -> None:
+    scalar = dead_zone(volts, zone)
+    array = dead_zone(np.array([volts]), zone)
+    assert array[0] == scalar
+    assert abs(scalar) <= abs(volts) and (scalar == 0.0 or math.copysign(1.0, scalar) == math.copysign(1.0, volts))
+    friction = coulomb_friction_volts(rate, 0.002, 0.005)
+    assert coulomb_friction_volts(np.array([rate]), 0.002, 0.005)[0] == pytest.approx(friction, rel=1e-15, abs=1e-300)
+    assert abs(friction) <= 0.002 / 0.005 and (friction == 0.0 or (friction > 0) == (rate > 0))
