@@ -10,7 +10,8 @@
     rl-hil finetune CHECKPOINT BAG... [--out DIR]  TD3+BC fine-tuning from logged runs (docs/finetune.md)
     rl-hil identify BAG... --policy EXPORT         the plant, friction, dead zone and delay fitted to logged runs
 
-Each prints a metrics table, writes a PNG of the response and a JSON of the metrics under --out.
+The baselines print a metrics table and write a PNG of the response and a JSON of the metrics under
+--out; the other commands say what they write in their --help.
 """
 
 from __future__ import annotations
@@ -206,6 +207,7 @@ def run_identify(args: argparse.Namespace) -> int:
             horizon_steps=args.horizon_steps,
             max_windows=args.max_windows,
             screening_windows=min(IdentificationOptions.screening_windows, args.max_windows),
+            search_windows=min(IdentificationOptions.search_windows, args.max_windows),
             delay_steps=tuple(args.delay_steps),
         )
         dataset, report = build_dataset(args.bags, args.policy)

@@ -22,11 +22,16 @@ Why these choices:
 
 - Equation error (regressing measured accelerations on the model's terms) is linear and fast but
   the twice-differentiated encoder angles make its regressors noisy, and the estimate is biased;
-  on real-style logs it was off by factors. Simulation error is unbiased for noise on the angles.
+  on real-style logs it was off by factors. Simulation error keeps the noise out of the model's
+  terms; what is left is the noise on each window's first angles, which the fit takes as they were
+  logged (0.5 counts of noise there biases a 0.2 s prediction little while the pendulum hangs, more
+  near upright, where errors grow).
 - The cost has local minima far from the truth (a plant whose pendulum damping is 60× another's is
   a long way in parameter space), so the fit starts from every named profile
   (``start_profiles``) and every delay in ``delay_steps`` on a subset of windows, and the best
-  start is refined on all windows, with the delay refined to a tenth of a period. A good fit's
+  start's delay is then searched sub-step by sub-step (0.1 of a period at the default 10 sub-steps)
+  by climbing from the screened one while the residual falls, on ``search_windows`` windows, and the
+  final fit at that delay uses up to ``max_windows`` windows. A good fit's
   residual is at the encoder's quantization and noise (0.3–0.7 counts rms); ``rms_counts`` well
   above that says the model does not explain the logs.
 - Only angles enter the residual: they are what the encoders measure; logged velocities are the
@@ -37,6 +42,7 @@ Everything here is plain numpy and scipy, without ROS or a bus; ``rl-hil identif
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -68,6 +74,8 @@ LOG_FACTOR_BOUNDS = {
 """|log(fitted / start)| ≤ this: lengths within e (2.7×), resistance e² (7.4×), damping e⁵ (150×)."""
 FRICTION_BOUNDS_NM = (1e-6, 0.05)
 DEAD_ZONE_BOUNDS_V = (1e-4, 2.0)
+MIN_WINDOWS = 2 * (len(FITTED_PARAMETERS) + 2)
+"""A fit needs at least this many windows: twice the global unknowns."""
 FD_STEP = 1.5e-8
 """Relative forward-difference step of the Jacobian (√ of float64's epsilon, scipy's default)."""
 FRICTION_START_NM = 1e-3
@@ -90,12 +98,14 @@ class IdentificationOptions:
     """At most this many windows in the refinement (evenly spread over the logs)."""
     screening_windows: int = 60
     """Windows of the screening fits (every start profile and delay)."""
+    search_windows: int = 150
+    """Windows of the fits of the sub-step delay search."""
     screening_evaluations: int = 40
     """Residual evaluations per screening fit (scipy ``max_nfev``)."""
     delay_steps: tuple[int, ...] = (0, 1, 2, 3, 4)
-    """Whole-period delays screened; the best is refined to a tenth of a period."""
-    delay_refinement_periods: tuple[float, ...] = (-0.4, -0.2, 0.0, 0.2, 0.4)
-    """Delays tried around the best screened one in the final fit [control periods]; (0.0,) keeps it."""
+    """Whole-period delays screened; the best is refined to one sub-step (``refine_delay``)."""
+    refine_delay: bool = True
+    """Search the delay in sub-steps within one period of the best screened one; False keeps that one."""
     start_profiles: tuple[str, ...] = tuple(PROFILES)
     substeps: int = 10
     """RK4 steps per control period (the board runs 1 kHz physics under 100 Hz control)."""
@@ -105,8 +115,8 @@ class IdentificationOptions:
     def __post_init__(self) -> None:
         require_int(self, "horizon_steps")
         require_int(self, "window_stride")
-        require_int(self, "max_windows")
-        require_int(self, "screening_windows")
+        for name in ("max_windows", "screening_windows", "search_windows"):
+            require_int(self, name, minimum=MIN_WINDOWS)
         require_int(self, "substeps")
         require_int(self, "max_evaluations")
         require_int(self, "screening_evaluations")
@@ -114,12 +124,6 @@ class IdentificationOptions:
         if not delays or any(isinstance(d, bool) or not isinstance(d, int) or d < 0 for d in delays):
             raise ConfigError(f"IdentificationOptions.delay_steps must be integers >= 0, got {self.delay_steps!r}")
         object.__setattr__(self, "delay_steps", delays)
-        refinement = tuple(self.delay_refinement_periods)
-        if not refinement or not all(isinstance(f, (int, float)) and math.isfinite(f) for f in refinement):
-            raise ConfigError(
-                f"IdentificationOptions.delay_refinement_periods must be finite numbers, got {self.delay_refinement_periods!r}"
-            )
-        object.__setattr__(self, "delay_refinement_periods", refinement)
         starts = tuple(self.start_profiles)
         if not starts:
             raise ConfigError("IdentificationOptions.start_profiles must name at least one profile")
@@ -129,6 +133,11 @@ class IdentificationOptions:
             except ConfigError as error:
                 raise ConfigError(f"IdentificationOptions.start_profiles: {error}") from None
         object.__setattr__(self, "start_profiles", starts)
+
+    @property
+    def longest_delay_steps(self) -> int:
+        """The longest delay any fit can try, in whole control periods (rounded up)."""
+        return max(self.delay_steps) + (1 if self.refine_delay else 0)
 
 
 @dataclass(frozen=True)
@@ -192,18 +201,20 @@ class _Windows:
     angles: np.ndarray  # (N, 2) θ, α [rad]
     volts: np.ndarray  # (N,) command of each sample [V]
     velocity_guess: np.ndarray  # (N, 2) central-difference velocities [rad/s]
+    episode_ids: np.ndarray  # (N,)
 
     def subset(self, count: int) -> _Windows:
         if len(self.starts) <= count:
             return self
         pick = np.linspace(0, len(self.starts) - 1, count).round().astype(int)
-        return _Windows(self.starts[pick], self.angles, self.volts, self.velocity_guess)
+        return dataclasses.replace(self, starts=self.starts[pick])
 
 
 def _windows(
     angles: np.ndarray, volts: np.ndarray, episode_ids: np.ndarray, options: IdentificationOptions
 ) -> _Windows:
-    history = max(options.delay_steps) + 1  # commands before the window that a delay can bring in
+    # Commands before a window's first sample that a delay of up to this many periods brings in.
+    history = options.longest_delay_steps
     horizon = options.horizon_steps
     guess = np.zeros_like(angles)
     starts: list[np.ndarray] = []
@@ -215,7 +226,7 @@ def _windows(
         if last >= first:
             starts.append(np.arange(first, last + 1, options.window_stride))
     start_array = np.concatenate(starts) if starts else np.zeros(0, dtype=int)
-    return _Windows(start_array, angles, volts, guess)
+    return _Windows(start_array, angles, volts, guess, episode_ids)
 
 
 class _Model:
@@ -236,6 +247,11 @@ class _Model:
         m = np.arange(options.horizon_steps * options.substeps)
         offsets = np.floor_divide(m - delay_substeps, options.substeps)
         self.command_index = windows.starts[None, :] + offsets[:, None]  # (H·substeps, W)
+        if (
+            self.command_index.min() < 0
+            or (windows.episode_ids[self.command_index] != windows.episode_ids[windows.starts][None, :]).any()
+        ):
+            raise ValueError(f"a delay of {delay_substeps} sub-steps reaches before a window's episode")
 
     def params(self, x: np.ndarray) -> QubeParameters:
         values = {name: getattr(self.start, name) * math.exp(float(v)) for name, v in zip(FITTED_PARAMETERS, x)}
@@ -379,45 +395,57 @@ def identify(
     if not (isinstance(sample_time_s, (int, float)) and math.isfinite(sample_time_s) and sample_time_s > 0):
         raise IdentificationError(f"sample_time_s must be a positive time, got {sample_time_s!r}")
     windows = _windows(states[:, :2], volts, episodes, options)
-    need = options.horizon_steps + max(options.delay_steps) + 2
-    if len(windows.starts) < 2 * (len(FITTED_PARAMETERS) + 2):
+    need = options.horizon_steps + options.longest_delay_steps + 1
+    if len(windows.starts) < MIN_WINDOWS:
         raise IdentificationError(
             f"only {len(windows.starts)} windows of {need} consecutive samples in {len(volts)} samples: "
-            f"log longer runs (at least {2 * (len(FITTED_PARAMETERS) + 2)} windows, one every "
-            f"{options.window_stride} samples)"
+            f"log longer runs (at least {MIN_WINDOWS} windows, one every {options.window_stride} samples)"
         )
-
-    def model(start: str, delay_substeps: int, subset: _Windows) -> _Model:
-        return _Model(profile(start), delay_substeps, subset, options, float(sample_time_s), counts_per_rev)
-
-    candidates: list[Candidate] = []
-    screening = windows.subset(options.screening_windows)
-    best: tuple[float, str, int, np.ndarray] | None = None
-    for start in options.start_profiles:
-        for delay in options.delay_steps:
-            fit = model(start, delay * options.substeps, screening)
-            x, rms, evaluations = fit.fit(None, options.screening_evaluations)
-            candidates.append(Candidate(start, delay * options.substeps, len(screening.starts), rms, evaluations))
-            if best is None or rms < best[0]:
-                best = (rms, start, delay * options.substeps, x)
-    assert best is not None
-    _, start, delay_substeps, x_screen = best
-    refine = windows.subset(options.max_windows)
     n_global = len(FITTED_PARAMETERS) + 2
-    final: tuple[float, int, np.ndarray, _Model] | None = None
-    offsets = {round(f * options.substeps) for f in options.delay_refinement_periods}
-    for delay in sorted({max(0, delay_substeps + d) for d in offsets}):
-        fit = model(start, delay, refine)
+    candidates: list[Candidate] = []
+
+    def run(start: str, delay_substeps: int, subset: _Windows, x_global: np.ndarray | None, evaluations: int):
+        fit = _Model(profile(start), delay_substeps, subset, options, float(sample_time_s), counts_per_rev)
         x0 = fit.x0()
-        x0[:n_global] = x_screen[:n_global]
-        x, rms, evaluations = fit.fit(x0, options.max_evaluations)
-        candidates.append(Candidate(start, delay, len(refine.starts), rms, evaluations))
-        if final is None or rms < final[0]:
-            final = (rms, delay, x, fit)
-    assert final is not None
-    rms, delay, x, fit = final
+        if x_global is not None:
+            x0[:n_global] = x_global[:n_global]
+        x, rms, used = fit.fit(x0, evaluations)
+        candidates.append(Candidate(start, delay_substeps, len(subset.starts), rms, used))
+        return rms, x, fit
+
+    # 1. Screen every start profile at every whole-period delay.
+    screening = windows.subset(options.screening_windows)
+    screened = [
+        (run(start, delay * options.substeps, screening, None, options.screening_evaluations)[:2], start, delay)
+        for start in options.start_profiles
+        for delay in options.delay_steps
+    ]
+    (_, x_best), start, delay_steps = min(screened, key=lambda item: item[0][0])
+    delay = delay_steps * options.substeps
+    # 2. Climb sub-step by sub-step from the screened delay while the residual falls (within one period).
+    if options.refine_delay:
+        search = windows.subset(options.search_windows)
+        low, high = max(0, delay - options.substeps + 1), delay + options.substeps - 1
+        tried: dict[int, tuple[float, np.ndarray]] = {}
+
+        def score(d: int) -> float:
+            if d not in tried:
+                tried[d] = run(start, d, search, x_best, options.screening_evaluations)[:2]
+            return tried[d][0]
+
+        score(delay)
+        while True:
+            neighbours = [d for d in (delay - 1, delay + 1) if low <= d <= high]
+            step = min(neighbours, key=score) if neighbours else None
+            if step is None or score(step) >= score(delay):
+                break
+            delay = step
+        x_best = tried[delay][1]
+    # 3. The final fit at that delay on up to max_windows windows.
+    final = windows.subset(options.max_windows)
+    rms, x, fit = run(start, delay, final, x_best, options.max_evaluations)
     friction_nm, dead_zone_v = fit.actuator(x)
-    covered = np.unique((refine.starts[:, None] + np.arange(options.horizon_steps + 1)[None, :]).ravel())
+    covered = np.unique((final.starts[:, None] + np.arange(options.horizon_steps + 1)[None, :]).ravel())
     return Identification(
         params=fit.params(x),
         start_profile=start,
@@ -425,7 +453,7 @@ def identify(
         dead_zone_v=dead_zone_v,
         transport_delay_s=delay * float(sample_time_s) / options.substeps,
         rms_counts=rms,
-        windows=len(refine.starts),
+        windows=len(final.starts),
         samples=int(len(covered)),
         wall_s=time.perf_counter() - started,
         candidates=tuple(candidates),

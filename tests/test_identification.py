@@ -33,11 +33,13 @@ from rl_hil.plants.qube import COURSEWARE, TUTORIAL, QubeParameters
 
 REAL_STYLE = RealStyleConfig(enabled=True)  # courseware plant, 2 mN·m friction, 0.3 V dead zone, 0.5-count noise, 20 ms
 FAST = IdentificationOptions(
-    delay_steps=(0, 1, 2, 3), delay_refinement_periods=(0.0,), start_profiles=("tutorial",),
-    max_windows=100, screening_windows=30, screening_evaluations=25, max_evaluations=40,
+    delay_steps=(0, 1, 2, 3), refine_delay=False, start_profiles=("tutorial",),
+    max_windows=100, screening_windows=30, search_windows=40, screening_evaluations=25, max_evaluations=40,
 )  # fmt: skip
 """Fewer windows, delays and starts than the defaults, to keep the tests short: every fit starts from the
 tutorial profile, also the one of the courseware-based board (the harder start)."""
+HALF_PERIOD = RealStyleConfig(enabled=True, transport_delay_s=0.015)
+"""A delay between two whole periods: only the sub-step search finds it."""
 
 
 def _per_gravity(params: QubeParameters) -> dict[str, float]:
@@ -48,10 +50,10 @@ def _per_gravity(params: QubeParameters) -> dict[str, float]:
 
 @pytest.fixture(scope="module")
 def logged(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Two minutes of explored runs on each board: what the sim-to-real loop logs in two rounds."""
+    """One minute of explored runs on each board (6 episodes of 10 s, exploration σ = 1 V)."""
     root = tmp_path_factory.mktemp("identify")
     bags = {}
-    for name, real_style in (("real_style", REAL_STYLE), ("plain", RealStyleConfig())):
+    for name, real_style in (("real_style", REAL_STYLE), ("plain", RealStyleConfig()), ("half_period", HALF_PERIOD)):
         path = root / name
         lockstep_bag(
             path,
@@ -67,7 +69,20 @@ def logged(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def fits(logged: dict[str, Path]) -> dict[str, Identification]:
-    return {name: identify_dataset(build_dataset([bag], POLICY)[0], FAST) for name, bag in logged.items()}
+    return {name: identify_dataset(build_dataset([logged[name]], POLICY)[0], FAST) for name in ("real_style", "plain")}
+
+
+def test_the_sub_step_delay_search_finds_a_delay_between_whole_periods(logged: dict[str, Path]) -> None:
+    dataset, _ = build_dataset([logged["half_period"]], POLICY)
+    options = dataclasses.replace(FAST, refine_delay=True, delay_steps=(1, 2))
+    result = identify_dataset(dataset, options)
+    assert result.transport_delay_s == pytest.approx(HALF_PERIOD.transport_delay_s, abs=1.01e-3)
+    assert result.rms_counts < 1.0
+    searched = [c.delay_substeps for c in result.candidates if c.windows == options.search_windows]
+    assert len(searched) >= 3 and len(set(searched)) == len(searched)  # climbed, each delay fitted once
+    fitted, truth = _per_gravity(result.params), _per_gravity(COURSEWARE)
+    for name in truth:
+        assert fitted[name] == pytest.approx(truth[name], rel=0.05), name
 
 
 def test_the_fit_recovers_the_real_style_board(fits: dict[str, Identification]) -> None:
@@ -163,6 +178,7 @@ def test_a_bad_sample_time_is_refused() -> None:
         ({"delay_steps": (1, -1)}, "delay_steps"),
         ({"start_profiles": ("lab",)}, "unknown QUBE profile"),
         ({"horizon_steps": 0}, "horizon_steps"),
+        ({"max_windows": 5}, "max_windows"),
     ],
 )
 def test_bad_options_name_the_field(change: dict, match: str) -> None:
@@ -184,3 +200,20 @@ def test_the_boards_scalar_actuator_path_and_the_fits_array_path_agree(volts: fl
     friction = coulomb_friction_volts(rate, 0.002, 0.005)
     assert coulomb_friction_volts(np.array([rate]), 0.002, 0.005)[0] == pytest.approx(friction, rel=1e-15, abs=1e-300)
     assert abs(friction) <= 0.002 / 0.005 and (friction == 0.0 or (friction > 0) == (rate > 0))
+
+
+def test_no_delay_a_fit_can_try_reaches_a_command_of_another_episode() -> None:
+    from rl_hil.identification import _Model, _windows
+
+    states, volts, _ = _synthetic(samples=300)
+    episodes = np.repeat([0, 1, 2], 100)
+    options = IdentificationOptions(delay_steps=(1, 3), horizon_steps=10)
+    windows = _windows(states[:, :2], volts, episodes, options)
+    assert len(windows.starts) > 0
+    longest = (max(options.delay_steps) + 1) * options.substeps - 1  # the sub-step search's upper end
+    for delay in (0, longest):
+        model = _Model(TUTORIAL, delay, windows, options, 0.01, 2048)
+        used = model.command_index  # (sub-steps, windows): the sample whose command acts
+        assert (episodes[used] == episodes[windows.starts][None, :]).all()
+        predicted = windows.starts[:, None] + np.arange(options.horizon_steps + 1)[None, :]
+        assert (episodes[predicted] == episodes[windows.starts][:, None]).all()

@@ -4,8 +4,9 @@ The virtual board's real-style profile (:mod:`rl_hil.hal.virtual_qube`) applies 
 identification (:mod:`rl_hil.identification`) fits them with the same two functions, so the model
 fitted to a rig's logs is the model the board simulates.
 
-Both take a Python float (the board's scalar fast path) or a numpy array (a batch of windows) and
-do the same arithmetic on either.
+Both take a Python float (the board's scalar fast path; it returns a float) or a numpy array (a
+batch of windows; anything else, e.g. an int or a numpy scalar, takes this path and returns an
+array) and do the same arithmetic on either.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ def dead_zone(volts: Any, dead_zone_v: Any) -> Any:
         if dead_zone_v <= 0.0:
             return volts
         return 0.0 if abs(volts) <= dead_zone_v else volts - math.copysign(dead_zone_v, volts)
-    return np.where(np.abs(volts) <= dead_zone_v, 0.0, volts - np.copysign(dead_zone_v, volts))
+    zone = np.maximum(dead_zone_v, 0.0)  # a negative zone does nothing, as in the scalar path
+    return np.where(np.abs(volts) <= zone, 0.0, volts - np.copysign(zone, volts))
 
 
 def coulomb_friction_volts(theta_dot: Any, friction_nm: Any, torque_per_volt: Any) -> Any:
