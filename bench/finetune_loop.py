@@ -3,7 +3,7 @@
     python bench/finetune_loop.py [--loop lockstep|ros] [--seeds 0 1 2] [--rounds 5]
                                   [--collect-episodes 6] [--episode-s 10] [--eval-episodes 5]
                                   [--exploration-std-v 1.0] [--alpha 2.5] [--updates 5000]
-                                  [--sim-replay-fraction 0] [--out DIR] [--json PATH]
+                                  [--sim-replay-fraction 0] [--identify] [--out DIR] [--json PATH]
 
 Per seed, with the shipped swing-up policy (``models/ddpg_qube``) as the start:
 
@@ -18,6 +18,9 @@ Per seed, with the shipped swing-up policy (``models/ddpg_qube``) as the start:
    offline (:func:`rl_hil.finetune.finetune`, TD3+BC), export, redeploy. Logged data in all rounds
    together: rounds × collect episodes × episode length ≤ 10 min (checked).
 4. **after**: the evaluation episodes on the real-style board with the final policy.
+5. with ``--identify``: :func:`rl_hil.identification.identify_dataset` on all the seed's logged data
+   (what ``rl-hil identify`` prints): which plant, friction, dead zone and delay the logs show, next
+   to the simulation the policy trained in — what the gap is made of.
 
 Metric: the upright fraction of an episode (share of samples with |wrap(α)| < 10°), mean over the
 evaluation episodes; also time to upright (median, of episodes that got there) and cutoffs.
@@ -51,7 +54,9 @@ from rl_hil._validation import from_mapping  # noqa: E402
 from rl_hil.data.dataset import build_dataset  # noqa: E402
 from rl_hil.finetune import FinetuneOptions, finetune  # noqa: E402
 from rl_hil.hal.virtual_qube import VirtualQubeConfig  # noqa: E402
+from rl_hil.identification import IdentificationError, identify_dataset  # noqa: E402
 from rl_hil.lockstep import LockstepConfig, run_episodes  # noqa: E402
+from rl_hil.plants.qube import profile  # noqa: E402
 
 START_CHECKPOINT = ROOT / "models" / "ddpg_qube" / "agent.pt"
 """The shipped saved agent (weights, optimizers, options; no replay memory: --sim-replay-fraction needs a
@@ -152,6 +157,9 @@ def run_seed(args, seed: int, loop, out: Path) -> dict:
             flush=True,
         )
     row["after"] = loop.evaluate(policy, real_device, args.eval_episodes, eval_seed)
+    if args.identify:
+        row["identified"] = identified(dataset)
+        print(f"  seed {seed}: {describe_identified(row['identified'])}", flush=True)
     row["rounds"] = rounds
     row["final_policy"] = str(policy)
     gap = row["sim"]["upright_fraction"] - row["before"]["upright_fraction"]
@@ -159,6 +167,38 @@ def run_seed(args, seed: int, loop, out: Path) -> dict:
     row["recovered"] = (row["after"]["upright_fraction"] - row["before"]["upright_fraction"]) / gap if gap > 0 else None
     row["wall_s"] = time.perf_counter() - started
     return row
+
+
+def identified(dataset) -> dict:
+    """The identification of the seed's logged data, with its coefficients as ratios to the sim's."""
+    try:
+        result = identify_dataset(dataset)
+    except IdentificationError as error:
+        return {"error": str(error)}
+    plant = dataset.env_config.get("plant", "tutorial")
+    if not isinstance(plant, str):  # a parameter mapping, not a named profile: nothing to compare by name
+        return {**result.as_dict(), "constants_vs_sim": None}
+    sim = profile(plant).constants()
+    fitted = result.params.constants()
+    ratios = {
+        n: (getattr(fitted, n) / fitted.gravity_torque) / (getattr(sim, n) / sim.gravity_torque) for n in sim._fields
+    }
+    return {**result.as_dict(), "constants_vs_sim": ratios}
+
+
+def describe_identified(ident: dict) -> str:
+    if "error" in ident:
+        return f"identification refused: {ident['error']}"
+    ratios = ident["constants_vs_sim"]
+    if ratios is None:
+        return f"delay {ident['transport_delay_s'] * 1e3:.0f} ms, residual {ident['rms_counts']:.2f} counts"
+    return (
+        f"the logs show a {ident['transport_delay_s'] * 1e3:.0f} ms delay, a {ident['dead_zone_v']:.2f} V dead zone, "
+        f"{ident['coulomb_friction_nm'] * 1e3:.2f} mN·m arm friction; against the sim: torque per volt "
+        f"×{ratios['torque_per_volt']:.2f}, arm damping ×{ratios['arm_viscous']:.2f}, pendulum damping "
+        f"×{ratios['pendulum_viscous']:.1f} (per gravity torque); residual {ident['rms_counts']:.2f} counts, "
+        f"{ident['wall_s']:.0f} s"
+    )
 
 
 def format_table(rows: list[dict]) -> str:
@@ -198,6 +238,7 @@ def parse_args(argv=None):
     parser.add_argument("--alpha", type=float, default=2.5)
     parser.add_argument("--updates", type=int, default=5000)
     parser.add_argument("--sim-replay-fraction", type=float, default=0.0)
+    parser.add_argument("--identify", action="store_true", help="fit the plant to each seed's logged data too")
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "bench_finetune")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)

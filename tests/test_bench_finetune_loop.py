@@ -30,7 +30,7 @@ def test_a_short_lockstep_loop_runs_end_to_end(bench, tmp_path):
     out = tmp_path / "bench"
     code = bench.main(
         ["--seeds", "0", "--rounds", "2", "--collect-episodes", "1", "--episode-s", "3", "--eval-episodes", "1",
-         "--updates", "40", "--out", str(out)]
+         "--updates", "40", "--identify", "--out", str(out)]
     )  # fmt: skip
     payload = json.loads((out / "bench_finetune_loop.json").read_text())
     (row,) = payload["rows"]
@@ -44,6 +44,10 @@ def test_a_short_lockstep_loop_runs_end_to_end(bench, tmp_path):
     final = Path(row["final_policy"])
     assert final.is_file() and final.parent.name == "round1"
     assert math.isfinite(row["after"]["upright_fraction"])
+    # --identify: the logs show the real-style board's delay and its courseware motor, 2.5x the sim's torque per volt
+    identified = row["identified"]
+    assert identified["transport_delay_s"] == pytest.approx(0.02, abs=2e-3)
+    assert identified["constants_vs_sim"]["torque_per_volt"] == pytest.approx(2.52, rel=0.1)
 
 
 def test_the_ros_loop_cuts_episodes_at_the_gaps_between_answered_samples(bench, tmp_path):
