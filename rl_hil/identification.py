@@ -185,6 +185,8 @@ class Identification:
             "constants_per_gravity_torque": {
                 name: getattr(constants, name) / constants.gravity_torque for name in constants._fields
             },
+            # Train or validate on the identified plant: env_config: {plant: <this mapping>} (QubeEnvConfig).
+            "plant": dataclasses.asdict(self.params),
             "rms_counts": self.rms_counts,
             "windows": self.windows,
             "samples": self.samples,

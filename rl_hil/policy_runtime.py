@@ -52,13 +52,9 @@ class _EnvSupport:
 
 def _qube_support() -> _EnvSupport:
     from rl_hil.envs.qube import OBSERVATION_NAMES, QubeEnvConfig
-    from rl_hil.plants.qube import QubeParameters
 
     def build(resolved: Mapping[str, Any]) -> tuple[Any, Any]:
-        values = dict(resolved)
-        if isinstance(values.get("plant"), Mapping):  # a full parameter set rather than a profile name
-            values["plant"] = from_mapping(QubeParameters, values["plant"])
-        config = from_mapping(QubeEnvConfig, values)
+        config = from_mapping(QubeEnvConfig, dict(resolved))  # a plant mapping becomes QubeParameters there
         return config, config.observation
 
     return _EnvSupport(joints=2, observation_names=tuple(OBSERVATION_NAMES), build=build)

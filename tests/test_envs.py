@@ -676,3 +676,21 @@ def test_vector_env_autoresets_only_the_ended_sub_envs() -> None:
 def test_vector_env_rejects_bad_num_envs(num_envs: object) -> None:
     with pytest.raises(ConfigError, match="num_envs"):
         QubeSwingUpVectorEnv(num_envs=num_envs)  # type: ignore[arg-type]
+
+
+def test_the_plant_can_be_a_mapping_of_parameters_on_top_of_a_named_profile() -> None:
+    import dataclasses
+
+    from rl_hil.plants.qube import COURSEWARE
+
+    env = QubeSwingUpEnv({"plant": {"profile": "courseware", "motor_resistance_ohm": 8.36, "name": "identified"}})
+    assert env.config.parameters == dataclasses.replace(COURSEWARE, motor_resistance_ohm=8.36, name="identified")
+    # A full parameter set (an export's resolved env config, rl-hil identify's "plant") comes back as it was.
+    full = dataclasses.asdict(env.config.parameters)
+    assert QubeSwingUpEnv({"plant": full}).config.parameters == env.config.parameters
+    with pytest.raises(ConfigError, match=r"QubeEnvConfig.plant: QubeParameters has no field\(s\) \['motor_ohm'\]"):
+        QubeSwingUpEnv({"plant": {"motor_ohm": 8.4}})
+    with pytest.raises(ConfigError, match="QubeEnvConfig.plant: unknown QUBE profile 'lab'"):
+        QubeSwingUpEnv({"plant": {"profile": "lab"}})
+    with pytest.raises(ConfigError, match="QubeParameters.motor_resistance_ohm"):
+        QubeSwingUpEnv({"plant": {"motor_resistance_ohm": -1.0}})

@@ -18,6 +18,7 @@ from test_loop_bag import POLICY, lockstep_bag
 from rl_hil._validation import ConfigError
 from rl_hil.cli import main
 from rl_hil.data.dataset import build_dataset
+from rl_hil.envs.qube import QubeSwingUpEnv
 from rl_hil.hal.virtual_qube import RealStyleConfig, VirtualQubeConfig
 from rl_hil.identification import (
     FITTED_PARAMETERS,
@@ -115,6 +116,9 @@ def test_the_fit_of_a_plain_board_finds_the_tutorial_plant_and_no_actuator_effec
     payload = result.as_dict()
     assert set(payload["parameters"]) == set(FITTED_PARAMETERS)
     assert payload["parameters"]["motor_resistance_ohm"]["fitted"] == result.params.motor_resistance_ohm
+    # The identified plant is an env config a run can train or validate on.
+    plant = json.loads(json.dumps(payload["plant"]))
+    assert QubeSwingUpEnv({"plant": plant}).config.parameters == result.params
 
 
 def test_rl_hil_identify_prints_the_fit_and_writes_json(logged: dict[str, Path], tmp_path: Path, capsys) -> None:

@@ -59,6 +59,7 @@ Reset: hanging at rest plus uniform noise of ±``initial_noise`` on every state 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -194,7 +195,9 @@ class QubeEnvConfig:
     """Configuration of the swing-up task; defaults are the tutorial's."""
 
     plant: QubeParameters | str = "tutorial"
-    """A profile name (``tutorial`` or ``courseware``) or a full parameter set."""
+    """A profile name (``tutorial`` or ``courseware``) or a parameter set: a :class:`QubeParameters`, or
+    a mapping of its fields (what a config file, an export's resolved env config or ``rl-hil identify
+    --json`` holds), on top of the profile named by an optional ``profile`` key (default tutorial)."""
     sample_time_s: float = 0.01
     substeps: int = 10
     """RK4 steps per control period (10 → 1 ms)."""
@@ -213,13 +216,20 @@ class QubeEnvConfig:
     terminate_on_safety_limits: bool = False
 
     def __post_init__(self) -> None:
+        if isinstance(self.plant, Mapping):
+            values = dict(self.plant)
+            try:
+                base = profile(values.pop("profile", "tutorial"))
+                object.__setattr__(self, "plant", from_mapping(QubeParameters, values, base))
+            except ConfigError as error:
+                raise ConfigError(f"QubeEnvConfig.plant: {error}") from None
         if isinstance(self.plant, str):
             try:
                 profile(self.plant)
             except ConfigError as error:
                 raise ConfigError(f"QubeEnvConfig.plant: {error}") from None
         elif not isinstance(self.plant, QubeParameters):
-            raise ConfigError("QubeEnvConfig.plant must be a profile name or QubeParameters")
+            raise ConfigError("QubeEnvConfig.plant must be a profile name, QubeParameters or a mapping of its fields")
         require_positive(self, "sample_time_s")
         require_int(self, "substeps", minimum=1)
         require_int(self, "episode_steps", minimum=1)
