@@ -2,10 +2,13 @@
 
 Given a rig's logged samples (angles θ, α at the control rate) and the voltages commanded, fit
 
-- the plant's physical parameters that the dynamics can tell apart (``FITTED_PARAMETERS``: motor
-  resistance, arm and pendulum damping, arm and pendulum length; the rest stay at the start
-  profile's values — the dynamics only see the lumped coefficients of
-  :class:`rl_hil.plants.qube.QubeConstants`, up to one common scale, and these five move them),
+- five physical parameters of the plant (``FITTED_PARAMETERS``: motor resistance, arm and pendulum
+  damping, arm and pendulum length). The dynamics see only the eight lumped coefficients of
+  :class:`rl_hil.plants.qube.QubeConstants` up to one common scale, seven ratios; these five span
+  five of those seven directions, and the rest (masses, rotor inertia, radii, K_t, K_b) stay at
+  the start profile's values. Both named profiles share their masses, so between them this is
+  enough; a rig whose masses differ would leave part of its inertia ratios unexplained (a larger
+  residual says so),
 - arm Coulomb friction [N·m] and the voltage dead zone [V] (:mod:`rl_hil.plants.actuator`, the
   functions the virtual board's real-style profile runs),
 - the transport delay from command to effect [s],
