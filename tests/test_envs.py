@@ -688,6 +688,8 @@ def test_the_plant_can_be_a_mapping_of_parameters_on_top_of_a_named_profile() ->
     # A full parameter set (an export's resolved env config, rl-hil identify's "plant") comes back as it was.
     full = dataclasses.asdict(env.config.parameters)
     assert QubeSwingUpEnv({"plant": full}).config.parameters == env.config.parameters
+    # A name that is a profile's means that profile's values, not the tutorial's renamed.
+    assert QubeSwingUpEnv({"plant": {"name": "courseware"}}).config.parameters == COURSEWARE
     with pytest.raises(ConfigError, match=r"QubeEnvConfig.plant: QubeParameters has no field\(s\) \['motor_ohm'\]"):
         QubeSwingUpEnv({"plant": {"motor_ohm": 8.4}})
     with pytest.raises(ConfigError, match="QubeEnvConfig.plant: unknown QUBE profile 'lab'"):

@@ -75,7 +75,7 @@ from rl_hil._validation import (
     require_positive,
 )
 from rl_hil.envs.normalization import MinMax
-from rl_hil.plants.qube import QubeParameters, integrate, integrate_batch, profile, wrap_angle
+from rl_hil.plants.qube import PROFILES, QubeParameters, integrate, integrate_batch, profile, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -197,7 +197,8 @@ class QubeEnvConfig:
     plant: QubeParameters | str = "tutorial"
     """A profile name (``tutorial`` or ``courseware``) or a parameter set: a :class:`QubeParameters`, or
     a mapping of its fields (what a config file, an export's resolved env config or ``rl-hil identify
-    --json`` holds), on top of the profile named by an optional ``profile`` key (default tutorial)."""
+    --json`` holds), on top of the profile named by an optional ``profile`` key (else by ``name`` if
+    that is a profile's, else the tutorial's)."""
     sample_time_s: float = 0.01
     substeps: int = 10
     """RK4 steps per control period (10 → 1 ms)."""
@@ -219,7 +220,11 @@ class QubeEnvConfig:
         if isinstance(self.plant, Mapping):
             values = dict(self.plant)
             try:
-                base = profile(values.pop("profile", "tutorial"))
+                # The base: the ``profile`` key, else a ``name`` that is a profile's ({name: courseware}
+                # means the courseware values), else the tutorial's.
+                named = values.get("name")
+                default = named if isinstance(named, str) and named in PROFILES else "tutorial"
+                base = profile(values.pop("profile", default))
                 object.__setattr__(self, "plant", from_mapping(QubeParameters, values, base))
             except ConfigError as error:
                 raise ConfigError(f"QubeEnvConfig.plant: {error}") from None
