@@ -218,7 +218,7 @@ def run_identify(args: argparse.Namespace) -> int:
     print(format_identification(result))
     if args.json:
         write_json(args.json, {**result.as_dict(), "bags": [str(b) for b in args.bags], "dropped": report.as_dict()})
-        print(f"identification: {args.json}")
+        print(f"identification: {args.json} (its 'plant' is an env_config plant to train or validate on)")
     return 0
 
 
