@@ -139,13 +139,14 @@ class IdentificationOptions:
 
     @property
     def longest_delay_steps(self) -> int:
-        """The longest delay any fit can try, in whole control periods (rounded up)."""
+        """Whole control periods of command history a window needs: the longest screened delay, plus
+        one if the sub-step search may climb up to a period beyond it."""
         return max(self.delay_steps) + (1 if self.refine_delay else 0)
 
 
 @dataclass(frozen=True)
 class Candidate:
-    """One screening or refinement fit."""
+    """One fit: a screening fit, a step of the delay search or the final fit (tell them by ``windows``)."""
 
     start_profile: str
     delay_substeps: int
@@ -165,7 +166,7 @@ class Identification:
     dead_zone_v: float
     transport_delay_s: float
     rms_counts: float
-    """Residual of the refined fit, rms over all predicted angles [encoder counts]."""
+    """Residual of the final fit, rms over all predicted angles [encoder counts]."""
     windows: int
     samples: int
     """Samples the windows cover (each counted once)."""
