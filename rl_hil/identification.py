@@ -98,7 +98,7 @@ class IdentificationOptions:
     window_stride: int = 10
     """A window starts every this many samples."""
     max_windows: int = 600
-    """At most this many windows in the refinement (evenly spread over the logs)."""
+    """At most this many windows in the final fit (evenly spread over the logs)."""
     screening_windows: int = 60
     """Windows of the screening fits (every start profile and delay)."""
     search_windows: int = 150
