@@ -696,3 +696,121 @@ def test_the_plant_can_be_a_mapping_of_parameters_on_top_of_a_named_profile() ->
         QubeSwingUpEnv({"plant": {"profile": "lab"}})
     with pytest.raises(ConfigError, match="QubeParameters.motor_resistance_ohm"):
         QubeSwingUpEnv({"plant": {"motor_resistance_ohm": -1.0}})
+
+
+# -- actuator effects: transport delay, dead zone, Coulomb friction ---------------------------------
+
+EFFECTS = {"transport_delay_s": 0.03, "dead_zone_v": 0.3, "coulomb_friction_nm": 0.002}
+
+
+def _voltage_rollout(config: dict, commands: list[float], start=(0.01, math.pi - 0.1, 0.0, 0.0)) -> np.ndarray:
+    env = QubeSwingUpEnv(config)
+    env.reset(options={"state": start})
+    states = [env.state]
+    for volts in commands:
+        env.step([volts / 12.0])
+        states.append(env.state)
+    return np.array(states)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("transport_delay_s", -0.01),
+        ("transport_delay_s", 0.0155),
+        ("dead_zone_v", -0.1),
+        ("coulomb_friction_nm", -1e-3),
+    ],
+)
+def test_actuator_effects_reject_bad_values(field, value):
+    with pytest.raises(ConfigError, match=field):
+        QubeSwingUpEnv({field: value})
+
+
+def test_a_delay_of_whole_periods_is_the_plain_plant_fed_zeros_first():
+    rng = np.random.default_rng(3)
+    commands = list(rng.uniform(-12.0, 12.0, 60))
+    delayed = _voltage_rollout({"transport_delay_s": 0.03}, commands)
+    plain = _voltage_rollout({}, [0.0, 0.0, 0.0, *commands[:-3]])
+    np.testing.assert_array_equal(delayed, plain)  # same arithmetic, bit for bit
+
+
+def test_zero_effects_keep_the_plain_integrator():
+    commands = list(np.random.default_rng(4).uniform(-12.0, 12.0, 40))
+    explicit = _voltage_rollout({"transport_delay_s": 0.0, "dead_zone_v": 0.0, "coulomb_friction_nm": 0.0}, commands)
+    np.testing.assert_array_equal(explicit, _voltage_rollout({}, commands))
+
+
+def test_a_command_inside_the_dead_zone_does_nothing():
+    at_rest = (0.0, math.pi, 0.0, 0.0)
+    states = _voltage_rollout({"dead_zone_v": 0.3}, [0.29] * 50, start=at_rest)
+    np.testing.assert_allclose(states[-1], at_rest, atol=1e-12)  # sin(π) is 1e-16, not 0
+    assert abs(_voltage_rollout({}, [0.29] * 50, start=at_rest)[-1][0]) > 1e-3  # the plain plant moves
+
+
+def test_the_vector_env_applies_the_same_effects_with_a_sub_period_delay():
+    config = {**EFFECTS, "transport_delay_s": 0.015}
+    commands = np.random.default_rng(5).uniform(-12.0, 12.0, 80)
+    venv = QubeSwingUpVectorEnv(3, config)
+    venv.reset(seed=0)
+    start = np.array([0.01, math.pi - 0.1, 0.0, 0.0])
+    venv.state[:] = start[:, None]
+    scalar = _voltage_rollout(config, list(commands), start=tuple(start))
+    for k, volts in enumerate(commands):
+        venv.step(np.full(3, volts / 12.0))
+        np.testing.assert_allclose(venv.state, np.repeat(scalar[k + 1][:, None], 3, axis=1), atol=1e-9)
+
+
+def test_the_vector_env_clears_the_commands_in_flight_of_an_env_that_resets():
+    venv = QubeSwingUpVectorEnv(2, {**EFFECTS, "episode_steps": 5})
+    venv.reset(seed=1)
+    for _ in range(5):  # the fifth step truncates both and resets them in the same step
+        venv.step(np.ones(2))
+    assert np.all(venv._actuator.history == 0.0)
+
+
+def _board_vs_env(board_effects: dict, env_effects: dict) -> float:
+    """Max |angle| difference over 2 s between the virtual board (true state, no encoder noise) and
+    the env, both fed the same random commands."""
+    import dataclasses
+
+    from rl_hil.hal.device import DeviceConfig, create_device
+    from rl_hil.hal.virtual_qube import RealStyleConfig, VirtualQubeConfig
+
+    start = (0.01, math.pi - 0.1, 0.0, 0.0)
+    board = VirtualQubeConfig(
+        real_style=RealStyleConfig(enabled=True, profile="tutorial", encoder_noise_counts=0.0, **board_effects),
+        state_rate_hz=100.0,
+        initial_state=start,
+        seed=0,
+    )
+    device = create_device(
+        DeviceConfig(backend="sim", voltage_limit_v=12.0, sim={**dataclasses.asdict(board), "step_s": 0.01})
+    )
+    env = QubeSwingUpEnv({"plant": "tutorial", **env_effects})
+    env.reset(options={"state": start})
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    device.open()
+    try:
+        device.enable()
+        for k in range(200):
+            device.read()
+            worst = max(worst, float(np.abs(np.array(device.device.state[:2]) - np.array(env.state[:2])).max()))
+            volts = float(rng.uniform(-12.0, 12.0)) if k % 20 < 10 else 0.5
+            device.write_voltage(volts)
+            env.step([volts / 12.0])
+    finally:
+        device.close()
+    return worst
+
+
+def test_the_env_with_the_boards_effects_tracks_the_real_style_board():
+    """The training env's effects are the board's: with them the env follows the board as closely as
+    the plain env follows the plain board (the HAL's timing adds a little), without one it does not."""
+    none = {"transport_delay_s": 0.0, "dead_zone_v": 0.0, "coulomb_friction_nm": 0.0}
+    baseline = _board_vs_env(none, none)
+    matched = _board_vs_env(EFFECTS, EFFECTS)
+    assert matched < 1.5 * baseline + 0.005
+    for missing in EFFECTS:
+        assert _board_vs_env(EFFECTS, {**EFFECTS, missing: 0.0}) > 5 * matched, missing

@@ -52,6 +52,12 @@ last reward is charged ``termination_penalty`` (100). The tutorial trains withou
 agent learned to keep the arm inside its limit but had not learned to swing up after 75,000 steps,
 where the same config without termination swings up by 60,000.
 
+Actuator effects, off by default: ``transport_delay_s`` (whole sub-steps; the plant sees 0 V until
+the first command arrives), ``dead_zone_v`` and ``coulomb_friction_nm``, applied per sub-step with the
+functions the virtual board's real-style profile runs (:mod:`rl_hil.plants.actuator`), so that the
+simulation of an identified rig (``rl-hil identify --json``: its ``env_config``) is that rig's. The
+reward charges the commanded voltage, as the logged-data reward does (:mod:`rl_hil.data.dataset`).
+
 Reset: hanging at rest plus uniform noise of ±``initial_noise`` on every state entry (rad, rad/s);
 ``initial_alpha_rad`` moves the nominal start (0 gives a balance task).
 """
@@ -75,7 +81,8 @@ from rl_hil._validation import (
     require_positive,
 )
 from rl_hil.envs.normalization import MinMax
-from rl_hil.plants.qube import PROFILES, QubeParameters, integrate, integrate_batch, profile, wrap_angle
+from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone
+from rl_hil.plants.qube import PROFILES, QubeParameters, integrate, integrate_batch, profile, rk4_step, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -212,6 +219,16 @@ class QubeEnvConfig:
     the upright states from the first episode. ``rl-hil sim`` turns it off; the trainer's evaluator
     inherits the training env_config, so set ``exploring_starts: false`` in ``evaluator.env_config``."""
     actuator_noise_std_v: float = 0.0
+    transport_delay_s: float = 0.0
+    """Delay from a command to its effect on the plant [s], a whole number of sub-steps
+    (``sample_time_s / substeps``); the plant sees 0 V until the first command arrives. 0 = the
+    tutorial's plant. With the two below, the real-style board's effects (:mod:`rl_hil.hal.virtual_qube`),
+    so a simulation of an identified rig (``rl-hil identify``) trains against what the rig does."""
+    dead_zone_v: float = 0.0
+    """|V| below this does nothing, above it V is reduced by it [V] (:func:`rl_hil.plants.actuator.dead_zone`)."""
+    coulomb_friction_nm: float = 0.0
+    """Arm Coulomb friction torque [N·m], per sub-step from the rate at its start
+    (:func:`rl_hil.plants.actuator.coulomb_friction_volts`)."""
     reward: QubeRewardWeights = field(default_factory=QubeRewardWeights)
     observation: QubeObservationScales = field(default_factory=QubeObservationScales)
     terminate_on_safety_limits: bool = False
@@ -239,7 +256,15 @@ class QubeEnvConfig:
         require_int(self, "substeps", minimum=1)
         require_int(self, "episode_steps", minimum=1)
         require_finite(self, "initial_alpha_rad")
-        require_non_negative(self, "initial_noise", "actuator_noise_std_v")
+        require_non_negative(
+            self, "initial_noise", "actuator_noise_std_v", "transport_delay_s", "dead_zone_v", "coulomb_friction_nm"
+        )
+        substep_s = self.sample_time_s / self.substeps
+        if abs(self.transport_delay_s / substep_s - round(self.transport_delay_s / substep_s)) > 1e-6:
+            raise ConfigError(
+                f"QubeEnvConfig.transport_delay_s must be a whole number of sub-steps ({substep_s * 1e3:g} ms), "
+                f"got {self.transport_delay_s!r}"
+            )
         for name in ("terminate_on_safety_limits", "exploring_starts"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"QubeEnvConfig.{name} must be true or false")
@@ -250,6 +275,55 @@ class QubeEnvConfig:
     @property
     def parameters(self) -> QubeParameters:
         return profile(self.plant) if isinstance(self.plant, str) else self.plant
+
+    @property
+    def delay_substeps(self) -> int:
+        """The transport delay in sub-steps."""
+        return round(self.transport_delay_s * self.substeps / self.sample_time_s)
+
+    @property
+    def has_actuator_effects(self) -> bool:
+        """Whether a delay, dead zone or friction is set (else the plain integrator runs)."""
+        return self.transport_delay_s > 0.0 or self.dead_zone_v > 0.0 or self.coulomb_friction_nm > 0.0
+
+
+class _Actuator:
+    """The commands in flight and the per-sub-step voltage that acts (delay, dead zone, friction).
+
+    A delay of D = q·S + r sub-steps (S per period) means sub-steps j < r of period k act on the
+    command of period k − q − 1 and the rest on that of period k − q. Works on one env (floats) or a
+    batch (arrays of shape (N,)) with the same arithmetic; commands before the first are 0 V.
+    """
+
+    def __init__(self, config: QubeEnvConfig, k: Any, shape: tuple[int, ...] = ()) -> None:
+        self.config, self._k = config, k
+        self.whole, self.part = divmod(config.delay_substeps, config.substeps)
+        self.history = np.zeros((self.whole + 2, *shape))
+        """history[-1] is the newest command, history[-1 - i] the one i periods before [V]."""
+
+    def reset(self, mask: Any = None) -> None:
+        if mask is None:
+            self.history[...] = 0.0
+        else:
+            self.history[:, mask] = 0.0
+
+    def advance(self, state: Any, command: Any, sin: Any, cos: Any) -> Any:
+        """One control period from ``state`` (θ, α, θ̇, α̇) with ``command`` [V] issued at its start."""
+        cfg, k = self.config, self._k
+        self.history = np.roll(self.history, -1, axis=0)
+        self.history[-1] = command
+        scalar = self.history.ndim == 1
+        older, newer = self.history[-2 - self.whole], self.history[-1 - self.whole]
+        if scalar:
+            older, newer = float(older), float(newer)
+        th, al, td, ad = state
+        dt = cfg.sample_time_s / cfg.substeps
+        for j in range(cfg.substeps):
+            volts = dead_zone(older if j < self.part else newer, cfg.dead_zone_v)
+            if cfg.coulomb_friction_nm > 0.0:
+                volts = volts - coulomb_friction_volts(td, cfg.coulomb_friction_nm, k.torque_per_volt)
+            th, al, td, ad = rk4_step(th, al, td, ad, volts, dt, k, sin, cos)
+        return th, al, td, ad
 
 
 def _action_spaces() -> tuple[gym.spaces.Box, gym.spaces.Box]:
@@ -278,6 +352,7 @@ class QubeSwingUpEnv(gym.Env):
         self.action_space, self.observation_space = _action_spaces()
         self.action_map = MinMax.symmetric(self.params.voltage_limit_v)
         self._k = self.params.constants()
+        self._actuator = _Actuator(self.config, self._k) if self.config.has_actuator_effects else None
         self.state: tuple[float, float, float, float] = (0.0, math.pi, 0.0, 0.0)
         self._step = 0
 
@@ -299,6 +374,8 @@ class QubeSwingUpEnv(gym.Env):
             state = (float(noise[0]), alpha, float(noise[2]), float(noise[3]))
         self.state = state  # type: ignore[assignment]
         self._step = 0
+        if self._actuator is not None:
+            self._actuator.reset()
         return qube_observation(*state, cfg.observation), {"state": np.array(state)}
 
     def step(self, action: Any):
@@ -312,7 +389,10 @@ class QubeSwingUpEnv(gym.Env):
             voltage += float(self.np_random.normal(0.0, cfg.actuator_noise_std_v))
         limit = self.params.voltage_limit_v
         voltage = min(max(voltage, -limit), limit)
-        self.state = th, al, td, ad = integrate(self.state, voltage, cfg.sample_time_s, cfg.substeps, self._k)
+        if self._actuator is None:
+            self.state = th, al, td, ad = integrate(self.state, voltage, cfg.sample_time_s, cfg.substeps, self._k)
+        else:
+            self.state = th, al, td, ad = self._actuator.advance(self.state, voltage, math.sin, math.cos)
         self._step += 1
         reward = float(qube_reward(th, al, td, ad, voltage, cfg.reward))
         terminated = bool(cfg.terminate_on_safety_limits and (out_of_band or abs(th) > self.params.arm_limit_rad))
@@ -348,6 +428,7 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_map = MinMax.symmetric(self.params.voltage_limit_v)
         self._k = self.params.constants()
+        self._actuator = _Actuator(self.config, self._k, (num_envs,)) if self.config.has_actuator_effects else None
         self.state = np.zeros((4, num_envs))
         self.steps = np.zeros(num_envs, dtype=np.int64)
         self._rng = np.random.default_rng()
@@ -368,6 +449,8 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
             self._rng = np.random.default_rng(seed)
         self.state = self._initial_states(self.num_envs)
         self.steps[:] = 0
+        if self._actuator is not None:
+            self._actuator.reset()
         return self._observe(self.state), {}
 
     def step(self, actions: np.ndarray):
@@ -381,7 +464,10 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
             voltage = voltage + self._rng.normal(0.0, cfg.actuator_noise_std_v, size=self.num_envs)
         limit = self.params.voltage_limit_v
         voltage = np.clip(voltage, -limit, limit)
-        self.state = integrate_batch(self.state, voltage, cfg.sample_time_s, cfg.substeps, self._k)
+        if self._actuator is None:
+            self.state = integrate_batch(self.state, voltage, cfg.sample_time_s, cfg.substeps, self._k)
+        else:
+            self.state = np.stack(self._actuator.advance(tuple(self.state), voltage, np.sin, np.cos))
         self.steps += 1
         th, al, td, ad = self.state
         reward = qube_reward(th, al, td, ad, voltage, cfg.reward)
@@ -399,5 +485,7 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
             info["_final_obs"] = done.copy()
             self.state[:, done] = self._initial_states(int(done.sum()))
             self.steps[done] = 0
+            if self._actuator is not None:
+                self._actuator.reset(done)
             obs[done] = self._observe(self.state[:, done])
         return obs, reward, terminated, truncated, info
