@@ -68,10 +68,11 @@ MAX_LOGGED_S = 600.0
 TARGET_RECOVERY = 0.8
 
 
-def real_style_device() -> VirtualQubeConfig:
+def real_style_device(path: Path = REAL_STYLE_DEVICE) -> VirtualQubeConfig:
+    """The board the policy is deployed on, from a device YAML (``config/devices/``)."""
     import yaml
 
-    return from_mapping(VirtualQubeConfig, yaml.safe_load(REAL_STYLE_DEVICE.read_text()))
+    return from_mapping(VirtualQubeConfig, yaml.safe_load(Path(path).read_text()))
 
 
 def summarize(results) -> dict:
@@ -114,7 +115,7 @@ class LockstepLoop:
 def run_seed(args, seed: int, loop, out: Path) -> dict:
     started = time.perf_counter()
     sim_device = VirtualQubeConfig()
-    real_device = real_style_device()
+    real_device = real_style_device(args.device)
     eval_seed = 10_000 + seed  # evaluation starts differ from the collection starts
     row: dict = {"seed": seed}
     row["sim"] = loop.evaluate(START_POLICY, sim_device, args.eval_episodes, eval_seed)
@@ -226,6 +227,12 @@ def format_table(rows: list[dict]) -> str:
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--loop", choices=("lockstep", "ros"), default="lockstep")
+    parser.add_argument(
+        "--device",
+        type=Path,
+        default=REAL_STYLE_DEVICE,
+        help="device YAML of the board to deploy on (default: the real-style board)",
+    )
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--collect-episodes", type=int, default=6)
