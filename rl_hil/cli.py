@@ -7,7 +7,8 @@
     rl-hil validate qube-swingup [--profile P]     energy swing-up from hanging
     rl-hil dataset BAG... --policy EXPORT          transitions rebuilt from loop bags (docs/data.md)
     rl-hil replay BAG... --policy EXPORT           a candidate policy replayed offline on logged runs
-    rl-hil finetune CHECKPOINT BAG... [--out DIR]  TD3+BC fine-tuning from logged runs (docs/finetune.md)
+    rl-hil finetune CHECKPOINT BAG... [--out DIR]  fine-tuning from logged runs (TD3+BC, or --method
+                                                   identified-sim: in a simulation of the rig; docs/finetune.md)
     rl-hil identify BAG... --policy EXPORT         the plant, friction, dead zone and delay fitted to logged runs
 
 The baselines print a metrics table and write a PNG of the response and a JSON of the metrics under
@@ -218,7 +219,7 @@ def run_identify(args: argparse.Namespace) -> int:
     print(format_identification(result))
     if args.json:
         write_json(args.json, {**result.as_dict(), "bags": [str(b) for b in args.bags], "dropped": report.as_dict()})
-        print(f"identification: {args.json} (its 'plant' is an env_config plant to train or validate on)")
+        print(f"identification: {args.json} (its 'env_config' simulates the identified rig: train or validate on it)")
     return 0
 
 
@@ -274,16 +275,21 @@ def run_replay_live(bags: Sequence[Path], speed: float | None) -> int:
 
 def run_finetune(args: argparse.Namespace) -> int:
     """``rl-hil finetune CHECKPOINT BAG…``: transitions from the bags (rebuilt with the checkpoint's own
-    observation and reward), TD3+BC offline, a new checkpoint + export + report in ``--out``."""
+    observation and reward), TD3+BC offline or training in the simulation of the rig identified from
+    them (``--method identified-sim``), a new checkpoint + export + report in ``--out``."""
     import pickle
     import tempfile
 
     from rl_hil._validation import ConfigError
     from rl_hil.data.dataset import DatasetError, build_dataset
     from rl_hil.finetune import FinetuneError, FinetuneOptions, finetune
+    from rl_hil.sim_finetune import SimFinetuneOptions, finetune_in_simulation
     from rl_hil.training.deploy import export_checkpoint
 
     try:
+        sim_options = SimFinetuneOptions(
+            episodes=args.sim_episodes, exploration_std=args.sim_exploration_std, seed=args.seed
+        )
         options = FinetuneOptions(
             alpha=args.alpha,
             updates=args.updates,
@@ -308,7 +314,10 @@ def run_finetune(args: argparse.Namespace) -> int:
                     flush=True,
                 )
 
-        result = finetune(args.checkpoint, dataset, args.out, options, progress=progress)
+        if args.method == "identified-sim":
+            result = finetune_in_simulation(args.checkpoint, dataset, args.out, sim_options, progress=True)
+        else:
+            result = finetune(args.checkpoint, dataset, args.out, options, progress=progress)
     except (
         ConfigError,
         DatasetError,
@@ -321,6 +330,17 @@ def run_finetune(args: argparse.Namespace) -> int:
     ) as error:
         print(f"rl-hil finetune: {error}", file=sys.stderr)
         return 2
+    if args.method == "identified-sim":
+        summary = result.summary
+        ident = summary["env_config"]
+        print(
+            f"identified: delay {ident['transport_delay_s'] * 1e3:.0f} ms, dead zone {ident['dead_zone_v']:.2f} V, "
+            f"friction {ident['coulomb_friction_nm'] * 1e3:.2f} mN·m; {summary['episodes']} episodes in its simulation, "
+            f"{summary['wall_time_s']:.0f} s; kept the agent of episode {summary['best_episode']} "
+            f"(evaluation {summary['best_evaluation']:.1f}{', the start agent' if summary['kept_start_agent'] else ''})"
+        )
+        print(f"checkpoint {result.checkpoint}\nexport     {result.export}\nreport     {result.report}")
+        return 0
     shift = result.summary["action_shift_vs_original_policy"]
     print(
         f"fine-tuned in {result.summary['wall_time_s']:.1f} s: action shift vs the original policy mean {shift['mean']:.3f} "
@@ -365,7 +385,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bringup.add_argument("bringup_args", nargs=argparse.REMAINDER, help="see rl-hil bringup --help")
 
-    tune = sub.add_parser("finetune", help="fine-tune a checkpoint offline from logged loop bags (TD3+BC)")
+    tune = sub.add_parser(
+        "finetune",
+        help="fine-tune a checkpoint from logged loop bags: offline TD3+BC, or in a simulation of the rig identified from them",
+    )
     tune.add_argument("checkpoint", type=Path, help="training checkpoint or saved agent (ddpg, td3)")
     tune.add_argument("bags", type=Path, nargs="+", help="rosbag2 directories written by the recorder")
     tune.add_argument("--out", type=Path, default=Path("out/finetune"))
@@ -376,6 +399,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--sim-replay-fraction", type=float, default=0.0, help="share of each batch from the checkpoint's replay"
     )
     tune.add_argument("--seed", type=int, default=0)
+    tune.add_argument(
+        "--method",
+        choices=("td3bc", "identified-sim"),
+        default="td3bc",
+        help="td3bc: offline on the logged transitions; identified-sim: fit the rig to the logs (rl-hil identify) "
+        "and continue training in its simulation, the logged transitions in the replay memory",
+    )
+    tune.add_argument("--sim-episodes", type=int, default=60, help="identified-sim: training episodes")
+    tune.add_argument(
+        "--sim-exploration-std", type=float, default=0.3, help="identified-sim: exploration noise std at the start"
+    )
 
     export = sub.add_parser("export", help="write the self-contained numpy policy of a checkpoint")
     export.add_argument("checkpoint", type=Path)

@@ -348,7 +348,7 @@ def finetune(
     import torch
 
     from rl_hil.agents.base import flush_denormal
-    from rl_hil.training.deploy import agent_from_checkpoint, export_checkpoint
+    from rl_hil.training.deploy import agent_from_checkpoint
 
     options = from_mapping(FinetuneOptions, options or {})
     checkpoint = Path(checkpoint)
@@ -451,37 +451,52 @@ def finetune(
         "bags": [str(p) for p in getattr(dataset, "bag_paths", ()) or ()],
     }
 
-    # Staged in a fresh directory next to out_dir and moved in file by file at the end, so a failure
-    # (an export that refuses, a full disk) leaves out_dir as it was.
+    provenance = {
+        "from_checkpoint": str(checkpoint),
+        "updates": options.updates,
+        "logged_transitions": len(logged),
+        "bags": summary["bags"],
+    }
+    new_payload = {
+        **{k: v for k, v in payload.items() if k != "agent_state"},
+        "agent_state": agent.state_dict(include_buffer=False),
+        "finetuned": list(payload.get("finetuned", [])) + [provenance],
+    }
+    return write_outputs(new_payload, summary, out_dir, plot=plot_report)
+
+
+OUTPUT_FILES = ("checkpoint.pt", "policy.npz", "finetune_report.json", "finetune.png")
+"""What a fine-tuning writes into its ``out_dir``, all or nothing."""
+
+
+def write_outputs(payload: dict, summary: dict, out_dir: Path, *, plot: Any) -> FinetuneResult:
+    """Write a fine-tuned agent: ``payload`` (a checkpoint in the trainer's format) as
+    ``checkpoint.pt``, its export ``policy.npz``, ``summary`` as ``finetune_report.json`` and
+    ``plot(summary, path)``'s figure. Staged in a fresh directory next to ``out_dir`` and moved in
+    file by file at the end, so a failure (an export that refuses, a full disk) leaves ``out_dir`` as
+    it was."""
     import shutil
     import tempfile
 
+    import torch
+
+    from rl_hil.training.deploy import export_checkpoint
+
+    out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
         staged_checkpoint = staging / "checkpoint.pt"
-        provenance = {
-            "from_checkpoint": str(checkpoint),
-            "updates": options.updates,
-            "logged_transitions": len(logged),
-            "bags": summary["bags"],
-        }
-        new_payload = {
-            **{k: v for k, v in payload.items() if k != "agent_state"},
-            "agent_state": agent.state_dict(include_buffer=False),
-            "finetuned": list(payload.get("finetuned", [])) + [provenance],
-        }
-        torch.save(new_payload, staged_checkpoint)
+        torch.save(payload, staged_checkpoint)
         export_checkpoint(staged_checkpoint, staging / "policy.npz", checkpoint_name=out_dir / "checkpoint.pt")
-        (staging / "finetune_report.json").write_text(json.dumps(summary, indent=2))
-        plot_report(summary, staging / "finetune.png")
+        (staging / "finetune_report.json").write_text(json.dumps(summary, indent=2, default=str))
+        plot(summary, staging / "finetune.png")
         out_dir.mkdir(parents=True, exist_ok=True)
-        for name in ("checkpoint.pt", "policy.npz", "finetune_report.json", "finetune.png"):
+        for name in OUTPUT_FILES:
             (staging / name).replace(out_dir / name)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    new_checkpoint, export, report = out_dir / "checkpoint.pt", out_dir / "policy.npz", out_dir / "finetune_report.json"
-    return FinetuneResult(new_checkpoint, export, report, summary)
+    return FinetuneResult(out_dir / "checkpoint.pt", out_dir / "policy.npz", out_dir / "finetune_report.json", summary)
 
 
 def plot_report(report: dict, out: Path) -> Path:

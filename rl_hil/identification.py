@@ -173,6 +173,17 @@ class Identification:
     wall_s: float
     candidates: tuple[Candidate, ...] = field(default_factory=tuple)
 
+    def env_config(self, substep_s: float = 1e-3) -> dict[str, Any]:
+        """The QUBE env config of a simulation of the identified rig: the plant as a parameter mapping,
+        the delay (rounded to whole env sub-steps of ``substep_s``), dead zone and friction
+        (:class:`rl_hil.envs.qube.QubeEnvConfig`). Merge it over a training config's env_config."""
+        return {
+            "plant": dataclasses.asdict(self.params),
+            "transport_delay_s": round(self.transport_delay_s / substep_s) * substep_s,
+            "dead_zone_v": self.dead_zone_v,
+            "coulomb_friction_nm": self.coulomb_friction_nm,
+        }
+
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready: fitted values, the start profile's values beside them, the lumped constants."""
         start = profile(self.start_profile)
@@ -189,8 +200,10 @@ class Identification:
             "constants_per_gravity_torque": {
                 name: getattr(constants, name) / constants.gravity_torque for name in constants._fields
             },
-            # Train or validate on the identified plant: env_config: {plant: <this mapping>} (QubeEnvConfig).
+            # Train or validate on the identified plant: env_config: {plant: <this mapping>} (QubeEnvConfig),
+            # or on the identified rig, actuator effects included: env_config: <env_config>.
             "plant": dataclasses.asdict(self.params),
+            "env_config": self.env_config(),
             "rms_counts": self.rms_counts,
             "windows": self.windows,
             "samples": self.samples,

@@ -101,6 +101,12 @@ def test_the_fit_recovers_the_real_style_board(fits: dict[str, Identification]) 
     assert all(rms > 2 * result.rms_counts for delay, rms in screened.items() if delay != 20)
     text = format_identification(result)
     assert all(name in text for name in FITTED_PARAMETERS) and "transport_delay_s" in text
+    # Its env_config (also in the JSON) is a simulation of the rig: plant and actuator effects.
+    env_config = json.loads(json.dumps(result.as_dict()["env_config"]))
+    simulated = QubeSwingUpEnv(env_config).config
+    assert simulated.parameters == result.params
+    assert simulated.delay_substeps == 20
+    assert (simulated.dead_zone_v, simulated.coulomb_friction_nm) == (result.dead_zone_v, result.coulomb_friction_nm)
 
 
 def test_the_fit_of_a_plain_board_finds_the_tutorial_plant_and_no_actuator_effects(

@@ -301,7 +301,7 @@ class Trainer:
                 self.episode += 1
                 rewards.append(episode_reward)
                 steps.append(t)
-                evaluation = self._evaluate() if self._evaluation_due() else None
+                evaluation = self.evaluate() if self._evaluation_due() else None
                 wall = time.monotonic() - start
                 record = EpisodeRecord(
                     episode=self.episode,
@@ -372,7 +372,7 @@ class Trainer:
     def _evaluation_due(self) -> bool:
         return self.evaluator is not None and self.episode % self.evaluator.evaluation_frequency == 0
 
-    def _evaluate(self) -> float:
+    def evaluate(self) -> float:
         """The evaluator's greedy episodes (rlEvaluator): no noise, nothing stored, no update, and no
         draw from the agent's generators, so training continues exactly as without them."""
         ev, agent, env = self.evaluator, self.agent, self.eval_env

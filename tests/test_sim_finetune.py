@@ -1,0 +1,138 @@
+"""Fine-tuning in a simulation of the identified rig (rl_hil.sim_finetune): outputs, the kept agent,
+the replay memory, errors. Short runs (a few 50-step episodes); the full loop is bench/finetune_loop.py."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from rl_hil._validation import ConfigError
+from rl_hil.agents.export import load_policy
+from rl_hil.envs.qube import OBSERVATION_NAMES
+from rl_hil.finetune import FinetuneError
+from rl_hil.sim_finetune import SimFinetuneOptions, finetune_in_simulation
+from rl_hil.training.deploy import agent_from_checkpoint
+from rl_hil.training.trainer import Trainer
+
+ROOT = Path(__file__).resolve().parents[1]
+SAVED_AGENT = ROOT / "models" / "ddpg_qube" / "agent.pt"
+RIG = {"transport_delay_s": 0.02, "dead_zone_v": 0.3, "coulomb_friction_nm": 0.002}
+SHORT = {"episodes": 2, "episode_steps": 50, "evaluation_every": 1, "evaluation_episodes": 1, "evaluation_steps": 50}
+
+
+def _dataset(n: int = 120, episodes: int = 2, **overrides) -> SimpleNamespace:
+    rng = np.random.default_rng(0)
+    theta, alpha = rng.uniform(-1, 1, n), rng.uniform(-math.pi, math.pi, n)
+    obs = np.stack(
+        [np.sin(theta), np.cos(theta), np.sin(alpha), np.cos(alpha), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)], -1
+    ).astype(np.float32)
+    values = dict(
+        observations=obs,
+        actions=rng.uniform(-1, 1, (n, 1)).astype(np.float32),
+        rewards=rng.normal(0, 0.1, n).astype(np.float32),
+        next_observations=np.roll(obs, -1, axis=0),
+        terminated=np.zeros(n, bool),
+        truncated=np.zeros(n, bool),
+        episode_ids=np.repeat(np.arange(episodes), n // episodes),
+        observation_names=OBSERVATION_NAMES,
+        env_id="rl_hil/QubeSwingUp-v0",
+        bag_paths=(),
+    )
+    values.update(overrides)
+    return SimpleNamespace(**values)
+
+
+def _scripted_evaluations(monkeypatch, values):
+    """Trainer.evaluate returns ``values`` in turn (the start agent's first)."""
+    scores = iter(values)
+    monkeypatch.setattr(Trainer, "evaluate", lambda self: next(scores))
+
+
+def test_outputs_carry_the_rigs_env_config_and_provenance(tmp_path):
+    result = finetune_in_simulation(SAVED_AGENT, _dataset(), tmp_path / "out", SHORT, env_config=RIG)
+    for name in ("checkpoint.pt", "policy.npz", "finetune_report.json", "finetune.png"):
+        assert (tmp_path / "out" / name).is_file()
+    assert (tmp_path / "out" / "sim_training" / "episodes.csv").is_file()
+    assert not (tmp_path / "out" / "sim_training" / "checkpoint.pt").exists()
+    _, config, env, payload = agent_from_checkpoint(result.checkpoint)
+    assert payload["agent_state"]["buffer"] is None
+    assert payload["finetuned"][-1]["method"] == "identified_simulation"
+    assert payload["finetuned"][-1]["from_checkpoint"] == str(SAVED_AGENT)
+    assert env.config.transport_delay_s == 0.02 and env.config.dead_zone_v == 0.3
+    assert config.env_config["plant"] == "tutorial"  # the checkpoint's own keys stay
+    policy = load_policy(result.export)
+    assert policy.metadata["env_config_resolved"]["coulomb_friction_nm"] == 0.002
+    summary = result.summary
+    assert summary["episodes"] == 2 and summary["env_steps"] == 100
+    assert summary["prefilled_transitions"] == 120
+    assert [e["episode"] for e in summary["evaluations"]] == [60, 61, 62]  # the start agent's, then each episode's
+
+
+def test_the_start_agent_is_kept_when_no_trained_agent_scores_higher(tmp_path, monkeypatch):
+    _scripted_evaluations(monkeypatch, [10.0, 1.0, 2.0])
+    result = finetune_in_simulation(SAVED_AGENT, _dataset(), tmp_path / "out", SHORT, env_config=RIG)
+    assert result.summary["kept_start_agent"] and result.summary["best_episode"] == 60
+    obs = _dataset(n=8).observations
+    start = load_policy(ROOT / "models" / "ddpg_qube" / "policy.npz")
+    np.testing.assert_array_equal(load_policy(result.export)(obs), start(obs))
+
+
+def test_the_best_evaluated_agent_is_kept_not_the_last(tmp_path, monkeypatch):
+    _scripted_evaluations(monkeypatch, [0.0, 5.0, 1.0])
+    options = {**SHORT, "episodes": 2}
+    result = finetune_in_simulation(SAVED_AGENT, _dataset(), tmp_path / "out", options, env_config=RIG)
+    assert result.summary["best_episode"] == 61 and not result.summary["kept_start_agent"]
+    _, _, _, payload = agent_from_checkpoint(result.checkpoint)
+    assert payload["episode"] == 61
+
+
+def test_without_prefill_the_replay_memory_starts_empty(tmp_path):
+    result = finetune_in_simulation(
+        SAVED_AGENT, _dataset(), tmp_path / "out", {**SHORT, "prefill_logged": False}, env_config=RIG
+    )
+    assert result.summary["prefilled_transitions"] == 0
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (
+            {
+                "observations": np.zeros((0, 6), np.float32),
+                "actions": np.zeros((0, 1), np.float32),
+                "rewards": np.zeros(0, np.float32),
+                "next_observations": np.zeros((0, 6), np.float32),
+                "terminated": np.zeros(0, bool),
+                "truncated": np.zeros(0, bool),
+                "episode_ids": np.zeros(0, int),
+            },
+            "no transitions",
+        ),
+        ({"observation_names": ("a", "b", "c", "d", "e", "f")}, "observation layout"),
+    ],
+)
+def test_bad_datasets_are_refused_and_nothing_is_written(tmp_path, overrides, message):
+    out = tmp_path / "out"
+    with pytest.raises(FinetuneError, match=message):
+        finetune_in_simulation(SAVED_AGENT, _dataset(**overrides), out, SHORT, env_config=RIG)
+    assert not out.exists()
+    assert not list(tmp_path.iterdir())  # no staging or scratch directory left behind either
+
+
+def test_an_env_config_the_env_refuses_is_a_clear_error(tmp_path):
+    with pytest.raises(FinetuneError, match="transport_delay_s"):
+        finetune_in_simulation(SAVED_AGENT, _dataset(), tmp_path / "out", SHORT, env_config={"transport_delay_s": -1})
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("episodes", 0), ("episode_steps", 0), ("evaluation_every", 0), ("exploration_std", -0.1), ("prefill_logged", 1)],
+)
+def test_options_are_validated(field, value):
+    with pytest.raises(ConfigError, match=field):
+        SimFinetuneOptions(**{field: value})
