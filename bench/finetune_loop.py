@@ -57,6 +57,7 @@ from rl_hil.hal.virtual_qube import VirtualQubeConfig  # noqa: E402
 from rl_hil.identification import IdentificationError, identify_dataset  # noqa: E402
 from rl_hil.lockstep import LockstepConfig, run_episodes  # noqa: E402
 from rl_hil.plants.qube import profile  # noqa: E402
+from rl_hil.sim_finetune import SimFinetuneOptions, finetune_in_simulation  # noqa: E402
 
 START_CHECKPOINT = ROOT / "models" / "ddpg_qube" / "agent.pt"
 """The shipped saved agent (weights, optimizers, options; no replay memory: --sim-replay-fraction needs a
@@ -135,8 +136,13 @@ def run_seed(args, seed: int, loop, out: Path) -> dict:
         logged_s = len(dataset) * dataset.sample_time_s  # one transition per control period
         if logged_s > MAX_LOGGED_S:
             raise SystemExit(f"seed {seed} round {index}: {logged_s:.0f} s of logged data exceeds {MAX_LOGGED_S:g} s")
-        options = replace(args.finetune_options, seed=seed * 100 + index)
-        result = finetune(checkpoint, dataset, out / f"seed{seed}" / f"round{index}", options)
+        round_dir = out / f"seed{seed}" / f"round{index}"
+        if args.method == "identified-sim":
+            options = replace(args.sim_options, seed=seed * 100 + index)
+            result = finetune_in_simulation(checkpoint, dataset, round_dir, options)
+        else:
+            options = replace(args.finetune_options, seed=seed * 100 + index)
+            result = finetune(checkpoint, dataset, round_dir, options)
         checkpoint, policy = result.checkpoint, result.export
         progress = loop.evaluate(policy, real_device, args.eval_episodes, eval_seed) if args.eval_every_round else None
         rounds.append(
@@ -147,13 +153,23 @@ def run_seed(args, seed: int, loop, out: Path) -> dict:
                 "logged_s": logged_s,
                 "dropped": dict(getattr(drops, "counts", {}) or {}),
                 "finetune_s": result.summary["wall_time_s"],
-                "action_shift_mean": result.summary["action_shift_vs_original_policy"]["mean"],
-                "q_policy_mean": result.summary["q_policy_actions_mean"],
+                "action_shift_mean": result.summary.get("action_shift_vs_original_policy", {}).get("mean"),
+                "q_policy_mean": result.summary.get("q_policy_actions_mean"),
+                "identified_env_config": result.summary.get("env_config"),
+                "sim_best_episode": result.summary.get("best_episode"),
+                "sim_evaluations": result.summary.get("evaluations"),
                 "eval": progress,
             }
         )
+        ident = result.summary.get("env_config")
         print(
             f"  seed {seed} round {index}: {len(dataset)} transitions, fine-tune {result.summary['wall_time_s']:.0f} s"
+            + (
+                f" (identified: delay {ident['transport_delay_s'] * 1e3:.0f} ms, dead zone {ident['dead_zone_v']:.2f} V, "
+                f"friction {ident['coulomb_friction_nm'] * 1e3:.2f} mN·m; kept episode {result.summary['best_episode']})"
+                if ident
+                else ""
+            )
             + (f", upright fraction {progress['upright_fraction']:.2f}" if progress else ""),
             flush=True,
         )
@@ -242,6 +258,21 @@ def parse_args(argv=None):
         "--eval-every-round", action="store_true", help="also measure after every round (not counted as logged data)"
     )
     parser.add_argument("--exploration-std-v", type=float, default=1.0)
+    parser.add_argument(
+        "--method",
+        choices=("td3bc", "identified-sim"),
+        default="td3bc",
+        help="fine-tuning: offline TD3+BC on the logs (rl_hil.finetune), or identify the rig from the logs and "
+        "continue training in its simulation (rl_hil.sim_finetune)",
+    )
+    parser.add_argument("--sim-episodes", type=int, default=SimFinetuneOptions.episodes)
+    parser.add_argument("--sim-exploration-std", type=float, default=SimFinetuneOptions.exploration_std)
+    parser.add_argument(
+        "--sim-eval-episodes",
+        type=int,
+        default=5,
+        help="identified-sim: greedy episodes of --episode-s per evaluation in the identified simulation",
+    )
     parser.add_argument("--alpha", type=float, default=2.5)
     parser.add_argument("--updates", type=int, default=5000)
     parser.add_argument("--sim-replay-fraction", type=float, default=0.0)
@@ -259,6 +290,12 @@ def parse_args(argv=None):
     args.logged_s = logged_s
     args.finetune_options = FinetuneOptions(
         alpha=args.alpha, updates=args.updates, sim_replay_fraction=args.sim_replay_fraction
+    )
+    args.sim_options = SimFinetuneOptions(
+        episodes=args.sim_episodes,
+        exploration_std=args.sim_exploration_std,
+        evaluation_episodes=args.sim_eval_episodes,
+        evaluation_steps=max(1, round(args.episode_s * 100)),  # the evaluation episodes' length, at 100 Hz
     )
     args.json = args.json or args.out / "bench_finetune_loop.json"
     return args
@@ -292,8 +329,8 @@ def main(argv=None) -> int:
     )
     payload = {
         "loop": args.loop,
-        "options": {k: v for k, v in vars(args).items() if k not in ("finetune_options", "out", "json")},
-        "finetune_options": asdict(args.finetune_options),
+        "options": {k: v for k, v in vars(args).items() if k not in ("finetune_options", "sim_options", "out", "json")},
+        "finetune_options": asdict(args.sim_options if args.method == "identified-sim" else args.finetune_options),
         "rows": rows,
         "wall_s": wall,
         "target_met": met,

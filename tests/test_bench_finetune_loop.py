@@ -66,3 +66,21 @@ def test_the_ros_loop_cuts_episodes_at_the_gaps_between_answered_samples(bench, 
         assert mine.steps == theirs.steps
         assert mine.upright_fraction == pytest.approx(theirs.upright_fraction)
         assert np.isclose(mine.episode_return, theirs.episode_return, rtol=1e-6)
+
+
+def test_the_identified_simulation_method_fits_the_rig_and_trains_in_it(bench, tmp_path):
+    out = tmp_path / "bench"
+    code = bench.main(
+        ["--device", str(REPO / "config" / "devices" / "virtual_qube_tutorial_30ms.yaml"), "--seeds", "0",
+         "--rounds", "1", "--collect-episodes", "2", "--episode-s", "5", "--eval-episodes", "1",
+         "--method", "identified-sim", "--sim-episodes", "1", "--sim-eval-episodes", "1", "--out", str(out)]
+    )  # fmt: skip
+    payload = json.loads((out / "bench_finetune_loop.json").read_text())
+    (row,) = payload["rows"]
+    assert code == (0 if payload["target_met"] else 1)
+    (round0,) = row["rounds"]
+    # the board's 30 ms delay, dead zone and friction, found in 10 s of logs, are the simulation's
+    assert round0["identified_env_config"]["transport_delay_s"] == pytest.approx(0.03, abs=2e-3)
+    assert round0["identified_env_config"]["dead_zone_v"] == pytest.approx(0.3, abs=0.1)
+    assert [e["episode"] for e in round0["sim_evaluations"]] == [60, 61]  # the start agent, then the trained one
+    assert Path(row["final_policy"]).is_file()
