@@ -1,21 +1,26 @@
 """Sim-to-real loop on the virtual QUBE's real-style profile: deploy, log, fine-tune, redeploy, measure.
 
-    python bench/finetune_loop.py [--loop lockstep|ros] [--seeds 0 1 2] [--rounds 5]
+    python bench/finetune_loop.py [--loop lockstep|ros] [--device YAML] [--seeds 0 1 2] [--rounds 5]
                                   [--collect-episodes 6] [--episode-s 10] [--eval-episodes 5]
-                                  [--exploration-std-v 1.0] [--alpha 2.5] [--updates 5000]
-                                  [--sim-replay-fraction 0] [--identify] [--out DIR] [--json PATH]
+                                  [--exploration-std-v 1.0] [--method td3bc|identified-sim]
+                                  [--alpha 2.5] [--updates 5000] [--sim-replay-fraction 0]
+                                  [--sim-episodes 60] [--sim-exploration-std 0.3] [--sim-eval-episodes 5]
+                                  [--identify] [--out DIR] [--json PATH]
 
 Per seed, with the shipped swing-up policy (``models/ddpg_qube``) as the start:
 
 1. **sim**: the policy on the board it trained against (tutorial profile, no real-style effects),
    ``--eval-episodes`` greedy episodes from hanging at rest: the performance to recover.
 2. **before**: the same episodes on the real-style board (courseware plant, arm Coulomb friction,
-   0.3 V dead zone, encoder noise, 20 ms transport delay; ``config/devices/virtual_qube_real_style.yaml``).
+   0.3 V dead zone, encoder noise, 20 ms transport delay; ``config/devices/virtual_qube_real_style.yaml``),
+   or on the board of ``--device``.
 3. ``--rounds`` rounds of: deploy the current policy on the real-style board with bounded exploration
    noise on its voltage (inside the safety layer: the band cutoff and the clamp see it), record
    ``--collect-episodes`` episodes of ``--episode-s`` to a rosbag2 bag, rebuild the transitions of
    every bag so far (:func:`rl_hil.data.dataset.build_dataset`), fine-tune the current checkpoint
-   offline (:func:`rl_hil.finetune.finetune`, TD3+BC), export, redeploy. Logged data in all rounds
+   (``--method td3bc``: offline, :func:`rl_hil.finetune.finetune`; ``identified-sim``: fit the rig to
+   the data and train in its simulation, :func:`rl_hil.sim_finetune.finetune_in_simulation`), export,
+   redeploy. Logged data in all rounds
    together: rounds × collect episodes × episode length ≤ 10 min (checked).
 4. **after**: the evaluation episodes on the real-style board with the final policy.
 5. with ``--identify``: :func:`rl_hil.identification.identify_dataset` on all the seed's logged data
