@@ -316,6 +316,19 @@ class _Sampler:
 _FIELDS = ("observations", "actions", "rewards", "next_observations", "discounts")
 
 
+def check_dataset_fits(dataset: Any, config: Any, env: Any) -> None:
+    """Refuse a dataset built for another env or observation layout than the checkpoint's
+    (``config`` its TrainConfig, ``env`` an env of it)."""
+    names = tuple(getattr(dataset, "observation_names", ()) or ())
+    if names and names != tuple(env.observation_names):
+        raise FinetuneError(
+            f"the dataset's observation layout {list(names)} differs from the checkpoint's {list(env.observation_names)}"
+        )
+    dataset_env = getattr(dataset, "env_id", None)
+    if dataset_env and dataset_env != config.env_id:
+        raise FinetuneError(f"the dataset was built for {dataset_env}, the checkpoint trained on {config.env_id}")
+
+
 @dataclass
 class FinetuneResult:
     checkpoint: Path
@@ -361,14 +374,7 @@ def finetune(
         raise FinetuneError(
             f"{checkpoint}: fine-tuning needs a deterministic actor-critic (ddpg, td3), not {config.agent}"
         )
-    names = tuple(getattr(dataset, "observation_names", ()) or ())
-    if names and names != tuple(env.observation_names):
-        raise FinetuneError(
-            f"the dataset's observation layout {list(names)} differs from the checkpoint's {list(env.observation_names)}"
-        )
-    dataset_env = getattr(dataset, "env_id", None)
-    if dataset_env and dataset_env != config.env_id:
-        raise FinetuneError(f"the dataset was built for {dataset_env}, the checkpoint trained on {config.env_id}")
+    check_dataset_fits(dataset, config, env)
     logged = Transitions.from_dataset(dataset, agent.gamma)
     logged.check(agent.obs_dim, agent.action_dim, "logged dataset")
     if options.sim_replay_fraction > 0 and sim_replay is None:

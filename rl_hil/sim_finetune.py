@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from rl_hil._validation import ConfigError, from_mapping, require_int, require_non_negative
-from rl_hil.finetune import FinetuneError, FinetuneResult, write_outputs
+from rl_hil.finetune import FinetuneError, FinetuneResult, check_dataset_fits, write_outputs
 
 
 @dataclass(frozen=True)
@@ -146,11 +146,7 @@ def finetune_in_simulation(
         raise FinetuneError(
             f"{checkpoint}: fine-tuning in an identified simulation needs a QUBE agent, not {config.env_id}"
         )
-    names = tuple(getattr(dataset, "observation_names", ()) or ())
-    if names and names != tuple(env.observation_names):
-        raise FinetuneError(
-            f"the dataset's observation layout {list(names)} differs from the checkpoint's {list(env.observation_names)}"
-        )
+    check_dataset_fits(dataset, config, env)
     if _transitions(dataset) == 0:
         raise FinetuneError("the dataset holds no transitions: nothing to identify the rig from or to replay")
 
@@ -222,7 +218,7 @@ def finetune_in_simulation(
                 return
             evaluations.append({"episode": episode, "evaluation": float(evaluation)})
             if evaluation > best["value"]:
-                best.update(value=float(evaluation), episode=episode, state=copy.deepcopy(agent.state_dict(False)))
+                best.update(value=float(evaluation), episode=episode, state=agent.state_dict(include_buffer=False))
 
         # The start agent's own evaluation in the identified simulation: fine-tuning keeps it unless
         # an agent trained there scores higher.
@@ -238,7 +234,10 @@ def finetune_in_simulation(
         if evaluations[-1]["episode"] != trainer.episode:  # the last agent is a candidate too
             consider(trainer.evaluate(), trainer.episode)
         agent.load_state_dict(best["state"])
-        records = trainer.manager.records[first_episode:]
+        records = [r for r in trainer.manager.records if r.episode > first_episode]  # this run's episodes
+        kept_steps = int(payload["total_steps"]) + sum(
+            r.EpisodeSteps for r in records[: best["episode"] - first_episode]
+        )
         summary = {
             "method": "identified_simulation",
             "checkpoint_in": str(checkpoint),
@@ -273,7 +272,7 @@ def finetune_in_simulation(
             "env_config_resolved": resolved,
             "agent_state": agent.state_dict(include_buffer=False),
             "episode": int(best["episode"]),
-            "total_steps": int(result.total_steps),
+            "total_steps": kept_steps,
             "finetuned": list(payload.get("finetuned", [])) + [provenance],
         }
         written = write_outputs(new_payload, summary, out_dir, plot=plot_sim_report)

@@ -9,9 +9,11 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from test_loop_bag import lockstep_bag
 
 from rl_hil._validation import ConfigError
 from rl_hil.agents.export import load_policy
+from rl_hil.cli import main
 from rl_hil.envs.qube import OBSERVATION_NAMES
 from rl_hil.finetune import FinetuneError
 from rl_hil.sim_finetune import SimFinetuneOptions, finetune_in_simulation
@@ -67,7 +69,7 @@ def test_outputs_carry_the_rigs_env_config_and_provenance(tmp_path):
     policy = load_policy(result.export)
     assert policy.metadata["env_config_resolved"]["coulomb_friction_nm"] == 0.002
     summary = result.summary
-    assert summary["episodes"] == 2 and summary["env_steps"] == 100
+    assert summary["episodes"] == 2 and summary["env_steps"] == 100 and len(summary["episode_rewards"]) == 2
     assert summary["prefilled_transitions"] == 120
     assert [e["episode"] for e in summary["evaluations"]] == [60, 61, 62]  # the start agent's, then each episode's
 
@@ -88,6 +90,7 @@ def test_the_best_evaluated_agent_is_kept_not_the_last(tmp_path, monkeypatch):
     assert result.summary["best_episode"] == 61 and not result.summary["kept_start_agent"]
     _, _, _, payload = agent_from_checkpoint(result.checkpoint)
     assert payload["episode"] == 61
+    assert payload["total_steps"] == 60_000 + 50  # the kept agent's steps: one 50-step episode after the start
 
 
 def test_without_prefill_the_replay_memory_starts_empty(tmp_path):
@@ -136,3 +139,32 @@ def test_an_env_config_the_env_refuses_is_a_clear_error(tmp_path):
 def test_options_are_validated(field, value):
     with pytest.raises(ConfigError, match=field):
         SimFinetuneOptions(**{field: value})
+
+
+def test_rl_hil_finetune_runs_either_method_on_a_bag(tmp_path, monkeypatch, capsys):
+    """The command's plumbing, both methods, on a real loop bag (the fit and the evaluator stubbed:
+    their own tests are in test_identification.py and above)."""
+    import rl_hil.identification
+
+    bag = tmp_path / "bag"
+    lockstep_bag(bag, episodes=1, episode_s=2.0, seed=0, exploration_std_v=1.0)
+    assert main(["finetune", str(SAVED_AGENT), str(bag), "--updates", "10", "--out", str(tmp_path / "td3bc")]) == 0
+    assert "action shift" in capsys.readouterr().out
+
+    class Fit:
+        def env_config(self):
+            return dict(RIG)
+
+        def as_dict(self):
+            return {"transport_delay_s": RIG["transport_delay_s"], "candidates": []}
+
+    monkeypatch.setattr(rl_hil.identification, "identify_dataset", lambda dataset, options=None: Fit())
+    _scripted_evaluations(monkeypatch, [1.0, 2.0])
+    out = tmp_path / "sim"
+    argv = ["finetune", str(SAVED_AGENT), str(bag), "--method", "identified-sim", "--sim-episodes", "1"]
+    assert main([*argv, "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "delay 20 ms" in printed and "kept the agent of episode 61" in printed
+    assert load_policy(out / "policy.npz").metadata["env_config_resolved"]["transport_delay_s"] == 0.02
+    assert main([*argv, "--sim-exploration-std", "-1", "--out", str(tmp_path / "bad")]) == 2
+    assert "exploration_std" in capsys.readouterr().err and not (tmp_path / "bad").exists()
