@@ -3,6 +3,7 @@
     python bench/finetune_loop.py [--loop lockstep|ros] [--device YAML] [--seeds 0 1 2] [--rounds 5]
                                   [--collect-episodes 6] [--episode-s 10] [--eval-episodes 5]
                                   [--exploration-std-v 1.0] [--method td3bc|identified-sim]
+                                  [--each-round-from last|start]
                                   [--alpha 2.5] [--updates 5000] [--sim-replay-fraction 0]
                                   [--sim-episodes 60] [--sim-exploration-std 0.3] [--sim-eval-episodes 5]
                                   [--identify] [--out DIR] [--json PATH]
@@ -142,6 +143,8 @@ def run_seed(args, seed: int, loop, out: Path) -> dict:
         if logged_s > MAX_LOGGED_S:
             raise SystemExit(f"seed {seed} round {index}: {logged_s:.0f} s of logged data exceeds {MAX_LOGGED_S:g} s")
         round_dir = out / f"seed{seed}" / f"round{index}"
+        if args.each_round_from == "start":  # fine-tune the sim-trained agent again, on all data so far
+            checkpoint = START_CHECKPOINT
         if args.method == "identified-sim":
             options = replace(args.sim_options, seed=seed * 100 + index)
             result = finetune_in_simulation(checkpoint, dataset, round_dir, options)
@@ -269,6 +272,13 @@ def parse_args(argv=None):
         default="td3bc",
         help="fine-tuning: offline TD3+BC on the logs (rl_hil.finetune), or identify the rig from the logs and "
         "continue training in its simulation (rl_hil.sim_finetune)",
+    )
+    parser.add_argument(
+        "--each-round-from",
+        choices=("last", "start"),
+        default="last",
+        help="fine-tune the last round's agent (last) or the sim-trained agent (start) on all data so far; "
+        "the data is collected with the last round's policy either way",
     )
     parser.add_argument("--sim-episodes", type=int, default=SimFinetuneOptions.episodes)
     parser.add_argument("--sim-exploration-std", type=float, default=SimFinetuneOptions.exploration_std)
