@@ -239,7 +239,7 @@ def _replay_bag(
             and (logged_code == 0 or logged_code != previous_logged)
         )
         if monitor is None or resumed:
-            monitor = SafetyMonitor(limits)
+            monitor = SafetyMonitor(limits, judge_deadlines=False)
             monitor.start(arrival)
         elif logged_code == 0 and previous_logged > 0:  # the operator re-armed the logged run here
             accepted, message = monitor.rearm(arrival)

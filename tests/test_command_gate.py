@@ -15,7 +15,10 @@ MS = 1_000_000  # ns
 
 
 def gate(**overrides) -> CommandGate:
-    return CommandGate(CommandGateConfig(**{"voltage_limit_v": 6.0, "command_max_age_s": 0.02, **overrides}))
+    """A gate for the freshness rules: armed from the start (arming has tests of its own below)."""
+    return CommandGate(
+        CommandGateConfig(**{"voltage_limit_v": 6.0, "command_max_age_s": 0.02, "require_arm": False, **overrides})
+    )
 
 
 def published(g: CommandGate, *stamps_ms: int) -> None:
@@ -201,7 +204,7 @@ events = st.lists(
 @settings(max_examples=400, deadline=None)
 @given(events=events, limit=st.floats(min_value=0.1, max_value=12.0), age_ms=st.integers(min_value=0, max_value=50))
 def test_property_applied_voltage_is_bounded_finite_and_zero_unless_fresh(events, limit, age_ms):
-    g = CommandGate(CommandGateConfig(voltage_limit_v=limit, command_max_age_s=age_ms / 1000.0))
+    g = CommandGate(CommandGateConfig(voltage_limit_v=limit, command_max_age_s=age_ms / 1000.0, require_arm=False))
     published_stamps: list[int] = []
     answered: set[int] = set()
     last_accepted = -1
@@ -241,7 +244,7 @@ def test_property_applied_voltage_is_bounded_finite_and_zero_unless_fresh(events
 @given(answers=st.lists(st.booleans(), min_size=1, max_size=80), to_zero=st.integers(min_value=1, max_value=5))
 def test_property_should_zero_follows_consecutive_missing_samples(answers, to_zero):
     """One sample per step, answered or not; should_zero after ``to_zero`` unanswered in a row."""
-    g = CommandGate(CommandGateConfig(missing_commands_to_zero=to_zero))
+    g = CommandGate(CommandGateConfig(missing_commands_to_zero=to_zero, require_arm=False))
     run = 0
     for step, answer in enumerate(answers):
         g.on_sample(step * MS)
@@ -252,3 +255,100 @@ def test_property_should_zero_follows_consecutive_missing_samples(answers, to_ze
         else:
             run += 1
     assert g.counters.missing == sum(1 for a in answers[:-1] if not a)
+
+
+# -- arming: only after the supervisor's arm, and never again after a stream gap or a cutoff --------
+
+PERIOD = 10 * MS
+
+
+def armed_gate(**overrides) -> CommandGate:
+    g = CommandGate(CommandGateConfig(**{"voltage_limit_v": 6.0, **overrides}))
+    g.on_sample(0)
+    assert g.arm()[0]
+    return g
+
+
+def test_nothing_passes_before_the_supervisor_arms():
+    g = CommandGate(CommandGateConfig())
+    assert g.disarmed == "not_armed" and g.should_zero()
+    for k in range(5):
+        g.on_sample(k * PERIOD)
+        d = g.on_command(k * PERIOD, 3.0)
+        assert (d.accepted, d.volts, d.reason) == (False, 0.0, "disarmed")
+    ok, message = g.arm()
+    assert ok and "not_armed" in message and g.disarmed is None
+    g.on_sample(5 * PERIOD)
+    assert g.on_command(5 * PERIOD, 3.0) == (True, 3.0, "accepted")
+    assert not g.should_zero()
+    assert g.counters.rejected["disarmed"] == 5 and g.counters.arms == 1
+
+
+@pytest.mark.parametrize("missing", [1, 2, 4])
+def test_a_few_missing_commands_do_not_disarm(missing):
+    g = armed_gate(max_command_gap_s=0.05)
+    k = 0
+    for _ in range(20):
+        k += 1
+        g.on_sample(k * PERIOD)
+        assert g.on_command(k * PERIOD, 1.0).accepted
+        for _ in range(missing):  # the policy skipped these samples
+            k += 1
+            g.on_sample(k * PERIOD)
+    assert g.disarmed is None and g.counters.missing == 20 * missing
+
+
+def test_a_stream_that_stopped_and_resumes_needs_the_supervisor():
+    """SIGSTOP of the policy for 1 s: 0 V on every sample, and its commands after SIGCONT do not
+    move the motor until the supervisor arms again."""
+    g = armed_gate(max_command_gap_s=0.05)
+    for k in range(1, 11):
+        g.on_sample(k * PERIOD)
+        assert g.on_command(k * PERIOD, 2.0).accepted
+    for k in range(11, 111):  # stopped for 1 s
+        g.on_sample(k * PERIOD)
+        assert g.should_zero() == (k > 11)  # sample 11 may still get its command
+    assert g.disarmed == "command_stream_gap" and g.counters.disarms["command_stream_gap"] == 1
+    for k in range(111, 131):  # resumed
+        g.on_sample(k * PERIOD)
+        d = g.on_command(k * PERIOD, 2.0)
+        assert (d.volts, d.reason) == (0.0, "disarmed")
+        assert g.should_zero()
+    assert g.arm()[0]
+    g.on_sample(131 * PERIOD)
+    assert g.on_command(131 * PERIOD, 2.0).accepted
+
+
+def test_the_gap_clock_starts_at_arming():
+    g = CommandGate(CommandGateConfig(max_command_gap_s=0.05))
+    for k in range(100):  # a second before the policy was activated and the plant armed
+        g.on_sample(k * PERIOD)
+    assert g.arm()[0]
+    for k in range(100, 104):  # the first command may come a few samples after arming
+        g.on_sample(k * PERIOD)
+    assert g.on_command(103 * PERIOD, 1.0).accepted and g.disarmed is None
+
+
+def test_a_policy_cutoff_disarms_the_plant_until_the_policy_and_the_plant_are_re_armed():
+    g = armed_gate()
+    g.on_sample(PERIOD)
+    assert g.on_command(PERIOD, 2.0).accepted
+    g.on_sample(2 * PERIOD)
+    d = g.on_command(2 * PERIOD, 0.0, sender_cutoff=True)
+    assert (d.accepted, d.volts, d.reason) == (False, 0.0, "disarmed") and g.disarmed == "policy_cutoff"
+    ok, message = g.arm()
+    assert not ok and "re-arm the policy first" in message
+    # The policy is re-armed (its commands carry no cutoff flag any more) but the plant is not yet.
+    g.on_sample(3 * PERIOD)
+    assert g.on_command(3 * PERIOD, 2.0).reason == "disarmed"
+    assert g.arm()[0]
+    g.on_sample(4 * PERIOD)
+    assert g.on_command(4 * PERIOD, 2.0).accepted
+    assert g.counters.disarms["policy_cutoff"] == 1
+
+
+def test_arming_options_are_checked():
+    with pytest.raises(ConfigError, match="max_command_gap_s"):
+        CommandGateConfig(max_command_gap_s=0.0)
+    with pytest.raises(ConfigError, match="require_arm"):
+        CommandGateConfig(require_arm="yes")

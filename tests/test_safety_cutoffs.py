@@ -67,7 +67,7 @@ def test_good_samples_pass_clamped():
         ("non_finite_observation", (0.0, 0.0, math.inf, 0.0), None, 0.0001),
         ("non_finite_action", GOOD_STATE, (math.nan, math.nan), 0.0001),
         ("non_finite_action", GOOD_STATE, (0.3, -math.inf), 0.0001),
-        ("missed_deadline", GOOD_STATE, (0.1, 1.2), 0.006),
+        ("missed_deadline", GOOD_STATE, (0.1, 1.2), 0.051),  # beyond hard_deadline_s
     ],
 )
 def test_each_sample_fault_latches_zero_volts(reason, state, action, latency_s):
@@ -118,10 +118,12 @@ def test_stale_latches_without_samples_and_rearm_needs_fresh_ones():
     assert m.check_stale(0.06) == d.__class__(0.0, "stale_sample", False)
     ok, message = m.rearm(0.07)
     assert not ok and "no sample has arrived" in message
-    assert feed(m, 1 * MS, 0.08).command_v == 0.0  # samples back: still latched
+    assert feed(m, 80 * MS, 0.08).command_v == 0.0  # samples back: still latched
     ok, message = m.rearm(0.2)
     assert not ok and "no sample for" in message
-    feed(m, 2 * MS, 0.21)
+    feed(m, 210 * MS, 0.21)  # the gap since the last sample is this sample's fault too
+    assert not m.rearm(0.212)[0]
+    feed(m, 215 * MS, 0.215)
     assert m.rearm(0.22)[0] is True
     assert m.cutoff_counts["stale_sample"] == 1
 
@@ -250,3 +252,129 @@ def test_exploration_noise_never_sends_more_than_the_band():
     assert m.check_state(*GOOD_STATE)
     decision = m.finish_sample(0.49, 5.9, 0.0011, exploration_v=2.0)
     assert (decision.command_v, decision.cutoff) == (6.0, None)
+
+
+def feed_loop(m: SafetyMonitor, first_k: int, last_k: int, period_ms: float = 10.0, delay_s: float = 0.0003,
+              latency_s: float = 0.0001, offset_s: float = 0.0):
+    """Samples k = first_k..last_k on a common clock (device stamp k·period, arrival after delay_s)."""
+    decisions = []
+    for k in range(first_k, last_k + 1):
+        t = k * period_ms * 1e-3
+        decisions.append(feed(m, round(k * period_ms * MS), t + delay_s + offset_s, latency_s=latency_s))
+    return decisions
+
+
+def test_one_late_command_is_counted_not_a_fault():
+    m = monitor(deadline_s=0.005)
+    feed_loop(m, 1, 20)
+    d = feed(m, 21 * 10 * MS, 0.21 + 0.0003, latency_s=0.020)  # one 20 ms preemption
+    assert d.cutoff is None and d.command_v == 6.0
+    assert m.late_commands == 1 and m.consecutive_late == 1
+    assert m.worst_command_age_s == pytest.approx(0.020, abs=1e-6)  # beyond the fastest transport
+    assert all(d.cutoff is None for d in feed_loop(m, 22, 200))
+    assert m.consecutive_late == 0 and m.counters()["late_commands"] == 1
+
+
+def test_age_counts_transport_and_queueing_not_only_the_policy_work():
+    """A sample that waited 8 ms in the executor's queue before its callback is late, though the
+    callback itself took 0.1 ms: its age is 7.7 ms beyond the fastest transport seen, plus 0.1 ms."""
+    m = monitor(deadline_s=0.005)
+    feed_loop(m, 1, 50)  # the fastest transport seen: 0.3 ms
+    d = feed(m, 51 * 10 * MS, 0.51 + 0.008)  # arrives (the callback starts) 8 ms after publication
+    assert d.cutoff is None
+    assert m.late_commands == 1 and m.worst_command_age_s == pytest.approx(0.0078, abs=1e-6)
+
+
+def test_a_sustained_overrun_latches_missed_deadline():
+    m = monitor(deadline_s=0.005, late_commands_to_cutoff=5)
+    feed_loop(m, 1, 10)
+    late = feed_loop(m, 11, 15, latency_s=0.007)
+    assert [d.cutoff for d in late] == [None] * 4 + ["missed_deadline"]
+    assert late[-1].newly_latched and "5 late commands in a row" in m.latch_detail
+    assert all(d.command_v == 0.0 for d in feed_loop(m, 16, 20))  # latched until a rearm
+    assert m.rearm(0.2)[0] and m.consecutive_late == 0
+    assert feed_loop(m, 21, 21)[0].command_v == 6.0
+
+
+def test_late_commands_interleaved_with_timely_ones_never_latch():
+    m = monitor(deadline_s=0.005, late_commands_to_cutoff=3)
+    for k in range(1, 200, 2):
+        feed_loop(m, k, k, latency_s=0.01)
+        feed_loop(m, k + 1, k + 1)
+    assert m.latched is None and m.late_commands == 100
+
+
+def test_one_command_beyond_the_hard_bound_latches():
+    m = monitor(deadline_s=0.005, hard_deadline_s=0.03)
+    feed_loop(m, 1, 10)
+    d = feed(m, 11 * 10 * MS, 0.11 + 0.0003, latency_s=0.031)
+    assert d.cutoff == "missed_deadline" and "hard_deadline_s" in m.latch_detail
+
+
+def test_deadline_limits_are_checked():
+    with pytest.raises(ConfigError, match="hard_deadline_s"):
+        SafetyLimits(deadline_s=0.01, hard_deadline_s=0.005)
+    with pytest.raises(ConfigError, match="late_commands_to_cutoff"):
+        SafetyLimits(late_commands_to_cutoff=0)
+
+
+def test_a_device_clock_offset_is_not_lateness():
+    """Device time and host time need not share an origin: only the envelope of their difference counts."""
+    m = monitor()
+    feed_loop(m, 1, 500, offset_s=1234.5)
+    assert m.late_commands == 0 and m.latched is None
+
+
+def test_a_slow_device_clock_is_followed_within_the_drift_allowance():
+    """A device clock 50 ppm slow against the host's: the sample seems to take ever longer to
+    arrive, by 0.5 ms per 10 s; the envelope follows and no command is late over 100 s."""
+    m = monitor(deadline_s=0.002, late_commands_to_cutoff=1)
+    for k in range(1, 10_001):
+        t = k * 0.01
+        feed(m, round(k * 0.01 * (1 - 50e-6) * 1e9), t + 0.0003)
+    assert m.latched is None and m.late_commands == 0
+
+
+@pytest.mark.parametrize(
+    ("what", "stamp_jump_ms", "arrival_jump_ms"),
+    [
+        ("SIGSTOP of the policy: stamps and arrivals jump", 1000, 1000),
+        ("device time jumps (samples lost in transport)", 80, 10),
+        ("arrivals jump (samples queued in the node)", 10, 80),
+    ],
+)
+def test_any_gap_latches_stale_sample_and_needs_a_rearm(what, stamp_jump_ms, arrival_jump_ms):
+    m = monitor(max_sample_gap_s=0.05)
+    feed_loop(m, 1, 20)
+    stamp = 200 * MS + stamp_jump_ms * MS
+    arrival = 0.2003 + arrival_jump_ms * 1e-3
+    d = feed(m, stamp, arrival)
+    assert d.cutoff == "stale_sample" and d.command_v == 0.0, what
+    assert "max_sample_gap_s" in m.latch_detail or "> 0.05" in m.latch_detail
+    # Good samples afterwards (the loop has caught up) do not resume the motor.
+    for k in range(1, 20):
+        t = (stamp + k * 10 * MS) * 1e-9
+        d = feed(m, stamp + k * 10 * MS, max(t, arrival) + 0.0003)
+        assert d.command_v == 0.0 and d.cutoff == "stale_sample"
+    ok, message = m.rearm(max(t, arrival) + 0.005)
+    assert ok, message
+
+
+def test_a_node_that_did_not_run_latches_even_before_the_next_sample():
+    """The periodic check itself notices that it (the node) did not run for longer than the gap."""
+    m = SafetyMonitor(SafetyLimits(max_sample_gap_s=0.05))
+    m.start(0.0, grace_s=5.0)
+    for k in range(1, 40):
+        t = k * 0.0125
+        m.check_stale(t)
+    d = m.check_stale(40 * 0.0125 + 0.06)  # 72.5 ms since the previous check
+    # no sample at all yet, inside the first-sample grace: only the execution gap can latch here
+    assert d.cutoff == "stale_sample" and d.newly_latched and "did not run" in m.latch_detail
+
+
+def test_a_restart_is_not_a_gap():
+    m = monitor()
+    feed_loop(m, 1, 10)
+    m.start(5.0)  # deactivate, then activate again 5 s later
+    d = feed(m, round(5.01 * 1e9), 5.0103)
+    assert d.cutoff is None and d.command_v == 6.0

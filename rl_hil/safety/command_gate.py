@@ -5,6 +5,22 @@ command it receives (``on_command(stamp_ns, volts)``); stamps are the device tim
 integer nanoseconds, and a command carries the stamp of the sample it answers. Freshness is decided
 by stamps against stamps, never against a host clock.
 
+The node first drops every command that does not prove it comes from the armed policy
+(:mod:`rl_hil.safety.command_auth`: counted there, never given to the gate, so a forged command
+can neither move the motor nor use up a sample's one answer).
+
+**Arming** (``require_arm``, on by default). The gate starts disarmed: every command is rejected
+(``disarmed``) and :meth:`CommandGate.should_zero` holds, so the node writes 0 V on every sample.
+Only :meth:`CommandGate.arm` — the supervisor's explicit call, after it activated (or re-armed) the
+policy — lets commands through. The gate disarms itself, latched until the next arm, when
+
+- ``command_stream_gap``: no command was accepted for more than ``max_command_gap_s`` of device time
+  (between the newest sample and the one the last accepted command answered, or the arming): a
+  stream that stopped and resumes is not trusted again without the supervisor;
+- ``policy_cutoff``: the sender says it is latched on a cutoff (``on_command(..., sender_cutoff=True)``):
+  a cutoff anywhere reaches the plant, and the plant stays at 0 V even if the policy's latch were
+  cleared behind the supervisor's back.
+
 A command is **accepted** only if all of these hold; otherwise it is **rejected** for the first
 reason that applies (:data:`REJECT_REASONS`):
 
@@ -16,6 +32,7 @@ reason              the command ...
 ``non_finite``      asks for NaN or ±inf volts
 ``over_limit``      asks for |V| > ``voltage_limit_v`` (never clamped: the policy clamps, so a
                     larger value means a misconfigured or broken sender)
+``disarmed``        arrives while the gate is disarmed (see above)
 ``late``            answers a sample more than ``command_max_age_s`` of device time older than the
                     newest published sample (or one that old that the gate no longer tracks)
 ``unknown_stamp``   answers no sample the gate was told of (a future stamp, or none published yet)
@@ -47,10 +64,15 @@ from typing import NamedTuple
 
 from rl_hil._validation import ConfigError, require_in_range, require_int
 
-REJECT_REASONS = ("malformed", "non_finite", "over_limit", "late", "unknown_stamp", "duplicate", "out_of_order")
+REJECT_REASONS = (
+    "malformed", "non_finite", "over_limit", "disarmed", "late", "unknown_stamp", "duplicate", "out_of_order",
+)  # fmt: skip
 """Why a command was rejected, in the order the checks run."""
 
 ACCEPTED = "accepted"
+
+DISARM_REASONS = ("not_armed", "command_stream_gap", "policy_cutoff")
+"""Why the gate is disarmed: never armed since it was made (or reset), or what disarmed it."""
 
 MAX_COMMAND_AGE_S = 1.0
 """Upper bound of ``command_max_age_s``: a command answering a sample older than this is never
@@ -66,6 +88,11 @@ class CommandGateConfig:
     published sample [s]; [0, 1]. 0 accepts only commands answering the newest sample."""
     missing_commands_to_zero: int = 1
     """Consecutive samples without a command after which the node writes 0 V itself (>= 1)."""
+    require_arm: bool = True
+    """Commands pass only after :meth:`CommandGate.arm` (the supervisor's call); see "Arming"."""
+    max_command_gap_s: float = 0.05
+    """Longest device time without an accepted command before the gate disarms [s]; (0, 1]. The
+    default is the board's 50 ms watchdog."""
 
     def __post_init__(self) -> None:
         require_in_range(self, "voltage_limit_v", 0.0, 12.0)
@@ -73,6 +100,11 @@ class CommandGateConfig:
             raise ConfigError(f"CommandGateConfig.voltage_limit_v must be > 0, got {self.voltage_limit_v!r}")
         require_in_range(self, "command_max_age_s", 0.0, MAX_COMMAND_AGE_S)
         require_int(self, "missing_commands_to_zero", minimum=1)
+        require_in_range(self, "max_command_gap_s", 0.0, MAX_COMMAND_AGE_S)
+        if self.max_command_gap_s <= 0.0:
+            raise ConfigError(f"CommandGateConfig.max_command_gap_s must be > 0, got {self.max_command_gap_s!r}")
+        if not isinstance(self.require_arm, bool):
+            raise ConfigError(f"CommandGateConfig.require_arm must be a bool, got {self.require_arm!r}")
 
 
 class GateDecision(NamedTuple):
@@ -98,6 +130,10 @@ class GateCounters:
     """Samples that had no command by the time the next sample arrived."""
     consecutive_missing: int = 0
     """Missing samples since the last accepted command."""
+    arms: int = 0
+    """Successful :meth:`CommandGate.arm` calls."""
+    disarms: dict[str, int] = field(default_factory=lambda: dict.fromkeys(DISARM_REASONS[1:], 0))
+    """Times the gate disarmed itself, per reason."""
 
     @property
     def late(self) -> int:
@@ -119,6 +155,8 @@ class GateCounters:
             "consecutive_missing": self.consecutive_missing,
         }
         flat.update({f"rejected_{reason}": count for reason, count in self.rejected.items()})
+        flat["arms"] = self.arms
+        flat.update({f"disarmed_{reason}": count for reason, count in self.disarms.items()})
         return flat
 
 
@@ -130,6 +168,7 @@ class CommandGate:
         if not isinstance(self.config, CommandGateConfig):
             raise ConfigError("CommandGate config must be a CommandGateConfig")
         self._max_age_ns = round(self.config.command_max_age_s * 1e9)
+        self._max_gap_ns = round(self.config.max_command_gap_s * 1e9)
         self.reset()
 
     def reset(self) -> None:
@@ -139,10 +178,37 @@ class CommandGate:
         """Tracked samples (stamp ns → has had a command), oldest first, within the age window."""
         self._newest_ns: int | None = None
         self._last_accepted_ns: int | None = None
+        self._disarmed: str | None = "not_armed" if self.config.require_arm else None
+        self._trusted_since_ns: int | None = None
+        """Newest sample stamp at arming, then the stamp each accepted command answered (the gap clock)."""
+        self._sender_cutoff = False
+        """The newest command from the sender said it is latched on a cutoff."""
 
     @property
     def newest_stamp_ns(self) -> int | None:
         return self._newest_ns
+
+    @property
+    def disarmed(self) -> str | None:
+        """Why commands do not pass (:data:`DISARM_REASONS`), or None when armed."""
+        return self._disarmed
+
+    def arm(self) -> tuple[bool, str]:
+        """The supervisor lets the sender's commands through from the newest sample on; (ok,
+        message). Refused while the sender says it is latched (re-arm the policy first)."""
+        if self._sender_cutoff:
+            return False, "refused: the policy says it is latched on a cutoff; re-arm the policy first"
+        was = self._disarmed
+        self._disarmed = None
+        self._trusted_since_ns = self._newest_ns
+        self.counters.arms += 1
+        self.counters.consecutive_missing = 0
+        return True, "armed" if was is None else f"armed (was disarmed: {was})"
+
+    def _disarm(self, reason: str) -> None:
+        if self._disarmed is None:
+            self._disarmed = reason
+            self.counters.disarms[reason] += 1
 
     def on_sample(self, stamp_ns: int) -> bool:
         """A sample stamped ``stamp_ns`` was published. Returns False (and ignores it) if the stamp
@@ -159,6 +225,9 @@ class CommandGate:
             c.consecutive_missing += 1
         c.samples += 1
         self._newest_ns = stamp_ns
+        since = self._trusted_since_ns
+        if self._disarmed is None and since is not None and stamp_ns - since > self._max_gap_ns:
+            self._disarm("command_stream_gap")
         self._answered[stamp_ns] = False
         oldest_allowed = stamp_ns - self._max_age_ns
         while self._answered:
@@ -168,8 +237,10 @@ class CommandGate:
             del self._answered[first]
         return True
 
-    def on_command(self, stamp_ns: object, volts: object) -> GateDecision:
-        """A command answering the sample stamped ``stamp_ns`` [ns] asks for ``volts`` [V]."""
+    def on_command(self, stamp_ns: object, volts: object, sender_cutoff: bool = False) -> GateDecision:
+        """A command answering the sample stamped ``stamp_ns`` [ns] asks for ``volts`` [V];
+        ``sender_cutoff``: its (authentic) sender says it is latched on a cutoff — the gate disarms
+        until the next :meth:`arm`, which it refuses while the newest command says so."""
         if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, numbers.Integral) or stamp_ns < 0:
             return self._reject("malformed")
         if isinstance(volts, bool) or not isinstance(volts, numbers.Real):
@@ -186,6 +257,11 @@ class CommandGate:
             return self._reject("non_finite")
         if abs(v) > self.config.voltage_limit_v:
             return self._reject("over_limit")
+        self._sender_cutoff = bool(sender_cutoff)
+        if sender_cutoff:
+            self._disarm("policy_cutoff")
+        if self._disarmed is not None:
+            return self._reject("disarmed")
         newest = self._newest_ns
         if newest is not None and stamp_ns <= newest and newest - stamp_ns > self._max_age_ns:
             return self._reject("late")
@@ -197,6 +273,7 @@ class CommandGate:
         if self._last_accepted_ns is not None and stamp_ns < self._last_accepted_ns:
             return self._reject("out_of_order")
         self._last_accepted_ns = stamp_ns
+        self._trusted_since_ns = stamp_ns if self._trusted_since_ns is None else max(self._trusted_since_ns, stamp_ns)
         self.counters.accepted += 1
         self.counters.consecutive_missing = 0
         return GateDecision(True, v, ACCEPTED)
@@ -206,8 +283,8 @@ class CommandGate:
         return self._reject("malformed")
 
     def should_zero(self) -> bool:
-        """Whether the node must write 0 V itself now (too many consecutive missing commands)."""
-        return self.counters.consecutive_missing >= self.config.missing_commands_to_zero
+        """Whether the node must write 0 V itself now: disarmed, or too many consecutive missing commands."""
+        return self._disarmed is not None or self.counters.consecutive_missing >= self.config.missing_commands_to_zero
 
     def _reject(self, reason: str) -> GateDecision:
         self.counters.rejected[reason] += 1

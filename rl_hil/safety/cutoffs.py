@@ -9,18 +9,39 @@ Pure (no ROS): the policy node feeds it what it sees and publishes what it decid
 | ``voltage_band``          | \\|requested V\\| > ``voltage_band_v`` (the actor asked for more than the band) |
 | ``non_finite_observation``| θ, α, θ̇ or α̇ is NaN/inf (or the message could not be decoded)            |
 | ``non_finite_action``     | the actor output or the requested voltage is NaN/inf                      |
-| ``stale_sample``          | no new sample for ``max_sample_gap_s`` of host time (periodic check)      |
+| ``stale_sample``          | a gap of more than ``max_sample_gap_s``: no new sample for that long (the |
+|                           | periodic check), or between two samples' stamps (device time), or between |
+|                           | two arrivals (host time), or between two periodic checks (the node itself |
+|                           | did not run: a SIGSTOP, a stalled process)                                |
 | ``repeated_sample``       | the sample's stamp equals the previous sample's                           |
 | ``out_of_order_sample``   | the sample's stamp is older than the previous sample's                    |
-| ``missed_deadline``       | host time from the sample's arrival to the command exceeds ``deadline_s`` |
+| ``missed_deadline``       | ``late_commands_to_cutoff`` late commands in a row, or one command older  |
+|                           | than ``hard_deadline_s`` (see "Deadlines")                                |
 
-Latching: the first fault latches its reason; every later decision is 0 V with that reason, until
-:meth:`SafetyMonitor.rearm` succeeds. Rearm refuses while a condition is still visible: the last
-sample (within ``max_sample_gap_s``) had a fault, or no sample arrived for ``max_sample_gap_s``.
-Nothing else un-latches — not a good sample, not time.
+Latching: the first fault latches its reason (and :attr:`SafetyMonitor.latch_detail` says what was
+seen); every later decision is 0 V with that reason, until :meth:`SafetyMonitor.rearm` succeeds.
+Rearm refuses while a condition is still visible: the last sample (within ``max_sample_gap_s``)
+had a fault, or no sample arrived for ``max_sample_gap_s``. Nothing else un-latches — not a good
+sample, not time. A gap always latches: a node that was frozen never resumes driving by itself.
+
+Deadlines (the policy of docs/ros2.md, "Deadlines"; in the spirit of ros2_control's controller
+manager, which counts overruns and carries on). A command's **age** is the host time from the
+sample's publication to the command going out. The monitor estimates when each sample was
+published from its device stamp: host arrival minus stamp has a lower envelope (the fastest
+transport seen), tracked as a running minimum that may rise by :data:`CLOCK_DRIFT_ALLOWANCE` per
+second of device time (so a device clock running slow against the host's is followed); the age is
+``now − (stamp + envelope)``, never less than the time since arrival. So the age counts DDS
+transport and executor queueing as well as the policy's own work: what matters to the motor.
+
+- age > ``deadline_s``: the command is **late**. Counted (``late_commands``, ``worst_command_age_s``
+  in the diagnostics) and sent: one late command is late, not a fault. The plant decides whether a
+  late command is still fresh enough to apply (its ``command_max_age_s``).
+- ``late_commands_to_cutoff`` late commands in a row: a sustained overrun, ``missed_deadline``.
+- age > ``hard_deadline_s`` (default 50 ms, the board's watchdog): the sample is one the board has
+  given up on, ``missed_deadline`` at once.
 
 Stamps are integer nanoseconds of device time (compared exactly); arrival and "now" times are host
-seconds from one monotonic clock (``time.monotonic()``); the monitor never compares the two.
+seconds from one monotonic clock (``time.monotonic()``); the two meet only in the age estimate.
 """
 
 from __future__ import annotations
@@ -28,7 +49,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from rl_hil._validation import require_positive
+from rl_hil._validation import ConfigError, require_int, require_positive
 
 CUTOFF_REASONS = (
     "arm_limit",
@@ -41,6 +62,11 @@ CUTOFF_REASONS = (
     "missed_deadline",
 )
 """Reason names, in the order that defines their codes (:func:`cutoff_code`)."""
+
+
+CLOCK_DRIFT_ALLOWANCE = 1e-4
+"""How fast the estimate of a sample's publication time may drift later, in seconds per second of
+device time (100 ppm: far above a crystal's drift, far below any lateness worth counting)."""
 
 
 def cutoff_code(reason: str | None) -> int:
@@ -59,13 +85,25 @@ class SafetyLimits:
     saturation_v: float = 12.0
     """Commands are clamped to ±this [V]."""
     max_sample_gap_s: float = 0.05
-    """Longest host-time gap between sample arrivals before ``stale_sample`` [s] (the board's
-    watchdog is 50 ms)."""
+    """Longest gap before ``stale_sample`` [s]: between arrivals and between the periodic checks
+    (host time), between sample stamps (device time). The board's watchdog is 50 ms."""
     deadline_s: float = 0.005
-    """Longest host time from a sample's arrival to its command [s]."""
+    """A command older than this (its age: see "Deadlines") is late: counted, not a fault [s]."""
+    late_commands_to_cutoff: int = 10
+    """Late commands in a row that latch ``missed_deadline`` (a sustained overrun) (>= 1)."""
+    hard_deadline_s: float = 0.05
+    """A single command older than this latches ``missed_deadline`` [s] (>= ``deadline_s``; the
+    board's 50 ms watchdog: a sample that old is one the board has given up on)."""
 
     def __post_init__(self) -> None:
-        require_positive(self, "arm_limit_rad", "voltage_band_v", "saturation_v", "max_sample_gap_s", "deadline_s")
+        require_positive(
+            self, "arm_limit_rad", "voltage_band_v", "saturation_v", "max_sample_gap_s", "deadline_s", "hard_deadline_s"
+        )
+        require_int(self, "late_commands_to_cutoff", minimum=1)
+        if self.hard_deadline_s < self.deadline_s:
+            raise ConfigError(
+                f"SafetyLimits.hard_deadline_s ({self.hard_deadline_s} s) must be >= deadline_s ({self.deadline_s} s)"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,15 +134,21 @@ class SafetyMonitor:
 
     Counters: ``cutoff_counts[reason]`` counts latch events (once per latch, by its first
     reason); ``samples`` counts samples seen; ``rejected_samples`` those answered with 0 V (a fault
-    of their own or the latch); ``rearms`` successful rearms.
+    of their own or the latch); ``rearms`` successful rearms; ``late_commands`` commands older than
+    ``deadline_s`` (``consecutive_late`` of them in a row now); ``worst_command_age_s`` the oldest.
     """
 
-    def __init__(self, limits: SafetyLimits | None = None, latched: str | None = None) -> None:
+    def __init__(
+        self, limits: SafetyLimits | None = None, latched: str | None = None, judge_deadlines: bool = True
+    ) -> None:
         """``latched``: start latched on this reason (a node that is reconfigured carries its latch
-        over, so that only :meth:`rearm` ever clears a cutoff)."""
+        over, so that only :meth:`rearm` ever clears a cutoff). ``judge_deadlines=False``: offline
+        replay, where arrival times are a recorder's and the candidate's compute time on the rig is
+        unknown, so no command is late."""
         if latched is not None and latched not in CUTOFF_REASONS:
             raise ValueError(f"latched must be one of {CUTOFF_REASONS} or None, got {latched!r}")
         self.limits = limits if limits is not None else SafetyLimits()
+        self.judge_deadlines = bool(judge_deadlines)
         self.cutoff_counts: dict[str, int] = dict.fromkeys(CUTOFF_REASONS, 0)
         self.samples = 0
         self.rejected_samples = 0
@@ -122,6 +166,18 @@ class SafetyMonitor:
         self._last_theta = math.nan
         self._in_sample = False
         self._latched_this_sample = False
+        self.latch_detail = ""
+        """What the latching fault saw (empty while not latched), for the operator's message."""
+        self.late_commands = 0
+        self.consecutive_late = 0
+        self.worst_command_age_s = 0.0
+        # Gap references since start(): the previous sample's stamp and arrival, the last check.
+        self._gap_stamp_ns: int | None = None
+        self._gap_arrival_s: float | None = None
+        self._last_check_s: float | None = None
+        # Lower envelope of (arrival − stamp) [s] and the stamp it was last moved at (the age estimate).
+        self._envelope_s: float | None = None
+        self._envelope_stamp_ns = 0
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -143,16 +199,26 @@ class SafetyMonitor:
     def counters(self) -> dict[str, int]:
         """All counters as one flat mapping (for diagnostics)."""
         out = {f"cutoff_{reason}": count for reason, count in self.cutoff_counts.items()}
-        out.update(samples=self.samples, rejected_samples=self.rejected_samples, rearms=self.rearms)
+        out.update(
+            samples=self.samples,
+            rejected_samples=self.rejected_samples,
+            rearms=self.rearms,
+            late_commands=self.late_commands,
+            consecutive_late=self.consecutive_late,
+        )
         return out
 
-    def _trip(self, reason: str) -> None:
+    def _trip(self, reason: str, detail: str = "") -> None:
         self._sample_faults.append(reason)
         if self._latched is None:
-            self._latched = reason
-            self._latched_at_sample = self.samples
-            self.cutoff_counts[reason] += 1
+            self._latch(reason, detail)
             self._latched_this_sample = True
+
+    def _latch(self, reason: str, detail: str) -> None:
+        self._latched = reason
+        self.latch_detail = detail
+        self._latched_at_sample = self.samples
+        self.cutoff_counts[reason] += 1
 
     # -- per sample ----------------------------------------------------------------------------
 
@@ -162,6 +228,11 @@ class SafetyMonitor:
         self._started_s = float(now_s)
         self._grace_s = max(0.0, float(grace_s))
         self._arrived_since_start = False
+        # What came before a (re)start is not a gap of this run: the references start afresh.
+        self._gap_stamp_ns = self._gap_arrival_s = None
+        self._last_check_s = self._started_s
+        self._envelope_s = None
+        self.consecutive_late = 0
 
     def begin_sample(self, stamp_ns: int, arrival_s: float) -> None:
         """A sample stamped ``stamp_ns`` (device time, integer ns) arrived at host time ``arrival_s``."""
@@ -170,7 +241,8 @@ class SafetyMonitor:
         self._sample_faults = []
         self._last_theta = math.nan
         self.samples += 1
-        self._last_arrival_s = float(arrival_s)
+        arrival_s = float(arrival_s)
+        self._last_arrival_s = arrival_s
         self._arrived_since_start = True
         stamp_ns = int(stamp_ns)
         previous = self._last_stamp_ns
@@ -180,6 +252,51 @@ class SafetyMonitor:
             self._trip("out_of_order_sample")
         else:
             self._last_stamp_ns = stamp_ns
+            self._check_gaps(stamp_ns, arrival_s)
+            self._track_envelope(stamp_ns, arrival_s)
+
+    def _check_gaps(self, stamp_ns: int, arrival_s: float) -> None:
+        """``stale_sample`` on a gap since the previous sample: in device time between stamps, in
+        host time between arrivals. A process that was stopped and continued shows both."""
+        gap_max = self.limits.max_sample_gap_s
+        gap = ""
+        if self._gap_stamp_ns is not None:
+            stamp_gap_s = (stamp_ns - self._gap_stamp_ns) * 1e-9
+            if stamp_gap_s > gap_max:
+                gap = f"{stamp_gap_s:.3f} s of device time between two samples (> max_sample_gap_s {gap_max} s)"
+        if not gap and self._gap_arrival_s is not None:
+            arrival_gap_s = arrival_s - self._gap_arrival_s
+            if not arrival_gap_s <= gap_max:
+                gap = f"{arrival_gap_s:.3f} s of host time between two arrivals (> max_sample_gap_s {gap_max} s)"
+        if gap:
+            self._trip("stale_sample", gap)
+            # Across a discontinuity the two clocks' relation is learnt afresh (a board that restarted).
+            self._envelope_s = None
+        self._gap_stamp_ns, self._gap_arrival_s = stamp_ns, arrival_s
+
+    def _track_envelope(self, stamp_ns: int, arrival_s: float) -> None:
+        """The lower envelope of arrival − stamp [s]: the fastest transport seen, allowed to drift."""
+        offset_s = arrival_s - stamp_ns * 1e-9
+        if not _finite(offset_s):
+            return
+        if self._envelope_s is None:
+            self._envelope_s = offset_s
+        else:
+            drift_s = max(0, stamp_ns - self._envelope_stamp_ns) * 1e-9 * CLOCK_DRIFT_ALLOWANCE
+            self._envelope_s = min(self._envelope_s + drift_s, offset_s)
+        self._envelope_stamp_ns = stamp_ns
+
+    def command_age_s(self, now_s: float) -> float:
+        """Age of a command sent at host time ``now_s`` answering the newest sample [s]: from the
+        sample's estimated publication (its stamp plus the envelope), at least the time since its
+        arrival; inf before any sample."""
+        arrival, stamp = self._last_arrival_s, self._last_stamp_ns
+        if arrival is None or stamp is None or not _finite(now_s):
+            return math.inf
+        since_arrival = now_s - arrival
+        if self._envelope_s is None:
+            return since_arrival
+        return max(since_arrival, now_s - (stamp * 1e-9 + self._envelope_s))
 
     def check_state(self, theta: float, alpha: float, theta_dot: float, alpha_dot: float) -> bool:
         """Check the sample's state (rad, rad/s); True if it is finite (the action may be computed)."""
@@ -211,9 +328,8 @@ class SafetyMonitor:
             self._trip("voltage_band")
         elif not _finite(exploration_v):
             self._trip("non_finite_action")
-        arrival = self._last_arrival_s
-        if not (_finite(now_s) and arrival is not None and now_s - arrival <= self.limits.deadline_s):
-            self._trip("missed_deadline")
+        if self.judge_deadlines:
+            self._judge_deadline(now_s)
         if self._latched is not None:
             self.rejected_samples += 1
             return Decision(0.0, self._latched, self._latched_this_sample)
@@ -225,16 +341,47 @@ class SafetyMonitor:
         )
         return Decision(min(max(float(requested_v) + float(exploration_v), -limit), limit), None, False)
 
+    def _judge_deadline(self, now_s: float) -> None:
+        """Count a late command; latch ``missed_deadline`` on a sustained overrun or one beyond the
+        hard bound (module docstring, "Deadlines")."""
+        limits = self.limits
+        age = self.command_age_s(now_s)
+        if not _finite(age):
+            self._trip("missed_deadline", "the host clock gave no finite time")
+            return
+        self.worst_command_age_s = max(self.worst_command_age_s, age)
+        if age <= limits.deadline_s:
+            self.consecutive_late = 0
+            return
+        self.late_commands += 1
+        self.consecutive_late += 1
+        if age > limits.hard_deadline_s:
+            self._trip("missed_deadline", f"a command {age * 1e3:.1f} ms old (> hard_deadline_s {limits.hard_deadline_s} s)")
+        elif self.consecutive_late >= limits.late_commands_to_cutoff:
+            self._trip(
+                "missed_deadline",
+                f"{self.consecutive_late} late commands in a row (> deadline_s {limits.deadline_s} s; "
+                f"the last {age * 1e3:.1f} ms old)",
+            )
+
     def check_stale(self, now_s: float) -> Decision:
         """Periodic check at host time ``now_s`` [s]. Latches ``stale_sample`` when no sample (and no
-        :meth:`start`) for longer than ``max_sample_gap_s``. ``command_v`` is always 0.0: a timer
-        never commands voltage."""
+        :meth:`start`) for longer than ``max_sample_gap_s``, or when the previous check is longer
+        ago than that (the node itself did not run). ``command_v`` is always 0.0: a timer never
+        commands voltage."""
+        gap_max = self.limits.max_sample_gap_s
+        previous_check, self._last_check_s = self._last_check_s, now_s
+        detail = ""
         if self.is_stale(now_s):
+            last = self._last_arrival_s if self._arrived_since_start else None
+            gap = now_s - (last if last is not None else self._started_s) if _finite(now_s) else math.inf
+            detail = f"no sample for {gap:.3f} s (> max_sample_gap_s {gap_max} s)"
+        elif previous_check is not None and _finite(now_s) and now_s - previous_check > gap_max:
+            detail = f"the node did not run for {now_s - previous_check:.3f} s (> max_sample_gap_s {gap_max} s)"
+        if detail:
             newly = self._latched is None
             if newly:
-                self._latched = "stale_sample"
-                self._latched_at_sample = self.samples
-                self.cutoff_counts["stale_sample"] += 1
+                self._latch("stale_sample", detail)
             return Decision(0.0, self._latched, newly)
         return Decision(0.0, self._latched, False) if self._latched is not None else _ZERO_NOT_LATCHED
 
@@ -271,6 +418,8 @@ class SafetyMonitor:
             )
         reason = self._latched
         self._latched = None
+        self.latch_detail = ""
+        self.consecutive_late = 0
         self.rearms += 1
         return True, f"rearmed (was latched on {reason})"
 
