@@ -19,6 +19,15 @@ plant_node:
     # at 100 Hz, 3 (30 ms, plus the wait for the first sample) tripped it while the policy node was
     # still being activated.
     missing_commands_to_zero: 1
+    # Only the armed policy moves the motor (docs/ros2.md): commands pass only after ~/arm, the
+    # supervisor's call (rl-hil bringup makes it once the policy is active, and after a rearm);
+    # the gate disarms itself when no command was accepted for max_command_gap_s [s] of device time
+    # (a stream that stopped is not trusted again by itself) or when the policy says it cut off.
+    require_arm: true
+    max_command_gap_s: 0.05
+    # The run's command key (mode 0600; rl-hil bringup writes one per run): commands not signed with
+    # it are counted (commands_unauthenticated) and ignored. Empty: unsigned commands are taken.
+    command_key_file: ""
     read_timeout_s: 0.05          # no sample for this long is a fault [s]
     max_sample_age_s: 0.05        # HAL limit on a sample's transport age [s]
     diagnostics_period_s: 1.0     # also published at once on every state change [s]

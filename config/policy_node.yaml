@@ -15,11 +15,19 @@ policy_node:
     voltage_band_v: 12.0
     # Commands are clamped to ±this [V] (at most the policy's plant limit, 12 V).
     saturation_v: 12.0
-    # Host-time gap between samples before a stale_sample cutoff [s] (5 periods at 100 Hz; the
-    # board's watchdog is 50 ms too).
+    # A gap longer than this cuts off as stale_sample [s]: between sample arrivals or the node's own
+    # checks (host time), between sample stamps (device time). 5 periods at 100 Hz; the board's
+    # watchdog is 50 ms too. A node that was frozen never resumes without ~/rearm.
     max_sample_gap_s: 0.05
-    # Sample arrival to command publish [s].
+    # Deadlines (docs/ros2.md, "Deadlines"): a command older than deadline_s (from its sample's
+    # publication) is late, counted in diagnostics; late_commands_to_cutoff of them in a row, or one
+    # older than hard_deadline_s, cut off as missed_deadline [s].
     deadline_s: 0.005
+    late_commands_to_cutoff: 10
+    hard_deadline_s: 0.05
+    # The run's command key (mode 0600; rl-hil bringup writes one per run): commands are signed so
+    # that the plant takes them from this node only. Empty: unsigned (a plant with a key refuses them).
+    command_key_file: ""
     diagnostics_period_s: 1.0
     # Exploration noise on the actor's volts (rl_hil.exploration.ExplorationNoise: Ornstein–Uhlenbeck,
     # stationary std exploration_std_v, time constant exploration_correlation_s, hard-clipped to

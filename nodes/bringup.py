@@ -38,6 +38,7 @@ from typing import Any
 import yaml
 
 from rl_hil._validation import ConfigError, from_mapping, require_positive
+from rl_hil.safety.command_auth import write_key_file
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_POLICY = REPO / "models/ddpg_qube/policy.npz"
@@ -197,6 +198,10 @@ class Bringup:
         logs.mkdir(parents=True, exist_ok=True)
         env = ros_environment(self.domain_id)
         port_file = self.run_dir / "qube.port"
+        # The run's command key: only the policy node (which signs) and the plant node (which
+        # verifies) read it; a node elsewhere on the domain cannot make a command the plant takes.
+        key_file = self.run_dir / "command.key"
+        write_key_file(key_file)
         device = {**cfg.device, "state_rate_hz": cfg.control_rate_hz}
         device_yaml = self.run_dir / "device.yaml"
         device_yaml.write_text(yaml.safe_dump(device))
@@ -215,10 +220,12 @@ class Bringup:
                 "recorder", _node_argv("recorder", "recorder", self.run_dir, recorder), env, logs
             )
         plant = {**cfg.plant_node, "backend": "slcan", "slcan_port_file": str(port_file),
-                 "control_rate_hz": cfg.control_rate_hz, "recorded": cfg.record}  # fmt: skip
+                 "control_rate_hz": cfg.control_rate_hz, "recorded": cfg.record,
+                 "command_key_file": str(key_file)}  # fmt: skip
         self.children["plant_node"] = Child("plant_node", _node_argv("plant_node", "plant_node", self.run_dir, plant), env, logs)
         policy = {**cfg.policy_node, "policy_file": str(Path(cfg.policy_file).resolve()),
-                  "control_rate_hz": cfg.control_rate_hz, "recorded": cfg.record}  # fmt: skip
+                  "control_rate_hz": cfg.control_rate_hz, "recorded": cfg.record,
+                  "command_key_file": str(key_file)}  # fmt: skip
         self.children["policy_node"] = Child(
             "policy_node", _node_argv("policy_node", "policy_node", self.run_dir, policy), env, logs
         )
@@ -368,7 +375,9 @@ class Bringup:
             self._transition("policy_node", transition, label)
         print(f"bringup: policy_node redeployed with {path}", flush=True)
         if rearm:
-            self.rearm_policy()
+            self.rearm_policy()  # arms the plant too
+        elif self.policy_latched is None:
+            self.arm_plant()  # the swap stopped the command stream: the plant disarmed
 
     def deactivate_policy(self) -> None:
         """Deactivate the policy node if it is active (it publishes 0 V once; the plant gate then
@@ -396,11 +405,37 @@ class Bringup:
                 if answer.success:
                     self.policy_latched = None
                     print(f"bringup: policy_node {answer.message}", flush=True)
+                    self.arm_plant()
                     return answer.message
                 if time.monotonic() > deadline:
                     break
                 self._spin(0.1)
             raise RunFailed(f"policy_node refused to rearm for {timeout_s:g} s: {answer.message}")
+        finally:
+            self.node.destroy_client(client)
+
+    def arm_plant(self, timeout_s: float = REARM_TIMEOUT_S) -> str:
+        """The supervisor's ``/plant_node/arm``: the policy's (signed) commands may move the motor
+        from now on, until the plant's gate disarms itself (a stopped command stream, a policy
+        cutoff). Refusals (the policy's latest command still says it is latched) are retried every
+        0.1 s for ``timeout_s``, then RunFailed with the plant's reason."""
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, "/plant_node/arm")
+        try:
+            self._wait_for(client.service_is_ready, "/plant_node/arm (is the plant node up?)")
+            deadline = time.monotonic() + timeout_s
+            for _ in range(1000):  # bounded; the deadline ends it first
+                future = client.call_async(Trigger.Request())
+                self._wait_for(future.done, "the plant node's answer to arm")
+                answer = future.result()
+                if answer.success:
+                    print(f"bringup: plant_node {answer.message}", flush=True)
+                    return answer.message
+                if time.monotonic() > deadline:
+                    break
+                self._spin(0.1)
+            raise RunFailed(f"plant_node refused to arm for {timeout_s:g} s: {answer.message}")
         finally:
             self.node.destroy_client(client)
 
@@ -462,6 +497,7 @@ class Bringup:
                 self._wait_for(lambda t=topic: self._subscribed(t, "recorder"), f"the recorder on {topic}")
         self._transition("plant_node", Transition.TRANSITION_ACTIVATE, "activate")
         self._transition("policy_node", Transition.TRANSITION_ACTIVATE, "activate")
+        self.arm_plant()
         # The run's clock starts at the first command (the policy's first answered sample), which
         # can come a second or two after activation while discovery matches the loop's topics.
         self._wait_for(lambda: self.first_command_s is not None, "the policy's first command")

@@ -69,13 +69,45 @@ def joint_state_from_sample(sample: DeviceSample, names: tuple[str, str] = JOINT
     return msg
 
 
-def voltage_command(stamp: Time, volts: float, joint: str = ARM_JOINT) -> JointState:
-    """``voltage_command`` answering the sample stamped ``stamp``: ``effort = [volts]``."""
+def voltage_command(stamp: Time, volts: float, joint: str = ARM_JOINT, tag: str = "") -> JointState:
+    """``voltage_command`` answering the sample stamped ``stamp``: ``effort = [volts]``;
+    ``header.frame_id`` = ``tag``, the sender's proof (:mod:`rl_hil.safety.command_auth`)."""
     msg = JointState()
     msg.header.stamp = stamp
+    msg.header.frame_id = tag
     msg.name = [joint]
     msg.effort = [float(volts)]
     return msg
+
+
+def decode_joint_state(msg: JointState, joint_names: tuple[str, str] | list[str]) -> tuple[float, float, float, float] | None:
+    """(θ, α, θ̇, α̇) [rad, rad/s] of a ``joint_states`` message, or None when it is malformed:
+    name, position and velocity of different lengths, or either joint missing. Never raises; the
+    values may be non-finite (the caller's state check decides)."""
+    try:
+        names = list(msg.name)
+        position, velocity = msg.position, msg.velocity
+        if len(position) != len(names) or len(velocity) != len(names):
+            return None
+        if names == list(joint_names):
+            arm, pendulum = 0, 1
+        else:
+            arm, pendulum = names.index(joint_names[0]), names.index(joint_names[1])
+        return float(position[arm]), float(position[pendulum]), float(velocity[arm]), float(velocity[pendulum])
+    except (TypeError, ValueError, IndexError, AttributeError):
+        return None
+
+
+def decode_command(msg: JointState, arm_joint: str = ARM_JOINT) -> tuple[int, float, str] | None:
+    """(stamp [ns], volts [V], tag text) of a ``voltage_command``, or None when it is malformed:
+    ``effort`` not exactly one value, or named for another joint (``name`` empty or ``[arm_joint]``).
+    Never raises; the voltage may be non-finite (the gate decides)."""
+    try:
+        if len(msg.effort) != 1 or list(msg.name) not in ([], [arm_joint]):
+            return None
+        return stamp_nanoseconds(msg.header.stamp), float(msg.effort[0]), str(msg.header.frame_id)
+    except (TypeError, ValueError, AttributeError):
+        return None
 
 
 def policy_detail(sample_stamp_s: float, raw_action: float, requested_v: float, command_v: float, cutoff_code: int):

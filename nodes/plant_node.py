@@ -57,6 +57,15 @@ command_max_age_s         double    a command may answer a sample this much devi
                                     the newest one [s] (0..1)
 missing_commands_to_zero  integer   consecutive unanswered samples after which the node writes 0 V
                                     on every sample (1..1000)
+require_arm               bool      commands move the motor only after ``~/arm`` (std_srvs/Trigger),
+                                    the supervisor's call; the gate disarms itself on a stopped
+                                    command stream or a policy cutoff (default true)
+max_command_gap_s         double    device time without an accepted command after which the gate
+                                    disarms (0..1] [s]
+command_key_file          string    the run's command key (mode 0600): only commands signed with it
+                                    are given to the gate, all others are counted and ignored
+                                    (:mod:`rl_hil.safety.command_auth`); empty: unsigned commands
+                                    are taken (a warning at configure)
 read_timeout_s            double    HAL read timeout [s]; no sample for this long is a fault
 max_sample_age_s          double    HAL limit on a sample's transport age [s]
 diagnostics_period_s      double    period of the ``diagnostics`` message [s] (also sent on change)
@@ -95,6 +104,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
 from rl_hil import __version__
 from rl_hil._validation import ConfigError
@@ -103,6 +113,7 @@ from rl_hil.hal.errors import DeviceTimeoutError, HalError, ProtocolError
 from rl_hil.hal.sample import DeviceSample, StatusFlags
 from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
 from rl_hil.realtime import freeze_heap, request_realtime
+from rl_hil.safety.command_auth import FLAG_CUTOFF, CommandVerifier, parse_tag, read_key_file
 from rl_hil.safety.command_gate import CommandGate, CommandGateConfig
 from rl_hil_nodes.direct_subscription import DirectSubscription
 from rl_hil_nodes.messages import (
@@ -113,6 +124,7 @@ from rl_hil_nodes.messages import (
     LOOP_QOS,
     RECORD_QOS,
     VOLTAGE_COMMAND_TOPIC,
+    decode_command,
     joint_state_from_sample,
     stamp_nanoseconds,
 )
@@ -151,6 +163,9 @@ PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
     "voltage_limit_v": (12.0, _descriptor("largest |command| [V]", floating_point_range=_float_range(0.0, 12.0))),
     "command_max_age_s": (0.02, _descriptor("max device-time age of the answered sample [s]", floating_point_range=_float_range(0.0, 1.0))),
     "missing_commands_to_zero": (1, _descriptor("unanswered samples before the node writes 0 V", integer_range=[IntegerRange(from_value=1, to_value=1000, step=1)])),
+    "require_arm": (True, _descriptor("commands move the motor only after ~/arm (the supervisor's call)")),
+    "max_command_gap_s": (0.05, _descriptor("device time without an accepted command before the gate disarms [s]", floating_point_range=_float_range(0.001, 1.0))),
+    "command_key_file": ("", _descriptor("the run's command key file (0600): only commands signed with it are taken")),
     "read_timeout_s": (0.05, _descriptor("HAL read timeout [s]", floating_point_range=_float_range(0.001, 1.0))),
     "max_sample_age_s": (0.05, _descriptor("HAL transport-age limit of a sample [s]", floating_point_range=_float_range(0.001, 1.0))),
     "diagnostics_period_s": (1.0, _descriptor("diagnostics period [s]", floating_point_range=_float_range(0.05, 60.0))),
@@ -175,6 +190,7 @@ class PlantSettings:
     diagnostics_period_s: float
     slcan_port_file: str = ""
     command_log_file: str = ""
+    command_key_file: str = ""
 
     @property
     def period_s(self) -> float:
@@ -234,6 +250,8 @@ def settings_from_parameters(values: dict[str, Any], slcan_port: str = "") -> Pl
             voltage_limit_v=float(values["voltage_limit_v"]),
             command_max_age_s=float(values["command_max_age_s"]),
             missing_commands_to_zero=int(values["missing_commands_to_zero"]),
+            require_arm=bool(values["require_arm"]),
+            max_command_gap_s=float(values["max_command_gap_s"]),
         )
     except ConfigError as error:
         raise ConfigError(f"bad parameters for backend {backend}: {error}") from None
@@ -247,6 +265,7 @@ def settings_from_parameters(values: dict[str, Any], slcan_port: str = "") -> Pl
         diagnostics_period_s=float(values["diagnostics_period_s"]),
         slcan_port_file=values["slcan_port_file"] if backend == "slcan" else "",
         command_log_file=str(values.get("command_log_file", "")),
+        command_key_file=str(values.get("command_key_file", "")),
     )
 
 
@@ -368,6 +387,10 @@ class PlantNode(LifecycleNode):
         self.settings: PlantSettings | None = None
         self.device: Device | None = None
         self.gate: CommandGate | None = None
+        self.verifier: CommandVerifier | None = None
+        """Checks each command's proof of sender (None: no command_key_file, unsigned commands taken)."""
+        self.commands_unauthenticated = 0
+        """Commands ignored because they do not prove they come from the armed policy."""
         self.last_error = ""
         """Why the last transition failed or the loop stopped (empty if none)."""
         self.fault = ""
@@ -407,6 +430,7 @@ class PlantNode(LifecycleNode):
         self._last_reported: tuple | None = None
         self._next_periodic_s = 0.0
         self._supervisor = self.create_timer(SUPERVISE_PERIOD_S, self._supervise)
+        self._arm_service = self.create_service(Trigger, "~/arm", self._on_arm)
 
     # -- parameters ------------------------------------------------------------------------------
     def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
@@ -428,10 +452,16 @@ class PlantNode(LifecycleNode):
             if settings.slcan_port_file and not values["slcan_port"]:
                 port = wait_for_port_file(Path(settings.slcan_port_file), settings.open_timeout_s)
                 settings = settings_from_parameters(values, slcan_port=port)
+            verifier = CommandVerifier(read_key_file(Path(settings.command_key_file))) if settings.command_key_file else None
             device = self._open_device(settings)
         except (ConfigError, HalError, OSError) as error:
             return self._fail("configure", error)
-        self.settings, self.device = settings, device
+        self.settings, self.device, self.verifier = settings, device, verifier
+        self.commands_unauthenticated = 0
+        if verifier is None:
+            self.get_logger().warning(
+                "no command_key_file: voltage_command is taken from any sender on the domain (rl-hil bringup sets one)"
+            )
         self._pre_enable_stamp_ns = -1  # a device just opened: its stamps start again
         self.gate = CommandGate(settings.gate)
         self.command_log = CommandLog() if settings.command_log_file else None
@@ -653,17 +683,29 @@ class PlantNode(LifecycleNode):
         """Command thread (``plant-commands``): the gate decides; the voltage is written here when the device is free
         (slcan: the device thread waits in select()), else handed to the device thread."""
         self.commands_received += 1
-        well_formed = len(msg.effort) == 1 and list(msg.name) in ([], [self._arm_joint()])
-        stamp_ns = stamp_nanoseconds(msg.header.stamp) if well_formed else -1
-        if not self._active or (well_formed and stamp_ns == self._pre_enable_stamp_ns):
+        command = decode_command(msg, self._arm_joint())
+        stamp_ns, volts, tag = command if command is not None else (-1, math.nan, "")
+        if not self._active or (command is not None and stamp_ns == self._pre_enable_stamp_ns):
             self.commands_ignored_inactive += 1
             return
+        # Only the armed policy's commands reach the gate: anything else is counted and ignored, so
+        # it neither moves the motor nor uses up the answer of the sample it names.
+        flags = 0
+        verifier = self.verifier
+        if verifier is not None:
+            outcome, flags = verifier.verify(stamp_ns, volts, tag) if command is not None else ("no_tag", 0)
+            if outcome != "authentic":
+                self.commands_unauthenticated += 1
+                return
+        elif command is not None:
+            parsed = parse_tag(tag)  # unsigned mode: a cutoff flag can only take the motor to 0 V
+            flags = parsed.flags if parsed is not None else 0
         with self._cond:
             gate = self.gate
             if gate is None:
                 return
-            if well_formed:
-                decision = gate.on_command(stamp_ns, msg.effort[0])
+            if command is not None:
+                decision = gate.on_command(stamp_ns, volts, sender_cutoff=bool(flags & FLAG_CUTOFF))
             else:
                 stamp_ns, decision = -1, gate.on_malformed()
             kind = CommandLog.ACCEPTED if decision.accepted else CommandLog.REJECTED
@@ -852,6 +894,19 @@ class PlantNode(LifecycleNode):
                 return sample
         return None
 
+    def _on_arm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """``~/arm``: the supervisor lets the (signed) policy's commands move the motor."""
+        gate = self.gate
+        if gate is None or not self._active:
+            response.success, response.message = False, f"refused: the plant node is {self.state_label}, not active"
+        else:
+            with self._cond:
+                response.success, response.message = gate.arm()
+        log = self.get_logger().info if response.success else self.get_logger().warning
+        log(f"arm: {response.message}")
+        self._report_now()
+        return response
+
     def _on_command_thread_failure(self, error: BaseException) -> None:
         """The command thread's wait failed: no command arrives any more, so this is a fault."""
         self._stop.set()  # the device thread leaves its loop; the executor then deactivates
@@ -889,9 +944,11 @@ class PlantNode(LifecycleNode):
             self._report_now()
 
     def _status_key(self) -> tuple:
-        zeroing = self.gate.should_zero() if self.gate is not None and self._active else False
+        gate, active = self.gate, self._active
+        zeroing = gate.should_zero() if gate is not None and active else False
+        disarmed = (gate.disarmed or "") if gate is not None and active else ""
         flags = self._board_flags
-        return (self.state_label, bool(self.fault), zeroing, flags.amplifier_on, flags.faults())
+        return (self.state_label, bool(self.fault), zeroing, flags.amplifier_on, flags.faults(), disarmed)
 
     def _report_now(self) -> None:
         """Publish one DiagnosticArray now (any thread)."""
@@ -902,7 +959,7 @@ class PlantNode(LifecycleNode):
 
     def diagnostics(self) -> DiagnosticArray:
         """The node's health as one DiagnosticStatus (name = node name, hardware_id = backend)."""
-        state, faulted, zeroing, amplifier_on, board_faults = self._status_key()
+        state, faulted, zeroing, amplifier_on, board_faults, disarmed = self._status_key()
         status = DiagnosticStatus()
         status.name = self.get_name()
         status.hardware_id = self.settings.hardware_id if self.settings is not None else ""
@@ -912,6 +969,9 @@ class PlantNode(LifecycleNode):
         elif self.last_error:
             status.level = DiagnosticStatus.ERROR
             status.message = self.last_error
+        elif disarmed:
+            status.level = DiagnosticStatus.WARN
+            status.message = f"disarmed ({disarmed}): writing 0 V until ~/arm"
         elif zeroing:
             status.level = DiagnosticStatus.WARN
             status.message = "no fresh commands: writing 0 V"
@@ -925,6 +985,9 @@ class PlantNode(LifecycleNode):
             "amplifier_on": amplifier_on,
             "board_faults": ",".join(board_faults),
             "zeroing": zeroing,
+            "disarmed": disarmed,
+            "commands_unauthenticated": self.commands_unauthenticated,
+            "signed_commands": self.verifier is not None,
             "samples_published": self.samples_published,
             "commands_received": self.commands_received,
             "commands_ignored_inactive": self.commands_ignored_inactive,

@@ -34,8 +34,11 @@ Parameters (read at configure; changes take effect at the next configure)
 | arm_limit_deg             | double | 150.0   | \\|θ\\| beyond it cuts off [deg]                                   |
 | voltage_band_v            | double | 12.0    | \\|actor's V\\| beyond it cuts off [V] (exploration noise excluded) |
 | saturation_v              | double | 12.0    | commands clamped to ±this [V]; at most the plant profile's limit   |
-| max_sample_gap_s          | double | 0.05    | host-time gap between samples before ``stale_sample`` [s]          |
-| deadline_s                | double | 0.005   | sample arrival → command publish limit [s]                         |
+| max_sample_gap_s          | double | 0.05    | gap (arrivals, stamps, the node's own checks) → ``stale_sample`` [s]|
+| deadline_s                | double | 0.005   | a command older than this is late: counted, not a fault [s]        |
+| hard_deadline_s           | double | 0.05    | one command older than this → ``missed_deadline`` [s]              |
+| late_commands_to_cutoff   | int    | 10      | late commands in a row → ``missed_deadline`` (1..10000)            |
+| command_key_file          | string | ""      | the run's command key (0600): commands are signed for the plant    |
 | diagnostics_period_s      | double | 1.0     | period of the diagnostics message [s]                              |
 | exploration_std_v         | double | 0.0     | stationary std of the exploration noise [V] (0..3); 0 = off        |
 | exploration_max_v         | double | 2.0     | hard bound on \\|noise\\| [V] (0..6)                               |
@@ -68,6 +71,7 @@ from rl_hil.exploration import ExplorationNoise
 from rl_hil.policy_runtime import PolicyRuntime
 from rl_hil.policy_step import policy_step
 from rl_hil.realtime import freeze_heap, request_realtime
+from rl_hil.safety.command_auth import FLAG_CUTOFF, CommandSigner, read_key_file, unsigned_tag
 from rl_hil.safety.cutoffs import Decision, SafetyLimits, SafetyMonitor, cutoff_code
 from rl_hil_nodes.messages import (
     DIAGNOSTICS_TOPIC,
@@ -77,6 +81,7 @@ from rl_hil_nodes.messages import (
     POLICY_DETAIL_TOPIC,
     RECORD_QOS,
     VOLTAGE_COMMAND_TOPIC,
+    decode_joint_state,
     policy_detail,
     stamp_nanoseconds,
     voltage_command,
@@ -92,13 +97,16 @@ _DOUBLE_PARAMETERS = (
     ("arm_limit_deg", 150.0, 1.0, 180.0, "|arm angle| beyond this cuts off [deg]"),
     ("voltage_band_v", 12.0, 0.1, 24.0, "|requested voltage| beyond this cuts off [V]"),
     ("saturation_v", 12.0, 0.1, 24.0, "commands are clamped to +-this [V] (at most the policy's plant limit)"),
-    ("max_sample_gap_s", 0.05, 0.001, 10.0, "host-time gap between samples before a stale_sample cutoff [s]"),
-    ("deadline_s", 0.005, 0.0001, 1.0, "sample arrival to command publish limit [s]"),
+    ("max_sample_gap_s", 0.05, 0.001, 10.0, "gap between samples (arrivals, stamps) or the node's own checks before a stale_sample cutoff [s]"),
+    ("deadline_s", 0.005, 0.0001, 1.0, "a command older than this (from the sample's publication) is late: counted [s]"),
+    ("hard_deadline_s", 0.05, 0.0001, 1.0, "a single command older than this cuts off as missed_deadline [s]"),
     ("diagnostics_period_s", 1.0, 0.01, 60.0, "period of the diagnostics message [s]"),
     ("exploration_std_v", 0.0, 0.0, 3.0, "stationary std of the exploration noise on the actor's volts [V]; 0 = off"),
     ("exploration_max_v", 2.0, 0.0, 6.0, "hard bound on |exploration noise| [V]"),
     ("exploration_correlation_s", 0.05, 0.0, 10.0, "time constant of the exploration noise [s]; 0 = white"),
 )
+LATE_COMMANDS_MAX = 10_000
+"""Largest ``late_commands_to_cutoff`` accepted."""
 SEED_MAX = 2**31 - 1
 """Largest ``exploration_seed`` accepted."""
 
@@ -147,6 +155,23 @@ class PolicyNode(LifecycleNode):
                 ),
             )
         self.declare_parameter(
+            "late_commands_to_cutoff",
+            10,
+            ParameterDescriptor(
+                type=ParameterType.PARAMETER_INTEGER,
+                description="late commands in a row that cut off as missed_deadline",
+                integer_range=[IntegerRange(from_value=1, to_value=LATE_COMMANDS_MAX, step=1)],
+            ),
+        )
+        self.declare_parameter(
+            "command_key_file",
+            "",
+            ParameterDescriptor(
+                type=ParameterType.PARAMETER_STRING,
+                description="the run's command key file (mode 0600): commands are signed for the plant; empty: unsigned",
+            ),
+        )
+        self.declare_parameter(
             "exploration_seed",
             0,
             ParameterDescriptor(
@@ -156,6 +181,7 @@ class PolicyNode(LifecycleNode):
             ),
         )
         self.runtime: PolicyRuntime | None = None
+        self.signer: CommandSigner | None = None
         self.monitor: SafetyMonitor | None = None
         self.exploration: ExplorationNoise | None = None
         self.malformed_messages = 0
@@ -198,7 +224,11 @@ class PolicyNode(LifecycleNode):
                 saturation_v=values["saturation_v"],
                 max_sample_gap_s=values["max_sample_gap_s"],
                 deadline_s=values["deadline_s"],
+                hard_deadline_s=values["hard_deadline_s"],
+                late_commands_to_cutoff=self.get_parameter("late_commands_to_cutoff").value,
             )
+            key_file = self.get_parameter("command_key_file").value
+            signer = CommandSigner(read_key_file(Path(key_file))) if key_file else None
             runtime = PolicyRuntime.load(
                 Path(policy_file), control_rate_hz=values["control_rate_hz"], joint_names=JOINT_NAMES
             )
@@ -219,6 +249,7 @@ class PolicyNode(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         runtime.act(0.0, math.pi, 0.0, 0.0)  # warm up: the first call pays numpy's lazy set-up
         self.runtime = runtime
+        self.signer = signer
         self.exploration = exploration
         # A latch survives cleanup and configure: only ~/rearm clears a cutoff.
         self.monitor = SafetyMonitor(limits, latched=self._carried_latch)
@@ -239,7 +270,8 @@ class PolicyNode(LifecycleNode):
         # activate: this thread runs at SCHED_FIFO, and a collection at activate, with the plant
         # already live, took the cores from the board long enough for its 50 ms watchdog to trip.
         freeze_heap()
-        self.get_logger().info(f"configured: {runtime.describe()}; limits {limits}; exploration {exploration}")
+        signing = "signed commands" if signer is not None else "UNSIGNED commands (no command_key_file)"
+        self.get_logger().info(f"configured: {runtime.describe()}; limits {limits}; exploration {exploration}; {signing}")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -308,27 +340,13 @@ class PolicyNode(LifecycleNode):
                 self.destroy_publisher(publisher)
                 setattr(self, name, None)
         self.runtime = None
+        self.signer = None
         self.exploration = None
         if self.monitor is not None:
             self._carried_latch = self.monitor.latched
         self.monitor = None
 
     # -- the loop ------------------------------------------------------------------------------
-
-    def _decode(self, msg: JointState) -> tuple[float, float, float, float] | None:
-        """(θ, α, θ̇, α̇) from a joint_states message, or None if it is malformed."""
-        names = msg.name
-        position, velocity = msg.position, msg.velocity
-        if len(position) != len(names) or len(velocity) != len(names):
-            return None
-        if list(names) == self._joint_names:
-            arm, pendulum = 0, 1
-        else:
-            try:
-                arm, pendulum = names.index(self._joint_names[0]), names.index(self._joint_names[1])
-            except ValueError:
-                return None
-        return float(position[arm]), float(position[pendulum]), float(velocity[arm]), float(velocity[pendulum])
 
     def _on_joint_state(self, msg: JointState) -> None:
         arrival = time.monotonic()
@@ -337,17 +355,14 @@ class PolicyNode(LifecycleNode):
             return  # not active (configured, or a callback queued when the node left the active state)
         stamp = msg.header.stamp
         stamp_ns = stamp_nanoseconds(stamp)
-        try:
-            state = self._decode(msg)
-        except (TypeError, ValueError):
-            state = None
+        state = decode_joint_state(msg, self._joint_names)
         if state is None:
             self.malformed_messages += 1  # counted by policy_step as a non-finite observation
         outcome = policy_step(monitor, runtime, exploration, stamp_ns, arrival, state, time.monotonic)
         if outcome.action_failed:
             self.action_errors += 1
         decision = outcome.decision
-        self._command_pub.publish(voltage_command(stamp, decision.command_v))
+        self._command_pub.publish(self._command(stamp, stamp_ns, decision.command_v, decision.cutoff is not None))
         self.commands_published += 1
         latency = time.monotonic() - arrival
         if latency > self._worst_latency_s:
@@ -365,8 +380,16 @@ class PolicyNode(LifecycleNode):
         if decision.newly_latched:
             self._report_cutoff(decision, f"sample {stamp_ns * 1e-9:.6f} s")
 
+    def _command(self, stamp: Time, stamp_ns: int, volts: float, latched: bool) -> JointState:
+        """The ``voltage_command`` message, signed when the node has the run's key; a latched node
+        says so in it (the plant then disarms too)."""
+        flags = FLAG_CUTOFF if latched else 0
+        tag = self.signer.sign(stamp_ns, volts, flags) if self.signer is not None else unsigned_tag(flags)
+        return voltage_command(stamp, volts, tag=tag)
+
     def _report_cutoff(self, decision: Decision, where: str) -> None:
-        self.get_logger().error(f"CUTOFF {decision.cutoff} at {where}: 0 V until ~/rearm")
+        detail = self.monitor.latch_detail if self.monitor is not None else ""
+        self.get_logger().error(f"CUTOFF {decision.cutoff} at {where}{f' ({detail})' if detail else ''}: 0 V until ~/rearm")
         self._publish_diagnostics(f"cutoff: {decision.cutoff}")
 
     def _on_stale_timer(self) -> None:
@@ -387,7 +410,8 @@ class PolicyNode(LifecycleNode):
         monitor = self.monitor
         if self._command_pub is None or monitor is None or monitor.last_stamp_ns is None:
             return
-        self._command_pub.publish(voltage_command(_stamp_from_nanoseconds(monitor.last_stamp_ns), 0.0))
+        stamp_ns = monitor.last_stamp_ns
+        self._command_pub.publish(self._command(_stamp_from_nanoseconds(stamp_ns), stamp_ns, 0.0, monitor.latched is not None))
         self.commands_published += 1
 
     def _on_rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -429,6 +453,9 @@ class PolicyNode(LifecycleNode):
         values = {
             "state": "active" if active else "inactive",
             "latched_reason": monitor.latched or "",
+            "latch_detail": monitor.latch_detail,
+            "worst_command_age_s": f"{monitor.worst_command_age_s:.6f}",
+            "signed_commands": self.signer is not None,
             "malformed_messages": self.malformed_messages,
             "commands_published": self.commands_published,
             "details_published": self.details_published,

@@ -319,14 +319,19 @@ def test_a_stream_that_stopped_and_resumes_needs_the_supervisor():
     assert g.on_command(131 * PERIOD, 2.0).accepted
 
 
-def test_the_gap_clock_starts_at_arming():
+def test_the_gap_clock_starts_at_the_first_command_after_arming():
     g = CommandGate(CommandGateConfig(max_command_gap_s=0.05))
     for k in range(100):  # a second before the policy was activated and the plant armed
         g.on_sample(k * PERIOD)
     assert g.arm()[0]
-    for k in range(100, 104):  # the first command may come a few samples after arming
+    for k in range(100, 300):  # the policy's first command may take seconds of discovery
         g.on_sample(k * PERIOD)
-    assert g.on_command(103 * PERIOD, 1.0).accepted and g.disarmed is None
+    assert g.on_command(299 * PERIOD, 1.0).accepted and g.disarmed is None
+    for k in range(300, 305):
+        g.on_sample(k * PERIOD)
+    assert g.disarmed is None  # 50 ms after the last command: not yet
+    g.on_sample(305 * PERIOD)  # 60 ms: the stream stopped
+    assert g.disarmed == "command_stream_gap"
 
 
 def test_a_policy_cutoff_disarms_the_plant_until_the_policy_and_the_plant_are_re_armed():

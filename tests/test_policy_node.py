@@ -46,7 +46,7 @@ WAIT_S = 10.0  # generous: a loaded 2-core machine; a healthy answer takes milli
 # A state where the shipped actor pushes hard (≈ −12 V), so "non-zero" is unmistakable.
 STATE = (0.1, 3.0, 0.2, 0.1)
 # Loose timing for the tests that are not about timing (the machine runs training jobs).
-RELAXED = {"max_sample_gap_s": 10.0, "deadline_s": 1.0}
+RELAXED = {"max_sample_gap_s": 10.0, "deadline_s": 1.0, "hard_deadline_s": 1.0}
 
 
 @pytest.fixture(scope="module")
@@ -306,7 +306,7 @@ def test_nan_position_and_malformed_message_cut_off(loop):
 
 
 def test_no_samples_is_a_stale_cutoff(loop):
-    probe = loop(max_sample_gap_s=0.2, deadline_s=1.0)
+    probe = loop(max_sample_gap_s=0.2, deadline_s=1.0, hard_deadline_s=1.0)
     probe.activate()
     probe.wait_cutoff("stale_sample")
     assert probe.node.monitor.latched == "stale_sample"
@@ -426,7 +426,7 @@ def test_entry_point_runs_the_lifecycle_and_stops_at_zero_volts(tmp_path):
     params.write_text(shipped.replace("models/ddpg_qube/policy.npz", str(POLICY)))
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(SUBPROCESS_DOMAIN_ID))
     code = "import sys\nfrom rl_hil_nodes.policy_node import main\nsys.exit(main(sys.argv[1:]))\n"
-    args = ["--ros-args", "--params-file", str(params), "-p", "max_sample_gap_s:=10.0", "-p", "deadline_s:=1.0"]
+    args = ["--ros-args", "--params-file", str(params), "-p", "max_sample_gap_s:=10.0", "-p", "deadline_s:=1.0", "-p", "hard_deadline_s:=1.0"]
     process = subprocess.Popen(
         [sys.executable, "-c", code, *args], cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
         text=True,

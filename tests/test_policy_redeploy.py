@@ -283,7 +283,7 @@ def test_a_latched_cutoff_survives_the_redeploy_until_rearm(tmp_path):
     context = rclpy.Context()
     rclpy.init(context=context)
     params = {"policy_file": str(POLICY_A), "control_rate_hz": RATE_HZ, "diagnostics_period_s": 30.0,
-              "max_sample_gap_s": 10.0, "deadline_s": 1.0}  # fmt: skip
+              "max_sample_gap_s": 10.0, "deadline_s": 1.0, "hard_deadline_s": 1.0}  # fmt: skip
     node = PolicyNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
     loop = LocalLoop(context, node)
     try:
@@ -319,7 +319,7 @@ def test_exploration_parameters_are_read_at_each_configure_and_the_seed_repeats_
     context = rclpy.Context()
     rclpy.init(context=context)
     params = {"policy_file": str(POLICY_A), "control_rate_hz": RATE_HZ, "diagnostics_period_s": 30.0,
-              "max_sample_gap_s": 10.0, "deadline_s": 1.0, "exploration_std_v": 0.5, "exploration_seed": 9}  # fmt: skip
+              "max_sample_gap_s": 10.0, "deadline_s": 1.0, "hard_deadline_s": 1.0, "exploration_std_v": 0.5, "exploration_seed": 9}  # fmt: skip
     with pytest.raises(InvalidParameterValueException, match="exploration_std_v"):
         PolicyNode(context=context, parameter_overrides=[Parameter("exploration_std_v", value=4.0)])
     node = PolicyNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])

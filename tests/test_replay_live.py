@@ -61,7 +61,7 @@ def test_replayed_samples_make_a_policy_node_compute_the_logged_actions(lockstep
     env = dict(os.environ, PYTHONUNBUFFERED="1", **ROS_ENV)
     env.pop("ROS_STATIC_PEERS", None)
     node_code = "import sys\nfrom rl_hil_nodes.policy_node import main\nsys.exit(main(sys.argv[1:]))\n"
-    node_args = ["--ros-args", "-p", f"policy_file:={POLICY}", "-p", "max_sample_gap_s:=10.0", "-p", "deadline_s:=1.0"]
+    node_args = ["--ros-args", "-p", f"policy_file:={POLICY}", "-p", "max_sample_gap_s:=10.0", "-p", "deadline_s:=1.0", "-p", "hard_deadline_s:=1.0"]
     node_log = (tmp_path / "policy_node.log").open("w")
     policy = subprocess.Popen(
         [sys.executable, "-c", node_code, *node_args], env=env, stdout=node_log, stderr=subprocess.STDOUT

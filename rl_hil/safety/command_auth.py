@@ -96,6 +96,13 @@ def _mac(key: bytes, stamp_ns: int, volts: float, sequence: int, flags: int) -> 
     return hmac.new(key, signed_bytes(stamp_ns, volts, sequence, flags), sha256).digest()[:TAG_BYTES]
 
 
+def unsigned_tag(flags: int = 0) -> str:
+    """The tag of a sender without a key: sequence 0, an all-zero MAC. It proves nothing; a plant
+    without a key reads its flags (a cutoff can only take the motor to 0 V), one with a key
+    refuses it (``bad_tag``)."""
+    return encode_tag(CommandTag(0, int(flags), bytes(TAG_BYTES)))
+
+
 # -- the key file -------------------------------------------------------------------------------
 
 
@@ -200,5 +207,6 @@ __all__ = [
     "parse_tag",
     "read_key_file",
     "signed_bytes",
+    "unsigned_tag",
     "write_key_file",
 ]

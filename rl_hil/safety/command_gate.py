@@ -15,8 +15,10 @@ Only :meth:`CommandGate.arm` — the supervisor's explicit call, after it activa
 policy — lets commands through. The gate disarms itself, latched until the next arm, when
 
 - ``command_stream_gap``: no command was accepted for more than ``max_command_gap_s`` of device time
-  (between the newest sample and the one the last accepted command answered, or the arming): a
-  stream that stopped and resumes is not trusted again without the supervisor;
+  (between the newest sample and the one the last accepted command answered; the clock starts at
+  the first command accepted after arming, so the supervisor may arm before the policy's first
+  command has come through discovery): a stream that stopped and resumes is not trusted again
+  without the supervisor;
 - ``policy_cutoff``: the sender says it is latched on a cutoff (``on_command(..., sender_cutoff=True)``):
   a cutoff anywhere reaches the plant, and the plant stays at 0 V even if the policy's latch were
   cleared behind the supervisor's back.
@@ -180,7 +182,7 @@ class CommandGate:
         self._last_accepted_ns: int | None = None
         self._disarmed: str | None = "not_armed" if self.config.require_arm else None
         self._trusted_since_ns: int | None = None
-        """Newest sample stamp at arming, then the stamp each accepted command answered (the gap clock)."""
+        """The newest stamp an accepted command answered since arming (the gap clock), or None."""
         self._sender_cutoff = False
         """The newest command from the sender said it is latched on a cutoff."""
 
@@ -200,7 +202,7 @@ class CommandGate:
             return False, "refused: the policy says it is latched on a cutoff; re-arm the policy first"
         was = self._disarmed
         self._disarmed = None
-        self._trusted_since_ns = self._newest_ns
+        self._trusted_since_ns = None
         self.counters.arms += 1
         self.counters.consecutive_missing = 0
         return True, "armed" if was is None else f"armed (was disarmed: {was})"
