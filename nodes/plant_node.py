@@ -894,17 +894,25 @@ class PlantNode(LifecycleNode):
                 return sample
         return None
 
-    def _on_arm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        """``~/arm``: the supervisor lets the (signed) policy's commands move the motor."""
+    def arm(self) -> tuple[bool, str]:
+        """The supervisor lets the (signed) policy's commands move the motor: (ok, message)."""
         gate = self.gate
         if gate is None or not self._active:
-            response.success, response.message = False, f"refused: the plant node is {self.state_label}, not active"
+            ok, message = False, f"refused: the plant node is {self.state_label}, not active"
         else:
             with self._cond:
-                response.success, response.message = gate.arm()
-        log = self.get_logger().info if response.success else self.get_logger().warning
-        log(f"arm: {response.message}")
+                ok, message = gate.arm()
+        # Two call sites: rclpy's logger refuses one call site logging at two severities.
+        if ok:
+            self.get_logger().info(f"arm: {message}")
+        else:
+            self.get_logger().warning(f"arm: {message}")
         self._report_now()
+        return ok, message
+
+    def _on_arm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """``~/arm`` (std_srvs/Trigger): :meth:`arm`."""
+        response.success, response.message = self.arm()
         return response
 
     def _on_command_thread_failure(self, error: BaseException) -> None:

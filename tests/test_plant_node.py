@@ -26,6 +26,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from rl_hil.hal.virtual_qube import VirtualQube
+from rl_hil.safety.command_auth import FLAG_CUTOFF, CommandSigner, read_key_file, write_key_file
 from rl_hil_nodes.messages import (
     DIAGNOSTICS_TOPIC,
     JOINT_STATES_TOPIC,
@@ -62,8 +63,13 @@ class Harness:
     """A plant node and a probe node (subscribes joint_states and diagnostics, publishes commands,
     optionally answering every sample like a policy) spun by one executor in a thread."""
 
-    def __init__(self, context: Context, **parameters):
+    def __init__(self, context: Context, signer: CommandSigner | None = None, **parameters):
         self.node = PlantNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()])
+        self.signer = signer
+        """Signs the probe's answers (a plant with ``command_key_file``), as the policy node does."""
+        self.answer_flags = 0
+        self.spoof_volts: float | None = None
+        """When set, every sample is first answered with this voltage, unsigned (a foreign sender)."""
         self.probe = Node(f"probe_{uuid.uuid4().hex[:8]}", context=context)
         self.samples: list[JointState] = []
         self.diagnostics: list[DiagnosticStatus] = []
@@ -85,20 +91,28 @@ class Harness:
         with self._lock:
             self.samples.append(msg)
         make, self.answer_once = self.answer_once, None
+        if self.spoof_volts is not None:
+            self.commands.publish(voltage_command(msg.header.stamp, self.spoof_volts))
+            time.sleep(0.002)  # the loop topics keep one message: let the plant take the spoof first
         if make is not None:
             self.commands.publish(make(msg.header.stamp))
         elif self.answer_volts is not None:
-            self.commands.publish(voltage_command(msg.header.stamp, self.answer_volts))
+            stamp, volts = msg.header.stamp, self.answer_volts
+            tag = "" if self.signer is None else self.signer.sign(stamp_nanoseconds(stamp), volts, self.answer_flags)
+            self.commands.publish(voltage_command(stamp, volts, tag=tag))
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         with self._lock:
             self.diagnostics.extend(s for s in msg.status if s.name == "plant_node")
 
-    def configure_and_activate(self) -> None:
+    def configure_and_activate(self, arm: bool = True) -> None:
+        """Configure and activate; ``arm``: then arm, as the supervisor does once the policy runs."""
         assert self.node.trigger_configure() == SUCCESS, self.node.last_error
         wait_for(lambda: self.commands.get_subscription_count() > 0, 10.0, "the command subscription to match")
         wait_for(lambda: self.node._joint_pub.get_subscription_count() > 0, 10.0, "the probe to match joint_states")
         assert self.node.trigger_activate() == SUCCESS, self.node.last_error
+        if arm:
+            assert self.node.arm()[0]
 
     def sample_count(self) -> int:
         with self._lock:
@@ -124,8 +138,8 @@ class Harness:
 def harness(context):
     made: list[Harness] = []
 
-    def make(**parameters) -> Harness:
-        h = Harness(context, **parameters)
+    def make(signer: CommandSigner | None = None, **parameters) -> Harness:
+        h = Harness(context, signer, **parameters)
         made.append(h)
         return h
 
@@ -400,3 +414,81 @@ def test_can_backend_against_the_virtual_qube_applies_commands_and_deactivates_t
         runner.stop.set()
         thread.join(timeout=5.0)
         runner.link.close()
+
+
+# -- only the armed policy moves the motor -------------------------------------------------------
+
+
+def keyed_harness(harness, tmp_path, **parameters):
+    key_file = tmp_path / "command.key"
+    write_key_file(key_file)
+    return harness(CommandSigner(read_key_file(key_file)), command_key_file=str(key_file), **parameters)
+
+
+def test_nothing_moves_the_motor_before_the_supervisor_arms(harness):
+    h = harness()
+    h.configure_and_activate(arm=False)
+    h.answer_volts = 1.5
+    h.wait_samples(20)
+    counts = gate_counts(h)
+    assert counts["accepted"] == 0 and counts["rejected_disarmed"] >= 10
+    assert board(h).applied_voltage_v == 0.0
+    assert h.node.arm()[0]
+    wait_for(lambda: board(h).applied_voltage_v == pytest.approx(1.5), 5.0, "the board to apply 1.5 V once armed")
+
+
+def test_a_foreign_sender_with_valid_stamps_never_moves_the_motor(harness, tmp_path):
+    """The fault campaign's spoofer: +12 V answering every sample with the right stamp, first."""
+    h = keyed_harness(harness, tmp_path, voltage_limit_v=12.0)
+    h.configure_and_activate()
+    model = board(h)
+    model.log_commands = True
+    h.answer_volts = 1.0  # the armed policy (signed)
+    wait_for(lambda: model.applied_voltage_v == pytest.approx(1.0), 5.0, "the board to apply the policy's 1 V")
+    accepted_before = gate_counts(h)["accepted"]
+    h.spoof_volts = 12.0  # answers every sample before the policy does
+    h.wait_samples(20)
+    # A forged tag (another key) and a replay of a signed command are refused alike.
+    forged = CommandSigner(bytes(32)).sign(stamp_nanoseconds(h.latest_sample().header.stamp), 12.0)
+    h.commands.publish(voltage_command(h.latest_sample().header.stamp, 12.0, tag=forged))
+    h.wait_samples(5)
+    assert 12.0 not in [volts for _, _, volts in model.command_log]
+    assert h.node.commands_unauthenticated >= 5
+    counts = gate_counts(h)
+    # ignored, not given to the gate: the policy's answers to the same samples still pass
+    assert counts["rejected"] == 0 and counts["accepted"] >= accepted_before + 15
+    assert model.applied_voltage_v == pytest.approx(1.0)
+
+
+def test_a_policy_cutoff_reaches_the_plant_and_holds_until_the_supervisor_arms(harness, tmp_path):
+    h = keyed_harness(harness, tmp_path)
+    h.configure_and_activate()
+    h.answer_volts = 2.0
+    wait_for(lambda: board(h).applied_voltage_v == pytest.approx(2.0), 5.0, "the board to apply 2 V")
+    h.answer_flags = FLAG_CUTOFF  # the policy latched: its (signed) commands say so
+    wait_for(lambda: h.node.gate.disarmed == "policy_cutoff", 5.0, "the plant to disarm on the policy's cutoff")
+    h.wait_samples(3)
+    assert board(h).applied_voltage_v == 0.0
+    assert not h.node.arm()[0]  # refused while the policy says it is latched
+    h.answer_flags = 0  # the policy was re-armed; the plant is not yet
+    h.wait_samples(10)
+    assert board(h).applied_voltage_v == 0.0 and h.node.gate.disarmed == "policy_cutoff"
+    assert h.node.arm()[0]
+    wait_for(lambda: board(h).applied_voltage_v == pytest.approx(2.0), 5.0, "2 V again after the arm")
+
+
+def test_a_command_stream_that_stopped_does_not_resume_by_itself(harness, tmp_path):
+    """SIGSTOP of the policy: its commands stop for longer than max_command_gap_s, then resume."""
+    h = keyed_harness(harness, tmp_path, max_command_gap_s=0.05)
+    h.configure_and_activate()
+    h.answer_volts = 2.0
+    wait_for(lambda: board(h).applied_voltage_v == pytest.approx(2.0), 5.0, "the board to apply 2 V")
+    h.answer_volts = None
+    h.wait_samples(15)  # 150 ms of device time without a command
+    assert h.node.gate.disarmed == "command_stream_gap" and board(h).applied_voltage_v == 0.0
+    h.answer_volts = 2.0
+    h.wait_samples(20)
+    assert board(h).applied_voltage_v == 0.0 and gate_counts(h)["rejected_disarmed"] >= 10
+    assert board(h).amplifier_on  # the node kept feeding the watchdog with its own 0 V
+    assert h.node.arm()[0]
+    wait_for(lambda: board(h).applied_voltage_v == pytest.approx(2.0), 5.0, "2 V again after the arm")
