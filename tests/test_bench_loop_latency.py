@@ -224,6 +224,52 @@ def test_targets_fail_a_failed_run_and_a_slow_one(bench):
     assert not all(ok for _, ok in bench.check_targets([{"rate_hz": 100.0, "failure": "plant fault"}]))
 
 
+def _floor(p99_ms=3.0, late_over_period=0.02):
+    return {"periods": 30_000, "p50_ms": 0.1, "p99_ms": p99_ms, "max_ms": 11.0, "longest_stall_ms": 11.0,
+            "late_fraction": late_over_period, "late_over_period_fraction": late_over_period}  # fmt: skip
+
+
+def test_targets_are_stated_against_the_floor_of_the_same_run(bench):
+    row = {
+        "rate_hz": 1000.0,
+        "failure": None,
+        "latency": {"p99_ms": 4.5},
+        "samples": 10_000,
+        "missed": 250,
+        "missed_fraction": 0.025,
+        "missed_board_stalled": 0,
+        "missed_by_loop": 250,
+        "join": {"counter_mismatch": 0},
+        "floor": _floor(p99_ms=3.0, late_over_period=0.02),
+    }
+    results = bench.check_targets([row])
+    texts = [text for text, _ in results]
+    # p99 4.5 <= 3.0 + 2.0; missed 2.5 % <= 2 % + 0.1 %: fails, the floor allows 2.1 %
+    assert results[0] == ("1000 Hz latency p99 4.500 ms <= floor p99 3.000 ms + 2.0 ms", True)
+    assert "<= floor 2.000 % (woken over a period late) + 0.1 %" in texts[1] and not results[1][1]
+    assert all(ok for _, ok in bench.check_targets([{**row, "missed": 205, "missed_by_loop": 205}]))
+    assert not bench.check_targets([{**row, "latency": {"p99_ms": 5.1}}])[0][1]
+    # A run without a floor (the probe never started) is judged on the absolute targets.
+    for floor in (None, {**_floor(), "periods": 0, "p99_ms": math.nan}):
+        text, ok = bench.check_targets([{**row, "floor": floor}])[0]
+        assert "<= floor (not measured) p99 0.000 ms + 2.0 ms" in text and not ok
+
+
+def test_table_prints_the_floor_next_to_the_latency(bench):
+    row = {
+        "rate_hz": 500.0, "failure": None, "latency": {"p50_ms": 0.8, "p99_ms": 3.9, "max_ms": 12.0},
+        "join": {"unlatched": 0, "rejected": 1, "zeros": 2}, "samples": 5000, "late": 40, "missed": 3,
+        "missed_fraction": 0.0006, "missed_board_stalled": 1, "device_run": {"jitter_p99_us": 450.0},
+        "load_before": [0.5, 0.4, 0.3], "load_after": [0.7, 0.5, 0.3], "cutoffs": [],
+        "floor": _floor(p99_ms=3.25, late_over_period=0.0125),
+    }  # fmt: skip
+    table = bench.format_table([row, {**row, "floor": None}])
+    header, _, with_floor, without = table.splitlines()[:4]
+    assert "floor p99" in header
+    assert "    3.250   11.00  1.25%" in with_floor
+    assert "        -       -      -" in without
+
+
 def test_board_stalled_counts_a_missed_sample_only_when_it_left_with_the_next_one(bench):
     period = 0.002
     # The board served a tick due at 1.000 s at 1.0025 s: the samples due at 1.000 and 1.002 left
@@ -269,6 +315,10 @@ def test_two_seconds_of_the_whole_loop_at_100_hz(bench, tmp_path):
     assert len(row["load_before"]) == 3 and len(row["load_after"]) == 3
     assert row["cpu_speed_before"]["slowest_over_fastest"] >= 1.0 and row["cpu_speed_after"]["p50_us"]
     assert (tmp_path / "runs/100hz/plant_commands.json").is_file()
+    # The machine's floor over the same run, at the loop's period (its figures: never asserted).
+    floor = row["floor"]
+    assert floor["period_s"] == pytest.approx(0.01) and floor["periods"] > 0
+    assert floor["p50_ms"] <= floor["p99_ms"] <= floor["max_ms"] <= floor["longest_stall_ms"]
 
 
 def test_plant_command_log_is_capped_and_written_atomically(tmp_path):
