@@ -8,8 +8,9 @@ terminal's path to ``--port-file`` (and stdout) once it is ready; a host then op
 ``can.Bus(interface="slcan", channel=PATH)``. ``--config`` is a YAML mapping of
 :class:`rl_hil.hal.virtual_qube.VirtualQubeConfig` fields (``real_style:``, ``faults:`` …);
 ``--real-style`` starts from the real-style profile. SIGTERM/SIGINT stop it cleanly; ``--stats-json``
-then receives the run's counters, jitter and (with ``--log-commands``) every applied command and
-every change of the amplifier state.
+then receives the run's counters, jitter, the board's own stalls (``board_stalls``: ticks served
+more than a period late, their lateness, the longest, the watchdog checks they excused) and (with
+``--log-commands``) every applied command and every change of the amplifier state.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import yaml
 from rl_hil._validation import ConfigError, from_mapping
 from rl_hil.hal.virtual_qube import VirtualQube, VirtualQubeConfig, real_style
 from rl_hil_sim_bridge.links import PythonCanLink, SlcanLink
-from rl_hil_sim_bridge.runner import RealTimeRunner, prepare_process, request_realtime
+from rl_hil_sim_bridge.runner import RealTimeRunner, board_stalls, prepare_process, request_realtime
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -106,6 +107,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         payload = {
             "run": stats.summary(),
             "overrun_ticks": stats.overrun_ticks,  # (due device time s, lateness s), the first 10,000
+            # Ticks the board served late, by how much, and the watchdog checks its stalls excused.
+            "board_stalls": board_stalls(stats, device),
             "start_monotonic_s": stats.start_monotonic_s,
             "device": device.counters.as_dict(),
             "realtime_scheduling": realtime,

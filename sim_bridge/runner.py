@@ -5,6 +5,14 @@ until the next deadline, so a command is latched the moment it arrives (not at t
 no time drifts from ``sleep(dt)``. A tick served more than one period late is an overrun (counted,
 and the missed physics steps are still integrated, so the plant's time stays exact). Lateness of
 every tick (jitter) is recorded for the benchmark.
+
+Such a late wake-up is the board's own stall: from the tick's due time until it woke it was not
+running, and the host's commands of that time wait in the transport. The runner reports it to the
+device (:meth:`VirtualQube.board_stalled`) before the device integrates through it, and a frame
+taken from the transport after a due tick is given to the device only after that report, so the
+watchdog never counts the board's own stall against the host. Lateness up to one period is jitter,
+not a stall: it is counted against the host, so a dead host is cut off within the watchdog timeout
++ one period. :func:`board_stalls` summarizes the late ticks for ``device.json``.
 """
 
 from __future__ import annotations
@@ -51,6 +59,12 @@ class RunStats:
     """``time.monotonic()`` at device time 0: host time of a device time t is this + t."""
     ticks: int = 0
     overruns: int = 0
+    late_ticks: int = 0
+    """Ticks served more than one period late (own stalls; ``overruns`` counts the periods missed)."""
+    stalled_s: float = 0.0
+    """Total lateness of the late ticks: time the board was not running when it should have [s]."""
+    stall_lateness: LatenessHistogram = field(default_factory=LatenessHistogram)
+    """Lateness of the late ticks only."""
     frames_sent: int = 0
     frames_received: int = 0
     lateness: LatenessHistogram = field(default_factory=LatenessHistogram)
@@ -63,8 +77,16 @@ class RunStats:
 
     def note_overrun(self, due_s: float, late_s: float, periods: int) -> None:
         self.overruns += periods
+        self.late_ticks += 1
+        self.stalled_s += late_s
+        self.stall_lateness.add(late_s)
         if len(self.overrun_ticks) < self.MAX_OVERRUN_TICKS:
             self.overrun_ticks.append((due_s, late_s))
+
+    def own_stall_s(self, start_s: float, end_s: float) -> float:
+        """Time between device times ``start_s`` and ``end_s`` [s] in which the board was stalled
+        (from the recorded overrun ticks: complete for the first ``MAX_OVERRUN_TICKS``)."""
+        return sum(max(0.0, min(due + late, end_s) - max(due, start_s)) for due, late in self.overrun_ticks)
 
     def summary(self) -> dict[str, float | int]:
         late = self.lateness
@@ -99,17 +121,18 @@ class RealTimeRunner:
         stats.start_monotonic_s = t0
         k = 1
         end = t0 + duration_s
+        # A frame read after its tick fell due waits until the tick's lateness (a stall?) is reported.
+        held: tuple[int, bytes] | None = None
         while not self.stop.is_set():
             now = time.monotonic()
             if now >= end:
                 break
             deadline = t0 + k * dt
             if now >= deadline:
-                late = now - deadline
-                if late > dt:
-                    stats.note_overrun(deadline - t0, late, int(late // dt))
-                    device.counters.overruns = stats.overruns
-                stats.lateness.add(late)
+                self._woke(deadline - t0, now - deadline)
+                if held is not None:
+                    device.receive(held[0], held[1], now - t0)
+                    held = None
                 stats.frames_sent += link.send_all(device.advance(now - t0))
                 stats.ticks += 1
                 k = int((now - t0) // dt) + 1
@@ -117,8 +140,17 @@ class RealTimeRunner:
             frame = link.recv(timeout=deadline - now)
             if frame is not None:
                 stats.frames_received += 1
-                device.receive(frame[0], frame[1], time.monotonic() - t0)
+                arrived = time.monotonic()
+                if arrived >= deadline:
+                    held = frame  # the board may have stalled in recv: its lateness is reported first
+                else:
+                    device.receive(frame[0], frame[1], arrived - t0)
         # Stopping: take in what the host already sent (its closing 0 V command), bounded.
+        now = time.monotonic()
+        if now >= t0 + k * dt:
+            self._woke(k * dt, now - t0 - k * dt)
+        if held is not None:
+            device.receive(held[0], held[1], now - t0)
         for _ in range(64):
             frame = link.recv(timeout=0.0)
             if frame is None:
@@ -128,7 +160,39 @@ class RealTimeRunner:
         device.advance(time.monotonic() - t0)
         return stats
 
+    def _woke(self, due_s: float, late_s: float) -> None:
+        """The loop woke ``late_s`` after the tick due at device time ``due_s``: jitter, or (more
+        than a period) the board's own stall, which its watchdog is told of before it runs on."""
+        dt = 1.0 / self.device.config.physics_rate_hz
+        self.stats.lateness.add(late_s)
+        if late_s > dt:
+            self.stats.note_overrun(due_s, late_s, int(late_s // dt))
+            self.device.counters.overruns = self.stats.overruns
+            self.device.board_stalled(due_s, due_s + late_s)
+
     def start_thread(self, duration_s: float = math.inf) -> threading.Thread:
         thread = threading.Thread(target=self.run, args=(duration_s,), name="virtual-qube", daemon=True)
         thread.start()
         return thread
+
+
+def board_stalls(stats: RunStats, device: VirtualQube) -> dict[str, float | int]:
+    """The board's own stalls in a run, for ``device.json``: how many ticks it served late (more
+    than one physics period), by how much, the longest, and how many watchdog checks they excused.
+    Times in ms; fractions of the ticks served (``late_fraction``) and of the run (``stalled_fraction``)."""
+    cfg = device.config
+    stalls = stats.stall_lateness
+    return {
+        "rate_hz": cfg.physics_rate_hz,
+        "ticks": stats.ticks,
+        "late_ticks": stats.late_ticks,
+        "late_fraction": stats.late_ticks / stats.ticks if stats.ticks else 0.0,
+        "late_threshold_ms": 1e3 / cfg.physics_rate_hz,
+        "late_p50_ms": stalls.percentile_s(50) * 1e3,
+        "late_p99_ms": stalls.percentile_s(99) * 1e3,
+        "longest_stall_ms": stalls.max_s * 1e3,
+        "stalled_s": stats.stalled_s,
+        "stalled_fraction": stats.stalled_s / device.time_s if device.time_s > 0 else 0.0,
+        "watchdog_timeout_ms": cfg.watchdog_timeout_s * 1e3,
+        "watchdog_checks_excused": device.counters.watchdog_checks_excused,
+    }

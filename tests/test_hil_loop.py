@@ -190,9 +190,12 @@ def test_device_watchdog_cuts_the_voltage_within_timeout_plus_one_period(stall_m
             assert tripped is not None and tripped.flags.watchdog_tripped
             # The flag in a sample describes the physics step that ended at its time stamp.
             zero_from_s = tripped.device_time_s - period
-            print(f"\nwatchdog: voltage 0 from {1e3 * (zero_from_s - last_command_s):.2f} ms after the last command "
-                  f"(timeout 50 ms + one 1 ms period)")  # fmt: skip
-            assert zero_from_s - last_command_s <= 0.05 + period + 1e-9
+            # The board's own stalls in between are not the host's silence (they extend the timeout).
+            own_stall_s = runner.stats.own_stall_s(last_command_s, zero_from_s)
+            print(f"\nwatchdog: voltage 0 from {1e3 * (zero_from_s - last_command_s):.2f} ms after the last command, "
+                  f"{1e3 * own_stall_s:.2f} ms of it the board's own stall "
+                  f"(timeout 50 ms + one 1 ms period of running time)")  # fmt: skip
+            assert zero_from_s - last_command_s - own_stall_s <= 0.05 + period + 1e-9
             assert model.applied_voltage_v == 0.0
             # Commands without a fresh enable edge do not bring it back.
             for _ in range(20):

@@ -100,6 +100,53 @@ def test_watchdog_cuts_the_voltage_one_physics_period_after_the_timeout() -> Non
     assert qube.counters.watchdog_trips == 1
 
 
+def stalled_with_commands_waiting(report_stall: bool) -> VirtualQube:
+    """3 V every 10 ms up to 0.1 s; then the board stops running for 66 ms (0.1005–0.1665 s) while
+    the host goes on sending; it reads the six waiting commands when it wakes, and runs on fed."""
+    qube = VirtualQube()
+    qube.log_commands = True
+    host = Host(qube)
+    for k in range(11):
+        host.send(3.0, True, k * 0.01)
+        qube.advance(k * 0.01 + 0.0005)
+    woke_s = 0.1665
+    if report_stall:
+        qube.board_stalled(0.1005, woke_s)
+    for _ in range(6):  # sent at 0.11 … 0.16, waiting in the transport
+        host.send(3.0, True, woke_s)
+    for k in range(17, 30):
+        qube.advance(k * 0.01)
+        host.send(3.0, True, k * 0.01)
+    return qube
+
+
+def test_the_boards_own_stall_does_not_trip_its_watchdog() -> None:
+    qube = stalled_with_commands_waiting(report_stall=True)
+    assert qube.amplifier_on and not qube.watchdog_tripped and qube.counters.watchdog_trips == 0
+    assert qube.applied_voltage_v == 3.0
+    # Past 50 ms of plain time from 0.1505 to the wake-up at 0.1665: 16 checks excused.
+    assert qube.counters.watchdog_checks_excused == 16
+    # The same stall, not reported, is counted against the host (what the board did before).
+    unreported = stalled_with_commands_waiting(report_stall=False)
+    assert unreported.counters.watchdog_trips == 1 and unreported.counters.watchdog_checks_excused == 0
+
+
+def test_a_dead_host_is_cut_off_after_the_timeout_of_the_boards_running_time() -> None:
+    qube = VirtualQube()
+    qube.log_commands = True
+    host = Host(qube)
+    for k in range(11):  # the last command at 0.1 s, then the host is dead
+        host.send(3.0, True, k * 0.01)
+        qube.advance(k * 0.01)
+    qube.advance(0.12)
+    qube.board_stalled(0.12, 0.15)  # the board itself did not run for 30 ms
+    qube.advance(0.4)
+    trips = [t for t, on, cause in qube.amplifier_log if cause == "watchdog"]
+    assert trips == [pytest.approx(0.1 + 0.05 + DT + 0.03)]  # timeout + one period of running time
+    assert not qube.amplifier_on and qube.applied_voltage_v == 0.0
+    assert qube.counters.watchdog_checks_excused == 30
+
+
 def test_after_a_watchdog_trip_only_a_disable_enable_edge_turns_the_amplifier_back_on() -> None:
     qube = VirtualQube()
     host = Host(qube)
@@ -456,3 +503,65 @@ def test_runner_records_each_overrun_tick_and_sends_the_samples_due_in_it_togeth
         capped.note_overrun(k * 1e-3, 2e-3, 2)
     assert len(capped.overrun_ticks) == RunStats.MAX_OVERRUN_TICKS  # the record is capped,
     assert capped.overruns == 2 * (RunStats.MAX_OVERRUN_TICKS + 5)  # the count is not
+
+
+class _HostLink(_StallingLink):
+    """A host on the link that sends 3 V every 10 ms until ``dead_after_s`` (then it is dead), while
+    the runner is held up ``stall_s`` at its ``stall_at``-th wait: the commands of that time wait
+    in the link, as they wait in the pty, and are read when the board runs again."""
+
+    def __init__(self, stall_at: int, stall_s: float, dead_after_s: float = math.inf):
+        super().__init__(stall_at, stall_s)
+        self.dead_after_s, self.sent = dead_after_s, 0
+        self.start_s: float | None = None
+
+    def recv(self, timeout: float):
+        import time
+
+        if self.start_s is None:
+            self.start_s = time.monotonic()
+        self.waits += 1
+        if self.waits == self.stall_at:
+            time.sleep(self.stall_s)
+        due_s = self.start_s + self.sent * 0.01
+        if due_s - self.start_s > self.dead_after_s:
+            time.sleep(max(timeout, 0.0))
+            return None
+        wait_s = due_s - time.monotonic()
+        if wait_s > timeout:
+            time.sleep(max(timeout, 0.0))
+            return None
+        time.sleep(max(wait_s, 0.0))
+        self.sent += 1
+        return protocol.encode(Command(3.0, True, self.sent & 0xFF))
+
+
+def test_runner_tells_the_watchdog_of_its_own_stall_and_the_waiting_commands_feed_it() -> None:
+    """Held up 80 ms (past the 50 ms watchdog) while the host kept sending: no trip."""
+    from rl_hil_sim_bridge.runner import RealTimeRunner, board_stalls
+
+    qube = VirtualQube()
+    runner = RealTimeRunner(qube, _HostLink(stall_at=100, stall_s=0.08))
+    stats = runner.run(duration_s=0.3)
+    assert qube.counters.watchdog_trips == 0 and qube.amplifier_on, board_stalls(stats, qube)
+    stalls = board_stalls(stats, qube)
+    # Measured from the tick's due time, which the 80 ms sleep began up to a period before.
+    assert stalls["longest_stall_ms"] >= 79.0 and stalls["late_ticks"] >= 1
+    assert stalls["watchdog_checks_excused"] >= 1
+    assert stalls["late_p50_ms"] <= stalls["late_p99_ms"] <= stalls["longest_stall_ms"] + 1e-3
+    assert 0.0 < stalls["late_fraction"] <= 1.0 and stalls["stalled_s"] >= 0.079
+
+
+def test_runner_cuts_a_dead_host_off_after_the_timeout_of_running_time() -> None:
+    from rl_hil_sim_bridge.runner import RealTimeRunner
+
+    qube = VirtualQube()
+    qube.log_commands = True
+    runner = RealTimeRunner(qube, _HostLink(stall_at=10**9, stall_s=0.0, dead_after_s=0.1))
+    stats = runner.run(duration_s=0.3)
+    last_command_s = qube.command_log[-1][1]
+    trips = [t for t, on, cause in qube.amplifier_log if cause == "watchdog"]
+    assert len(trips) == 1 and not qube.amplifier_on
+    # However loaded the machine: 50 ms (+ one 1 ms period) of the time the board was running.
+    running_s = trips[0] - last_command_s - stats.own_stall_s(last_command_s, trips[0])
+    assert 0.05 < running_s <= 0.05 + DT + 1e-9, (trips[0] - last_command_s, stats.overrun_ticks)

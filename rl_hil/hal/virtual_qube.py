@@ -9,11 +9,20 @@ What it models
 | encoders             | floor(angle · N / 2π), N = 2048; pendulum zero hanging (power-up position)  |
 | voltage              | 1 mV wire quantization, clamped to ±``voltage_limit_v``, 0 unless the amplifier is on |
 | amplifier gate       | on only by an enabling command; any disabling command turns it off          |
-| watchdog             | no valid command for ``watchdog_timeout_s`` (50 ms): amplifier off, ``watchdog_tripped`` set |
+| watchdog             | no valid command for ``watchdog_timeout_s`` (50 ms) of the board's running time: amplifier off, ``watchdog_tripped`` set (see "Own stalls") |
 | re-enable            | after a trip only by an explicit edge: a disabling command, then an enabling one |
 | stall                | ``stall_voltage_v`` or more applied for ``stall_time_s`` without the arm encoder moving: amplifier off, ``stall`` set (a stalled motor, or a stuck encoder) |
 | command checks       | checksum, length, id, rolling counter: repeated and older commands rejected and counted |
 | heartbeat            | uptime, overruns, rejected commands, every ``heartbeat_period_s``           |
+
+Own stalls: the board runs on the host's machine, which can stop it (a busy core, a paused VM).
+The real-time runner measures its own wake-up lateness and reports every wake-up more than one
+physics period late with :meth:`VirtualQube.board_stalled`; the watchdog
+(:class:`rl_hil.hal.board_watchdog.BoardWatchdog`) then does not count that time against the host,
+whose commands meanwhile wait in the transport. It trips only when the host was silent for the
+timeout while the board was running; a stall extends the deadline by exactly its length. Checks the
+plain rule would have failed but a stall excused are counted (``watchdog_checks_excused``). A dead
+host is still cut off ``watchdog_timeout_s`` (+ one period) of running time after its last command.
 
 Fault injection (``FaultConfig``): outgoing frames dropped or corrupted (one flipped bit) with a
 probability, all outgoing frames delayed, the arm encoder stuck from a time on, bus-off from a time
@@ -48,6 +57,7 @@ from rl_hil._validation import (
     require_positive,
 )
 from rl_hil.hal import protocol
+from rl_hil.hal.board_watchdog import BoardWatchdog, Verdict
 from rl_hil.hal.errors import ProtocolError
 from rl_hil.plants.actuator import FRICTION_SMOOTHING_RAD_S, coulomb_friction_volts, dead_zone
 from rl_hil.plants.dc_motor import DCMotorParameters
@@ -183,6 +193,9 @@ class DeviceCounters:
     overruns: int = 0
     """Physics periods that started late by more than one period (set by the real-time runner)."""
     watchdog_trips: int = 0
+    watchdog_checks_excused: int = 0
+    """Watchdog checks (one a physics tick) past the timeout of plain time, not of running time:
+    excused by the board's own stall."""
     stalls: int = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -223,7 +236,7 @@ class VirtualQube:
         self._latched_voltage = 0.0
         self._pending_voltages: deque[tuple[float, float]] = deque()
         self.applied_voltage_v = 0.0
-        self._last_valid_command_s = -math.inf
+        self._watchdog = BoardWatchdog(cfg.watchdog_timeout_s)
         self._command_check = protocol.CounterCheck()
         self.last_command_counter = 0
         self._sequence = 0
@@ -272,7 +285,7 @@ class VirtualQube:
             self._command_check.reset()
             self._command_check.check(command.counter)
         self.counters.commands_valid += 1
-        self._last_valid_command_s = now_s
+        self._watchdog.command(now_s)
         self.last_command_counter = command.counter
         if not command.amplifier_enable:
             if self.amplifier_on:
@@ -312,6 +325,12 @@ class VirtualQube:
         self._latched_voltage = 0.0
         self._pending_voltages.clear()
 
+    def board_stalled(self, start_s: float, end_s: float) -> None:
+        """The board itself was not running from ``start_s`` to ``end_s`` (device time [s]): its
+        watchdog does not count that time against the host. Report a stall when waking from it,
+        before advancing past ``start_s``."""
+        self._watchdog.board_stalled(start_s, end_s)
+
     # -- time → physics and frames ---------------------------------------------------------------
     def advance(self, now_s: float) -> list[tuple[int, bytes]]:
         """Run physics up to ``now_s`` and return the frames due by then (in order)."""
@@ -348,8 +367,14 @@ class VirtualQube:
         if self.time_s >= self._next_heartbeat_s:
             self._emit_heartbeat()
             self._next_heartbeat_s += cfg.heartbeat_period_s
-        # Watchdog for the period starting now: 0 V within timeout + one period of the last command.
-        if self.amplifier_on and self.time_s - self._last_valid_command_s > cfg.watchdog_timeout_s:
+        # Watchdog for the period starting now: 0 V within timeout + one period of the last command
+        # (of the board's running time: its own stalls are excused).
+        if not self.amplifier_on:
+            return
+        verdict = self._watchdog.check(self.time_s)
+        if verdict is Verdict.EXCUSED:
+            self.counters.watchdog_checks_excused += 1
+        elif verdict is Verdict.EXPIRED:
             self._log_amplifier(self.time_s, "watchdog")
             self._amplifier_off()
             self.watchdog_tripped = True
