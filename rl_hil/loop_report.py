@@ -147,42 +147,70 @@ COUNTERS_IN_DIAGNOSTICS = {
 """Topic → (node, diagnostics key) of the counter the node keeps of what it published there."""
 
 
-def _seconds(stamp: Any) -> float:
-    return int(stamp.sec) + int(stamp.nanosec) * 1e-9
+USABLE_SAMPLE_PROBLEMS = ("", "malformed_sequence")
+"""Sample problems (:class:`rl_hil.data.loop_bag.LoopLog` ``sample_problem``) that leave its state
+usable: a ``frame_id`` that is no integer says nothing about θ and α."""
 
 
-def record_from_bag(path: Path) -> tuple[LoopRecord, dict[str, dict[str, str]]]:
-    """The run in a bag (docs/ros2.md topics) and the last diagnostics values of each node."""
-    from rl_hil.bag.reader import read_messages
+def record_from_bag(path: Path) -> tuple[LoopRecord, dict[str, dict[str, str]], dict[str, int]]:
+    """The run in a bag (docs/ros2.md topics), the last diagnostics values of each node, and the
+    messages left out per topic because they are malformed (or, for samples, not usable: no
+    decodable message, joints not the loop's, arrays of the wrong length, a non-finite state).
+
+    The loop topics are read by :func:`rl_hil.data.loop_bag.read_loop_bag`, which refuses a bag
+    that is not one (:class:`rl_hil.data.loop_bag.LoopBagError`, a ValueError) and counts single
+    malformed messages; a malformed diagnostics message is counted here. Samples are put in stamp
+    order (the recorder takes them in arrival order)."""
+    from rl_hil.data.loop_bag import read_loop_bag
     from rl_hil.safety import CUTOFF_REASONS
 
-    samples_t, states, command_t, command_v, cutoff_t, cutoff_names = [], [], [], [], [], []
-    last_diagnostics: dict[str, dict[str, str]] = {}
-    for topic, _, msg in read_messages(path):
-        if topic == "/joint_states":
-            samples_t.append(_seconds(msg.header.stamp))
-            states.append([msg.position[0], msg.position[1], msg.velocity[0], msg.velocity[1]])
-        elif topic == "/voltage_command":
-            command_t.append(_seconds(msg.header.stamp))
-            command_v.append(float(msg.effort[0]))
-        elif topic == "/policy/detail":
-            code = int(round(msg.data[4]))
-            if 1 <= code <= len(CUTOFF_REASONS) and (not cutoff_names or cutoff_names[-1] != CUTOFF_REASONS[code - 1]):
-                cutoff_t.append(float(msg.data[0]))
-                cutoff_names.append(CUTOFF_REASONS[code - 1])
-        elif topic == "/diagnostics":
-            for status in msg.status:
-                last_diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
-    order = np.argsort(samples_t, kind="stable")
+    log = read_loop_bag(path)
+    malformed = dict(log.malformed)
+    usable = np.array([problem in USABLE_SAMPLE_PROBLEMS for problem in log.sample_problem], dtype=bool)
+    malformed["/joint_states"] = int(np.count_nonzero(~usable))
+    sample_t = log.sample_stamp_ns[usable] * 1e-9
+    order = np.argsort(sample_t, kind="stable")
+    cutoff_t: list[float] = []
+    cutoff_names: list[str] = []
+    for stamp_s, code in zip(log.detail_stamp_s, log.detail_cutoff_code):
+        if 1 <= code <= len(CUTOFF_REASONS) and (not cutoff_names or cutoff_names[-1] != CUTOFF_REASONS[code - 1]):
+            cutoff_t.append(float(stamp_s))
+            cutoff_names.append(CUTOFF_REASONS[code - 1])
     record = LoopRecord(
-        sample_time_s=np.asarray(samples_t)[order],
-        states=np.asarray(states).reshape(-1, 4)[order],
-        command_time_s=np.asarray(command_t),
-        command_v=np.asarray(command_v),
+        sample_time_s=sample_t[order],
+        states=log.sample_states[usable][order],
+        command_time_s=log.command_stamp_ns * 1e-9,
+        command_v=log.command_v,
         cutoff_time_s=np.asarray(cutoff_t),
         cutoff_reasons=cutoff_names,
     )
-    return record, last_diagnostics
+    diagnostics, malformed["/diagnostics"] = _last_diagnostics(path)
+    return record, diagnostics, malformed
+
+
+def _last_diagnostics(path: Path) -> tuple[dict[str, dict[str, str]], int]:
+    """The last key/values of each status name on ``/diagnostics`` (none if the topic is absent),
+    and how many of its messages were malformed (left out)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from rl_hil.bag.reader import deserialize, read_raw
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    last: dict[str, dict[str, str]] = {}
+    malformed = 0
+    try:
+        messages = list(read_raw(path, ["/diagnostics"]))
+    except KeyError:  # no such topic in the bag
+        return last, 0
+    for message in messages:
+        try:
+            msg = deserialize(typestore, message.message, "diagnostic_msgs/msg/DiagnosticArray")
+            statuses = {str(status.name): {str(kv.key): str(kv.value) for kv in status.values} for status in msg.status}
+        except Exception:  # noqa: BLE001 - one bad message is counted, not fatal
+            malformed += 1
+            continue
+        last |= statuses
+    return last, malformed
 
 
 def count_checks(counts: dict[str, int], diagnostics: dict[str, dict[str, str]]) -> tuple[bool, list[str]]:
@@ -202,10 +230,11 @@ def count_checks(counts: dict[str, int], diagnostics: dict[str, dict[str, str]])
 
 
 def read_run(bag_path: Path, figure_path: Path, title: str = "rl-hil bringup") -> dict[str, Any]:
-    """Metrics, count checks and the figure of the run in ``bag_path``."""
+    """Metrics, count checks and the figure of the run in ``bag_path``; ``malformed``: messages
+    left out per topic (:func:`record_from_bag`)."""
     from rl_hil.bag.reader import message_counts
 
-    record, diagnostics = record_from_bag(bag_path)
+    record, diagnostics, malformed = record_from_bag(bag_path)
     counts = message_counts(bag_path)
     ok, lines = count_checks(counts, diagnostics)
     plot_loop(record, figure_path, title)
@@ -215,5 +244,6 @@ def read_run(bag_path: Path, figure_path: Path, title: str = "rl-hil bringup") -
         "counts_match": ok,
         "count_checks": lines,
         "node_diagnostics": diagnostics,
+        "malformed": malformed,
         "figure": str(figure_path),
     }

@@ -120,7 +120,8 @@ def test_bag_holds_every_sample_command_and_detail_in_order(tmp_path, runtime):
     for k in range(0, steps, 37):
         assert log.detail_raw_action[k] == runtime.act(*log.sample_states[k])[0]
     # the nodes' published counters on diagnostics match the bag (as for a bringup run)
-    record, diagnostics = record_from_bag(bag)
+    record, diagnostics, malformed = record_from_bag(bag)
+    assert not any(malformed.values()), malformed
     ok, lines = count_checks(counts, diagnostics)
     assert ok, lines
 

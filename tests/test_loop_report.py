@@ -69,3 +69,52 @@ def test_the_figure_is_written(tmp_path):
     )
     path = plot_loop(record, tmp_path / "run.png")
     assert path.stat().st_size > 10_000
+
+
+def _loop_bag_with_malformed_messages(path):
+    """100 samples at 100 Hz, each answered, plus samples with empty arrays (as crafted in the
+    e2e tests), a command without effort, a short detail and a detail with a non-finite stamp."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from rl_hil.data.loop_bag import LoopBagWriter
+
+    types = get_typestore(Stores.ROS2_JAZZY).types
+
+    def joint_state(stamp_ns: int, names: list[str], values: list[float]):
+        header = types["std_msgs/msg/Header"](
+            stamp=types["builtin_interfaces/msg/Time"](sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9),
+            frame_id=str(stamp_ns // 10_000_000),
+        )
+        return types["sensor_msgs/msg/JointState"](
+            header=header, name=names, position=np.array(values), velocity=np.array(values), effort=np.zeros(0)
+        )
+
+    def detail(data: list[float]):
+        layout = types["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
+        return types["std_msgs/msg/Float64MultiArray"](layout=layout, data=np.array(data))
+
+    joints = ["arm_joint", "pendulum_joint"]
+    with LoopBagWriter(path, fsync=False) as writer:
+        for k in range(1, 101):
+            stamp_ns = k * 10_000_000
+            writer.write_message("joint_states", joint_state(stamp_ns, joints, [0.0, math.pi]), stamp_ns)
+            writer.write_command(stamp_ns, 1.0, stamp_ns + 1)
+            writer.write_detail(stamp_ns, 0.1, 1.0, 1.0, 0, stamp_ns + 2)
+        writer.write_message("joint_states", joint_state(1_010_000_000, [], []), 2_000_000_000)
+        writer.write_message("joint_states", joint_state(1_020_000_000, joints, []), 2_000_000_001)
+        writer.write_message("voltage_command", joint_state(1_010_000_000, [], []), 2_000_000_002)
+        writer.write_message("policy/detail", detail([1.01]), 2_000_000_003)
+        writer.write_message("policy/detail", detail([math.nan, 0.1, 1.0, 1.0, 0.0]), 2_000_000_004)
+        writer.write_diagnostics("plant_node", 0, "ok", {"samples_published": 102}, 2_000_000_005)
+    return path
+
+
+def test_malformed_messages_in_the_bag_are_counted_and_left_out(tmp_path):
+    from rl_hil.loop_report import read_run
+
+    bag = _loop_bag_with_malformed_messages(tmp_path / "bag")
+    report = read_run(bag, tmp_path / "run.png")
+    assert report["malformed"] == {"/joint_states": 2, "/voltage_command": 1, "/policy/detail": 2, "/diagnostics": 0}
+    assert report["metrics"]["samples"] == 100 and report["metrics"]["commands"] == 100
+    assert report["bag_counts"]["/joint_states"] == 102  # every message is still in the bag
+    assert (tmp_path / "run.png").is_file()
