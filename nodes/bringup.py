@@ -13,7 +13,11 @@ its log; the plant node then takes the motor to 0 V (no fresh commands), or the 
 does (no commands at all). At the end it deactivates and cleans up both nodes (0 V, amplifier
 off), stops the recorder (which closes the bag) and the board, reads the bag back, checks that it
 holds every sample and command the nodes counted, and writes a PNG of the run (angles, voltage,
-cutoffs) and a JSON summary next to the bag.
+cutoffs) and a JSON summary next to the bag (``bringup.json``, written for every run, with the error
+if the bag could not be read). The summary also says whether the machine held the board's 1 kHz
+(``machine_stalls``, from the board's ``device.json``): when too many of its ticks were late, or a
+stall outlasted its watchdog, it says so and by how much. Each run has a directory of its own,
+``run-<time>`` (``-2``, ``-3``, … for runs started in the same second).
 
 Exit code: 0 when the run completed and the bag holds every sample and command; 1 otherwise (a
 child died, a transition failed, counts differ); 2 for a bad configuration.
@@ -156,6 +160,22 @@ class RunFailed(RuntimeError):
     pass
 
 
+def make_run_dir(output_dir: Path, stamp: str | None = None) -> Path:
+    """Create and return a new ``output_dir/run-<stamp>`` (default stamp: local time to the second);
+    ``run-<stamp>-2``, ``-3``, … when taken. The create is atomic (mkdir without exist_ok), so two
+    bringups started in the same second never share a directory (nor a board's terminal)."""
+    stamp = stamp or time.strftime("%Y%m%d-%H%M%S")
+    output_dir.mkdir(parents=True, exist_ok=True)
+    for attempt in range(1, 1000):  # bounded: a thousand runs in one second is a bug elsewhere
+        path = output_dir / (f"run-{stamp}" if attempt == 1 else f"run-{stamp}-{attempt}")
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        return path
+    raise RunFailed(f"no free run directory run-{stamp}[-N] in {output_dir}")
+
+
 BOARD_PRIORITY = 40
 """SCHED_FIFO priority of the virtual board, above every thread of the nodes (plant 20, policy 15):
 it stands in for hardware, which host software cannot starve. At 10 (below them) a busy node took
@@ -175,8 +195,7 @@ class Bringup:
     def __init__(self, config: BringupConfig) -> None:
         self.config = config
         self.domain_id = config.domain_id if config.domain_id is not None else 1 + secrets.randbelow(100)
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        self.run_dir = Path(config.output_dir) / f"run-{stamp}"
+        self.run_dir = make_run_dir(Path(config.output_dir))
         self.bag_path = self.run_dir / "bag"
         self.children: dict[str, Child] = {}
         self.stop_requested = False
@@ -560,8 +579,10 @@ class Bringup:
 
     # -- after the run ---------------------------------------------------------------------------
     def report(self, failure: str | None) -> dict[str, Any]:
-        """Read the bag back: metrics, count checks, figure; write ``bringup.json``."""
-        from rl_hil.loop_report import read_run
+        """Read the bag back: metrics, count checks, figure; whether the machine held the board's
+        rate (``machine_stalls``, from ``device.json``); write ``bringup.json``, whatever failed
+        (a report that fails is ``bag_error``)."""
+        from rl_hil.loop_report import machine_stalls, read_run
 
         summary: dict[str, Any] = {
             "run_dir": str(self.run_dir),
@@ -571,14 +592,21 @@ class Bringup:
             "failure": failure,
             "exit_codes": {name: child.process.returncode for name, child in self.children.items()},
         }
-        if self.bag_path.is_dir():
+        try:
+            if self.bag_path.is_dir():
+                try:
+                    summary |= read_run(self.bag_path, self.run_dir / "run.png")
+                except Exception as error:  # noqa: BLE001 - the record of the run is written whatever the bag holds
+                    summary["bag_error"] = f"{type(error).__name__}: {error}"
+            else:
+                summary["bag_error"] = "no bag was written"
+            device_path = self.run_dir / "device.json"
             try:
-                summary |= read_run(self.bag_path, self.run_dir / "run.png")
-            except (OSError, ValueError, KeyError) as error:
-                summary["bag_error"] = f"{type(error).__name__}: {error}"
-        else:
-            summary["bag_error"] = "no bag was written"
-        (self.run_dir / "bringup.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+                summary["machine_stalls"] = machine_stalls(json.loads(device_path.read_text())["board_stalls"])
+            except Exception as error:  # noqa: BLE001 - no device record (the board never ran) is no report failure
+                summary["machine_stalls"] = {"error": f"{device_path}: {type(error).__name__}: {error}"}
+        finally:
+            (self.run_dir / "bringup.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
         return summary
 
 
@@ -607,6 +635,16 @@ def print_summary(summary: dict[str, Any]) -> None:
         print(f"  {line}")
     if "bag_error" in summary:
         print(f"bringup: the bag could not be read: {summary['bag_error']}", file=sys.stderr)
+    stalls = summary.get("machine_stalls", {})
+    if stalls.get("held_rate") is False:
+        excused = stalls["watchdog_checks_excused"]
+        print(
+            f"bringup: {stalls['message']}"
+            + (f"; the board's watchdog excused {excused} checks for its own stalls" if excused else ""),
+            file=sys.stderr,
+        )
+    elif "message" in stalls:
+        print(f"bringup: {stalls['message']}")
     print(f"bag: {summary['bag']}")
     if summary.get("figure"):
         print(f"figure: {summary['figure']}")

@@ -247,3 +247,49 @@ def read_run(bag_path: Path, figure_path: Path, title: str = "rl-hil bringup") -
         "malformed": malformed,
         "figure": str(figure_path),
     }
+
+
+# -- the machine's share ---------------------------------------------------------------------------
+
+LATE_TICKS_LIMIT = 0.05
+"""Fraction of the board's ticks served late (more than one physics period) above which the machine
+did not hold the board's rate. A healthy 20 s bringup on the 2-core VM: 24 of 26,467 (0.09 %);
+the runs that failed there: 40–60 %."""
+
+
+def machine_stalls(board_stalls: dict[str, Any]) -> dict[str, Any]:
+    """Did the machine hold the virtual board's real-time rate? From ``device.json``'s
+    ``board_stalls`` (``rl_hil_sim_bridge.runner.board_stalls``): it did not when more than
+    :data:`LATE_TICKS_LIMIT` of the ticks were served late, or one stall outlasted the board's
+    watchdog timeout. Returns the figures, ``held_rate`` and a ``message`` that says by how much."""
+    rate_hz = float(board_stalls["rate_hz"])
+    late = float(board_stalls["late_fraction"])
+    longest_ms = float(board_stalls["longest_stall_ms"])
+    watchdog_ms = float(board_stalls["watchdog_timeout_ms"])
+    reasons = []
+    if late > LATE_TICKS_LIMIT:
+        reasons.append("late")
+    if longest_ms > watchdog_ms:
+        reasons.append("longest_stall")
+    rate = f"{rate_hz / 1000:g} kHz" if rate_hz >= 1000 else f"{rate_hz:g} Hz"
+    figures = (
+        f"{100 * late:.3g} % of the board's ticks were late (> {float(board_stalls['late_threshold_ms']):g} ms), "
+        f"longest stall {longest_ms:.0f} ms"
+    )
+    if reasons:
+        watchdog = f" (> the {watchdog_ms:g} ms watchdog)" if "longest_stall" in reasons else ""
+        message = f"the machine could not hold {rate}: {figures}{watchdog}"
+    else:
+        message = f"the machine held {rate}: {figures}"
+    return {
+        "held_rate": not reasons,
+        "exceeded": reasons,
+        "message": message,
+        "late_fraction": late,
+        "late_ticks": int(board_stalls["late_ticks"]),
+        "ticks": int(board_stalls["ticks"]),
+        "late_p99_ms": float(board_stalls["late_p99_ms"]),
+        "longest_stall_ms": longest_ms,
+        "watchdog_timeout_ms": watchdog_ms,
+        "watchdog_checks_excused": int(board_stalls["watchdog_checks_excused"]),
+    }
