@@ -66,18 +66,13 @@ BUSY_CODE = "while 1: pass"
 
 # -- pure parts: one run's row, its verdict, the table ---------------------------------------------
 def machine_stalls_reported(summary: dict[str, Any] | None) -> bool | None:
-    """Whether the run's summary says the machine could not hold the rate (``machine_stalls``);
-    None when the summary has no such field (then nothing can be excused).
-
-    Read as: a list of stalls (any = yes), a mapping with ``count`` or ``stalls`` (positive /
-    non-empty = yes), or a number or boolean (truthy = yes).
-    """
-    if not summary or summary.get("machine_stalls") is None:
+    """Whether the run's summary says the machine could not hold the rate: its ``machine_stalls``
+    (``rl_hil.loop_report.machine_stalls``) has ``held_rate`` false. None when the summary has no
+    such verdict (no summary, or the board's record was missing): then nothing can be excused."""
+    if not summary or not isinstance(summary.get("machine_stalls"), dict):
         return None
-    value = summary["machine_stalls"]
-    if isinstance(value, dict):
-        return bool(value.get("count") or value.get("stalls"))
-    return bool(value)
+    held = summary["machine_stalls"].get("held_rate")
+    return None if held is None else not held
 
 
 def board_figures(device: dict[str, Any] | None) -> dict[str, Any]:

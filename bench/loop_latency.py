@@ -96,6 +96,7 @@ BENCH_POLICY_PARAMETERS = {
     "voltage_band_v": 24.0,
     "max_sample_gap_s": 1.0,
     "deadline_s": 1.0,
+    "hard_deadline_s": 1.0,
 }
 """Policy-node cutoffs widened for the bench: the actor keeps running (the bench measures the
 latency and the missed periods itself; a deadline or stale cutoff would only hide them behind 0 V)."""

@@ -72,14 +72,14 @@ def test_what_fails_a_run(bench, exit_code, summary, why):
 def test_a_failed_run_is_excused_only_by_a_machine_stall_longer_than_the_watchdog_that_bringup_saw_too(bench):
     failed = {"held": False}
     stalled = _floor(longest_stall_ms=80.0)
-    said = [{"at_s": 12.4, "duration_s": 0.08}]
+    said = {"held_rate": False, "message": "the machine could not hold 1 kHz: ...", "longest_stall_ms": 80.0}
     label, why = bench.verdict(0, _summary(**failed, machine_stalls=said), stalled, WATCHDOG_S)
     assert label == "excused" and "the machine stalled 80 ms (> the 50 ms watchdog)" in why
     # bringup.json without the field: a fail, and the table says why.
     label, why = bench.verdict(0, _summary(**failed), stalled, WATCHDOG_S)
     assert label == "fail" and "bringup.json has no machine_stalls" in why
     # The summary says the machine held the rate: a fail.
-    for nothing in ([], {"count": 0}, False, 0):
+    for nothing in ({"held_rate": True},):
         label, why = bench.verdict(0, _summary(**failed, machine_stalls=nothing), stalled, WATCHDOG_S)
         assert label == "fail" and "does not say the machine could not hold the rate" in why
     # A stall shorter than the watchdog excuses nothing, whatever bringup says.
@@ -93,8 +93,8 @@ def test_a_failed_run_is_excused_only_by_a_machine_stall_longer_than_the_watchdo
 
 @pytest.mark.parametrize(
     ("value", "expected"),
-    [(None, None), ([{"at_s": 1.0}], True), ([], False), ({"count": 3}, True), ({"stalls": [1]}, True),
-     ({"count": 0, "stalls": []}, False), (2, True), (True, True)],  # fmt: skip
+    [(None, None), ({"held_rate": False}, True), ({"held_rate": True}, False), ({"error": "no device.json"}, None),
+     ([{"at_s": 1.0}], None)],  # fmt: skip
 )
 def test_machine_stalls_shapes(bench, value, expected):
     summary = _summary() if value is None else _summary(machine_stalls=value)
@@ -104,7 +104,7 @@ def test_machine_stalls_shapes(bench, value, expected):
 def test_table_and_counts(bench):
     rows = [
         bench.run_row(1, 0, _summary(), _device(), _floor(), WATCHDOG_S),
-        bench.run_row(2, 0, _summary(held=False, machine_stalls=[{}]), _device(overruns=900, watchdog_trips=1),
+        bench.run_row(2, 0, _summary(held=False, machine_stalls={"held_rate": False}), _device(overruns=900, watchdog_trips=1),
                       _floor(longest_stall_ms=80.0), WATCHDOG_S),  # fmt: skip
         bench.run_row(3, 1, None, None, None, WATCHDOG_S),
     ]
