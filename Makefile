@@ -32,7 +32,7 @@ $(STAMP): pyproject.toml $(CONSTRAINTS)
 # The main job: the closed ROS 2 loop on the virtual QUBE with the shipped swing-up actor
 # (localhost-only discovery and a fresh ROS domain id are set by rl-hil bringup itself).
 run: venv
-	$(VENV)/bin/rl-hil bringup --duration 20 --out $(OUT)/bringup
+	$(VENV)/bin/rl-hil bringup --duration 20 --out $(OUT)/bringup --expect-upright
 
 # Tests keep DDS on this host: localhost-only discovery, a domain id of their own (1..100, from the
 # shell's PID), and a private network namespace (only loopback) when unshare is permitted.

@@ -655,7 +655,49 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", help="output directory (default out/bringup)")
     parser.add_argument("--policy", help="exported actor (default: the shipped swing-up actor)")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a fresh one)")
+    parser.add_argument(
+        "--expect-upright",
+        action="store_true",
+        help="the run is a swing-up: exit 1 unless the pendulum reached upright and was held to the end with no "
+        f"cutoff (exit {EXIT_MACHINE_STALLED} instead when the machine could not hold the rate: the run judges nothing)",
+    )
     return parser
+
+
+EXIT_MACHINE_STALLED = 3
+"""Exit status of a run that failed while the machine could not hold the board's rate (``machine_stalls``)."""
+
+
+def judge(summary: dict[str, Any], expect_upright: bool) -> tuple[int, str]:
+    """(exit status, message) of a finished run: 0 when it did what was asked (the loop ran, its bag
+    is complete, and with ``expect_upright`` the pendulum was swung up and held with no cutoff);
+    1 when it did not; :data:`EXIT_MACHINE_STALLED` when it did not and the board's record shows
+    the machine could not hold the rate, so the failure says nothing about the policy or the code."""
+    metrics = summary.get("metrics", {})
+    problems = []
+    if summary.get("failure"):
+        problems.append(f"the run failed: {summary['failure']}")
+    if "bag_error" in summary:
+        problems.append("the bag could not be read")
+    elif not summary.get("counts_match", False):
+        problems.append("the bag's counts do not match what the nodes published")
+    if expect_upright:
+        upright = metrics.get("time_to_upright_s", math.inf)
+        if not math.isfinite(upright):
+            problems.append("the pendulum never reached upright")
+        elif not metrics.get("held_to_end"):
+            problems.append(f"upright at {upright:.2f} s but not held to the end")
+        if metrics.get("cutoffs"):
+            problems.append(f"cutoffs: {', '.join(metrics['cutoffs'])}")
+    if not problems:
+        return 0, "bringup: ok"
+    stalls = summary.get("machine_stalls", {})
+    if stalls.get("held_rate") is False:
+        return EXIT_MACHINE_STALLED, (
+            f"bringup: {'; '.join(problems)} — and {stalls['message']}: this machine could not run the loop in "
+            "real time during the run, so the run says nothing about the policy (try again on a quieter machine)"
+        )
+    return 1, f"bringup: FAILED: {'; '.join(problems)}"
 
 
 def print_summary(summary: dict[str, Any]) -> None:
@@ -709,8 +751,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, request_stop)
     summary = bringup.run()
     print_summary(summary)
-    ok = summary["failure"] is None and "bag_error" not in summary and summary.get("counts_match", False)
-    return 0 if ok else 1
+    code, message = judge(summary, args.expect_upright)
+    print(message, file=sys.stderr if code else sys.stdout)
+    return code
 
 
 if __name__ == "__main__":

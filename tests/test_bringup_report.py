@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from rl_hil.loop_report import LATE_TICKS_LIMIT, machine_stalls
-from rl_hil_nodes.bringup import Bringup, BringupConfig, make_run_dir, print_summary
+from rl_hil_nodes.bringup import EXIT_MACHINE_STALLED, Bringup, BringupConfig, judge, make_run_dir, print_summary
 
 
 def test_two_runs_started_in_the_same_second_get_directories_of_their_own(tmp_path):
@@ -114,3 +114,38 @@ def test_a_damaged_board_record_is_reported_not_raised(tmp_path, content):
     summary = bringup.report(None)
     assert "error" in summary["machine_stalls"]
     assert json.loads((bringup.run_dir / "bringup.json").read_text())["machine_stalls"] == summary["machine_stalls"]
+
+
+# -- the run's verdict: the exit status of rl-hil bringup ------------------------------------------
+
+
+def _run_summary(**metrics):
+    base = {"time_to_upright_s": 1.8, "held_to_end": True, "cutoffs": []}
+    return {"failure": None, "counts_match": True, "metrics": {**base, **metrics},
+            "machine_stalls": {"held_rate": True, "message": "the machine held 1 kHz"}}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("metrics", "why"),
+    [
+        ({"time_to_upright_s": float("inf"), "held_to_end": False}, "never reached upright"),
+        ({"held_to_end": False}, "not held to the end"),
+        ({"cutoffs": ["missed_deadline"]}, "cutoffs: missed_deadline"),
+    ],
+)
+def test_a_swing_up_that_failed_exits_1_unless_the_machine_stalled(metrics, why):
+    summary = _run_summary(**metrics)
+    code, message = judge(summary, expect_upright=True)
+    assert code == 1 and why in message and "FAILED" in message
+    assert judge(summary, expect_upright=False)[0] == 0  # not asked to swing up
+    summary["machine_stalls"] = {"held_rate": False, "message": "the machine could not hold 1 kHz: 41 % ..."}
+    code, message = judge(summary, expect_upright=True)
+    assert code == EXIT_MACHINE_STALLED and "could not hold 1 kHz" in message and why in message
+
+
+def test_a_good_run_exits_0_and_a_broken_record_exits_1():
+    assert judge(_run_summary(), expect_upright=True) == (0, "bringup: ok")
+    broken = {**_run_summary(), "bag_error": "IndexError"}
+    assert judge(broken, expect_upright=True)[0] == 1
+    failed = {**_run_summary(), "failure": "plant_node exited"}
+    assert "plant_node exited" in judge(failed, expect_upright=False)[1]
