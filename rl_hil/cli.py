@@ -10,6 +10,7 @@
     rl-hil finetune CHECKPOINT BAG... [--out DIR]  fine-tuning from logged runs (TD3+BC, or --method
                                                    identified-sim: in a simulation of the rig; docs/finetune.md)
     rl-hil identify BAG... --policy EXPORT         the plant, friction, dead zone and delay fitted to logged runs
+    rl-hil bag recover BAG...                      make a bag whose recorder died readable again (docs/data.md)
 
 The baselines print a metrics table and write a PNG of the response and a JSON of the metrics under
 --out; the other commands say what they write in their --help.
@@ -190,6 +191,20 @@ def run_dataset(args: argparse.Namespace) -> int:
         write_json(args.json, summary)
         print(f"summary: {args.json}")
     return 0
+
+
+def run_bag(args: argparse.Namespace) -> int:
+    """``rl-hil bag recover BAG...``: the open split a dead recorder left becomes an indexed, listed split."""
+    from rl_hil.bag import BagError, recover
+
+    status = 0
+    for bag in args.bags:
+        try:
+            print(recover(bag).format())
+        except BagError as error:
+            print(f"rl-hil bag recover: {error}", file=sys.stderr)
+            status = 2
+    return status
 
 
 def run_identify(args: argparse.Namespace) -> int:
@@ -421,6 +436,15 @@ def build_parser() -> argparse.ArgumentParser:
     dataset.add_argument("--json", type=Path, help="write the summary as JSON here")
     dataset.add_argument("--save", type=Path, help="write the transitions here (.npz)")
 
+    bag = sub.add_parser("bag", help="bag maintenance: recover a bag whose recorder died")
+    bag_sub = bag.add_subparsers(dest="bag_command", required=True)
+    bag_recover = bag_sub.add_parser(
+        "recover",
+        help="rebuild an indexed, listed split from the open split a killed recorder left (like ros2 bag reindex); "
+        "refuses a bag still being recorded",
+    )
+    bag_recover.add_argument("bags", nargs="+", type=Path, metavar="BAG", help="rosbag2 bag directories")
+
     identify = sub.add_parser("identify", help="fit the plant, friction, dead zone and delay to logged loop bags")
     identify.add_argument("bags", nargs="+", type=Path, metavar="BAG", help="rosbag2 bag directories of the loop")
     identify.add_argument("--policy", type=Path, required=True, help="the exported policy (.npz) that ran")
@@ -471,6 +495,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_replay(args)
     if args.command == "identify":
         return run_identify(args)
+    if args.command == "bag":
+        return run_bag(args)
     profiles = tuple(args.profile) if args.profile else PROFILE_NAMES
     if args.command == "swingup":
         payload = run_validation("qube-swingup", args.out, profiles, args.seed, 0.0, "swingup")

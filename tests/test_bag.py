@@ -1,14 +1,9 @@
 """rl_hil.bag: rosbag2 MCAP bags written in splits from serialized CDR and read back, split by
-size and by duration into one bag, and a writer killed with SIGKILL leaving a bag that opens with
-every message of its closed splits."""
+size and by duration into one bag (a writer killed with SIGKILL: tests/test_bag_crash.py)."""
 
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
-import sys
-import textwrap
 from pathlib import Path
 
 import pytest
@@ -34,7 +29,6 @@ from rl_hil.bag.writer import MCAP_MESSAGE_RECORD_OVERHEAD_BYTES, STAGING_DIR
 from rl_hil.hal.sample import DeviceSample, StatusFlags
 from rl_hil_nodes.messages import joint_state_from_sample, policy_detail, stamp_from_seconds, voltage_command
 
-REPO = Path(__file__).resolve().parents[1]
 LOOP_TOPICS = {
     "joint_states": "sensor_msgs/msg/JointState",
     "voltage_command": "sensor_msgs/msg/JointState",
@@ -210,57 +204,6 @@ def test_split_by_duration_gives_several_files_in_one_bag(tmp_path):
     assert len(read) == len(messages)
     for (topic, _, original), got in zip(messages, read):
         assert deserialize_message(got.message, TYPES[topic]) == original
-
-
-CRASH_WRITER = textwrap.dedent(
-    """
-    import sys, time
-    import numpy as np
-    from rosbags.typesys import Stores, get_typestore
-    from rl_hil.bag import SplitBagWriter
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    Header, Time = store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
-    writer = SplitBagWriter(sys.argv[1], {"joint_states": "sensor_msgs/msg/JointState"}, max_split_duration_s=0.1)
-    writer.open()
-    index = 0
-
-    def in_closed_splits():
-        return sum(s.message_count for s in writer.closed_splits)
-
-    while len(writer.closed_splits) < 3 or writer.counts["/joint_states"] - in_closed_splits() < 20:
-        message = store.types["sensor_msgs/msg/JointState"](
-            header=Header(stamp=Time(sec=0, nanosec=index), frame_id=str(index)),
-            name=["arm_joint"], position=np.array([0.001 * index]), velocity=np.array([]), effort=np.array([]),
-        )
-        writer.write("joint_states", 1_000_000 * index, store.serialize_cdr(message, "sensor_msgs/msg/JointState"))
-        index += 1
-    print(in_closed_splits(), index, flush=True)
-    time.sleep(60)  # killed here, with a split open
-    """
-)
-
-
-def test_sigkill_leaves_a_bag_with_every_message_of_the_closed_splits(tmp_path):
-    bag = tmp_path / "crashed"
-    process = subprocess.Popen(
-        [sys.executable, "-c", CRASH_WRITER, str(bag)], stdout=subprocess.PIPE, text=True, cwd=REPO
-    )
-    try:
-        line = process.stdout.readline()
-    finally:
-        process.send_signal(signal.SIGKILL)
-        process.wait(timeout=10)
-    assert process.returncode == -signal.SIGKILL
-    closed_count, written = map(int, line.split())
-    assert written > closed_count >= 3 * 100
-
-    info = _metadata(bag)
-    assert len(info["files"]) == 3
-    read = list(read_messages(bag))
-    assert len(read) == closed_count == info["message_count"]
-    assert [m.message.header.frame_id for m in read] == [str(i) for i in range(closed_count)]
-    assert list((bag / STAGING_DIR).iterdir())  # the open split is what the crash lost
 
 
 def test_a_bag_opens_before_any_split_closed_and_after_an_empty_run(tmp_path):

@@ -2,7 +2,9 @@
 type store of ``rosbags`` (no ROS install needed), or raw CDR bytes for ``rclpy`` to deserialize.
 
 Works on any rosbag2 bag directory (``metadata.yaml`` + storage files) that ``rosbags`` opens,
-split or not; messages come split file by split file, each file in timestamp order.
+split or not; messages come split file by split file, each file in timestamp order. A bag whose
+writer died is recovered first (:func:`rl_hil.bag.recover.recover_if_needed`: the open split it
+left becomes a listed split); a bag being recorded reads as its closed splits.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from typing import Any, NamedTuple
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
+from .recover import recover_if_needed
 from .topics import absolute_topic
 
 
@@ -54,6 +57,7 @@ def _wanted(reader: Reader, topics: Iterable[str] | None) -> list:
 
 def read_raw(path: str | os.PathLike, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
     """Messages of ``topics`` (all when ``None``; ``joint_states`` or ``/joint_states``) as CDR bytes."""
+    recover_if_needed(path)
     with Reader(Path(path)) as reader:
         connections = _wanted(reader, topics)
         if not connections:
@@ -69,6 +73,7 @@ def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None) 
     ``msg.position`` as a numpy array, ...).
     """
     typestore = get_typestore(Stores.ROS2_JAZZY)
+    recover_if_needed(path)
     with Reader(Path(path)) as reader:
         connections = _wanted(reader, topics)
         if not connections:
@@ -80,6 +85,7 @@ def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None) 
 def message_counts(path: str | os.PathLike, *, from_metadata: bool = False) -> dict[str, int]:
     """Messages per fully qualified topic: counted by reading every storage file (the default), or
     as ``metadata.yaml`` claims (``from_metadata=True``, no read). Topics without messages count 0."""
+    recover_if_needed(path)
     with Reader(Path(path)) as reader:
         counts = {connection.topic: 0 for connection in reader.connections}
         if from_metadata:

@@ -1,19 +1,30 @@
-"""A rosbag2 bag (MCAP storage, ``metadata.yaml``) written in splits, so a crash loses at most the
-open split.
+"""A rosbag2 bag (MCAP storage, ``metadata.yaml``) written in splits, its open split flushed to
+disk at least every ``flush_interval_s``, so a crash loses at most that much.
 
 Layout on disk, the one rosbag2 itself writes for a split recording::
 
-    <bag>/metadata.yaml        rosbag2 metadata version 9 (ROS 2 Jazzy), lists the closed splits
-    <bag>/<bag>_0.mcap         one complete, indexed MCAP file per closed split
+    <bag>/metadata.yaml                   rosbag2 metadata version 9 (ROS 2 Jazzy), lists the closed splits
+    <bag>/<bag>_0.mcap                    one complete, indexed MCAP file per closed split
     <bag>/<bag>_1.mcap
-    <bag>/.open_split/<bag>_2/ the split being written (staging; never listed in metadata.yaml)
+    <bag>/.open_split/<bag>_2/<bag>_2.mcap  the split being written (staging; never listed in metadata.yaml)
+    <bag>/.open_split/writer.lock         flock-ed by the writing process while the bag is open
 
 Each split is written by a ``rosbags`` :class:`~rosbags.rosbag2.Writer` into the staging folder.
 When it closes (duration or size limit reached, or :meth:`SplitBagWriter.close`), its MCAP file,
 complete with summary and index, is moved into the bag and ``metadata.yaml`` is rewritten
 atomically (write a temporary file, fsync, rename). So at every instant the bag directory opens with
-``ros2 bag``, Foxglove and ``rosbags`` and holds every message of every closed split; a process
-killed with SIGKILL leaves only the open split behind, in the staging folder.
+``ros2 bag``, Foxglove and ``rosbags`` and holds every message of every closed split.
+
+rosbags keeps the open MCAP chunk in memory until it holds 1 MiB, which at the loop's rate is
+minutes of messages. So a thread of the writer closes the chunk (an MCAP Chunk record, complete with
+its messages, schemas and channels) and flushes it to the file once its oldest message has waited
+``flush_interval_s`` (default 0.5 s; checked every quarter interval, so nothing waits more than
+1.25 intervals), and fsyncs it when ``fsync``. A process killed with SIGKILL leaves the open split in
+the staging folder: a valid MCAP stream up to its last flushed chunk, then possibly a truncated
+record, no summary. :func:`rl_hil.bag.recover.recover` (``rl-hil bag recover``, and the readers on
+their own) turns it into an indexed split listed in ``metadata.yaml``. The lock tells a bag whose
+writer died (lock free) from one still being written (lock held); the kernel releases it with the
+process, however the process ends.
 
 Messages arrive already serialized (CDR, as an rclpy subscription with ``raw=True`` hands them
 over); nothing is re-serialized. Every split carries every topic's connection with its message
@@ -29,9 +40,12 @@ index are not counted). A single message larger than the limit gets a split of i
 
 from __future__ import annotations
 
+import fcntl
 import math
 import os
 import shutil
+import threading
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from io import StringIO
@@ -50,12 +64,19 @@ METADATA_VERSION = 9
 """rosbag2 metadata version that ROS 2 Jazzy writes (QoS profiles as YAML maps with enum names)."""
 ROS_DISTRO = "jazzy"
 STAGING_DIR = ".open_split"
+LOCK_FILE = "writer.lock"
+"""In the staging folder; held with ``flock`` by the process writing the bag."""
+DEFAULT_FLUSH_INTERVAL_S = 0.5
 MCAP_MESSAGE_RECORD_OVERHEAD_BYTES = 31
 """opcode (1) + record length (8) + channel id (2) + sequence (4) + log time (8) + publish time (8)."""
 
 
 class BagError(RuntimeError):
     """The bag cannot be written as asked (path taken, unknown topic, writer closed, bad limits)."""
+
+
+class BagInUseError(BagError):
+    """A live process holds the bag's writer lock: it is being recorded."""
 
 
 @dataclass(frozen=True)
@@ -99,6 +120,23 @@ def _offered_qos(spec: TopicSpec) -> Qos:
     )
 
 
+def _flush_chunk(writer: Writer, fsync: bool) -> None:
+    """Close rosbags' in-memory MCAP chunk of ``writer`` (if it holds anything) and push it to disk.
+
+    Uses ``McapWriter.close_chunk`` and its file object: rosbags has no public flush. A rosbags
+    release that changes them fails here, loudly, rather than keeping chunks in memory.
+    """
+    storage = writer.storage
+    try:
+        if storage.chunk.bio.tell():
+            storage.close_chunk()
+        storage.bio.flush()
+        if fsync:
+            os.fsync(storage.bio.fileno())
+    except AttributeError as error:
+        raise BagError(f"this rosbags release has no MCAP chunk flush as rl_hil.bag expects: {error}") from None
+
+
 def _fsync_path(path: Path, directory: bool = False) -> None:
     fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if directory else 0))
     try:
@@ -119,11 +157,17 @@ class SplitBagWriter:
             its first message; ``None`` = no duration limit.
         max_split_size_bytes: close the open split before a message would take its payload past
             this many bytes; ``None`` = no size limit.
-        fsync: fsync each closed split and the metadata, so a power loss also keeps closed splits.
+        fsync: fsync each flushed chunk, each closed split and the metadata, so a power loss also
+            keeps what was flushed.
+        flush_interval_s: longest time (s, monotonic clock) a written message waits in memory
+            before its chunk is flushed to the open split's file (at most 1.25 times this, see the
+            module docstring); ``None`` = only when rosbags closes a 1 MiB chunk and at split close.
         custom_data: string key/values stored in ``metadata.yaml`` ``custom_data``.
 
     Use as a context manager, or call :meth:`open` and :meth:`close`. Leaving the context with an
-    exception still closes the open split: a logger keeps what it has.
+    exception still closes the open split: a logger keeps what it has. ``write``, ``flush``,
+    ``split`` and ``close`` may be called from any thread (one lock serializes them with the
+    flushing thread).
     """
 
     def __init__(
@@ -134,6 +178,7 @@ class SplitBagWriter:
         max_split_duration_s: float | None = None,
         max_split_size_bytes: int | None = None,
         fsync: bool = True,
+        flush_interval_s: float | None = DEFAULT_FLUSH_INTERVAL_S,
         custom_data: Mapping[str, str] | None = None,
     ) -> None:
         self.path = Path(path)
@@ -154,6 +199,14 @@ class SplitBagWriter:
             or max_split_size_bytes <= 0
         ):
             raise BagError(f"max_split_size_bytes must be an integer > 0 or None, got {max_split_size_bytes!r}")
+        if flush_interval_s is not None and (
+            isinstance(flush_interval_s, bool)
+            or not isinstance(flush_interval_s, (int, float))
+            or not math.isfinite(flush_interval_s)
+            or flush_interval_s <= 0
+        ):
+            raise BagError(f"flush_interval_s must be a finite number > 0 or None, got {flush_interval_s!r}")
+        self.flush_interval_s = flush_interval_s
         self.max_split_duration_ns = None if max_split_duration_s is None else round(max_split_duration_s * 1e9)
         self.max_split_size_bytes = max_split_size_bytes
         self.fsync = fsync
@@ -180,6 +233,11 @@ class SplitBagWriter:
         self._open_split: _OpenSplit | None = None
         self._counts = dict.fromkeys(self._by_name, 0)
         self._state = "new"  # new -> open -> closed
+        self._mutex = threading.RLock()
+        self._lock_fd: int | None = None
+        self._pending_since: float | None = None  # monotonic time of the oldest unflushed message
+        self._stop_flusher = threading.Event()
+        self._flusher: threading.Thread | None = None
 
     # -- public API ------------------------------------------------------------------------------
 
@@ -204,57 +262,139 @@ class SplitBagWriter:
         if self.path.exists():
             raise BagError(f"bag path {self.path} exists already; a bag is never overwritten")
         self.path.mkdir(parents=True)
+        self._take_lock()
         self._state = "open"
         self._write_metadata()
+        self._start_flusher()
+
+    def _adopt(self, closed: Sequence[SplitInfo]) -> None:
+        """Take over an existing bag whose writer is gone, with its ``closed`` splits (for
+        :func:`rl_hil.bag.recover.recover`); raises :class:`BagError` if a live writer holds it."""
+        if self._state != "new":
+            raise BagError(f"bag {self.path} was already opened")
+        self._take_lock()
+        self._closed = list(closed)
+        for split in closed:
+            for name, count in split.topic_counts.items():
+                self._counts[name] += count
+        self._state = "open"
+        self._start_flusher()
+
+    def _take_lock(self) -> None:
+        staging = self.path / STAGING_DIR
+        staging.mkdir(exist_ok=True)
+        fd = os.open(staging / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise BagInUseError(f"bag {self.path} is being written by a live process (it holds {LOCK_FILE})") from None
+        self._lock_fd = fd
+
+    def _release_lock(self) -> None:
+        staging = self.path / STAGING_DIR
+        if self._lock_fd is not None:
+            (staging / LOCK_FILE).unlink(missing_ok=True)  # before the unlock: no one else holds it now
+            os.close(self._lock_fd)
+            self._lock_fd = None
+        if staging.exists() and not any(staging.iterdir()):
+            staging.rmdir()
+
+    def _start_flusher(self) -> None:
+        if self.flush_interval_s is None:
+            return
+        self._flusher = threading.Thread(target=self._flush_loop, name=f"flush {self.name}", daemon=True)
+        self._flusher.start()
+
+    def _flush_loop(self) -> None:
+        while not self._stop_flusher.wait(self.flush_interval_s / 4):
+            with self._mutex:
+                if self._state == "open" and self._flush_due():
+                    self._flush()
+
+    def _flush_due(self) -> bool:
+        return self._pending_since is not None and time.monotonic() - self._pending_since >= self.flush_interval_s
+
+    def _flush(self) -> None:
+        if self._open_split is not None and self._pending_since is not None:
+            _flush_chunk(self._open_split.writer, self.fsync)
+        self._pending_since = None
 
     def write(self, topic: str, timestamp_ns: int, data: bytes | bytearray | memoryview) -> None:
         """Append one CDR-serialized message of ``topic`` at bag time ``timestamp_ns`` (int ns >= 0)."""
-        if self._state != "open":
-            raise BagError(f"bag {self.path} is not open for writing")
         name = self._aliases.get(topic)
         if name is None:
             raise BagError(f"topic {topic!r} is not one of this bag's topics {sorted(self._by_name)}")
         if isinstance(timestamp_ns, bool) or not isinstance(timestamp_ns, int) or timestamp_ns < 0:
             raise BagError(f"timestamp_ns must be an integer >= 0, got {timestamp_ns!r}")
         record_bytes = len(data) + MCAP_MESSAGE_RECORD_OVERHEAD_BYTES
-        split = self._open_split
-        if split is not None and split.topic_counts and self._limit_reached(split, timestamp_ns, record_bytes):
-            self._close_split()
-            split = None
-        if split is None:
-            split = self._start_split(timestamp_ns)
-        split.writer.write(split.connections[name], timestamp_ns, data)
-        split.start_ns = min(split.start_ns, timestamp_ns)
-        split.end_ns = max(split.end_ns, timestamp_ns)
-        split.payload_bytes += record_bytes
-        split.topic_counts[name] += 1
-        self._counts[name] += 1
+        with self._mutex:
+            if self._state != "open":
+                raise BagError(f"bag {self.path} is not open for writing")
+            split = self._open_split
+            if split is not None and split.topic_counts and self._limit_reached(split, timestamp_ns, record_bytes):
+                self._close_split()
+                split = None
+            if split is None:
+                split = self._start_split(timestamp_ns)
+            split.writer.write(split.connections[name], timestamp_ns, data)
+            split.start_ns = min(split.start_ns, timestamp_ns)
+            split.end_ns = max(split.end_ns, timestamp_ns)
+            split.payload_bytes += record_bytes
+            split.topic_counts[name] += 1
+            self._counts[name] += 1
+            if self._pending_since is None:
+                self._pending_since = time.monotonic()
+            elif self.flush_interval_s is not None and self._flush_due():
+                self._flush()
+
+    def flush(self) -> None:
+        """Push every message written so far to the open split's file now (fsync-ed when ``fsync``)."""
+        with self._mutex:
+            if self._state != "open":
+                raise BagError(f"bag {self.path} is not open for writing")
+            self._flush()
 
     def split(self) -> None:
         """Close the open split now (if it holds messages); the next message starts a new one."""
-        if self._state != "open":
-            raise BagError(f"bag {self.path} is not open for writing")
-        if self._open_split is not None:
-            self._close_split()
+        with self._mutex:
+            if self._state != "open":
+                raise BagError(f"bag {self.path} is not open for writing")
+            if self._open_split is not None:
+                self._close_split()
 
     def close(self) -> None:
         """Close the open split and write the final ``metadata.yaml``. Closing twice is a no-op.
 
         A bag that never received a message gets one empty split file, so it opens like any other.
         """
-        if self._state != "open":
+        with self._mutex:
+            if self._state != "open":
+                self._state = "closed"
+                return
+            self._stop_flusher.set()
+            try:
+                if self._open_split is None and not self._closed:
+                    self._open_split = self._start_split(0)
+                if self._open_split is not None:
+                    self._close_split()
+            finally:
+                self._state = "closed"
+                self._release_lock()
+        if self._flusher is not None:
+            self._flusher.join()
+
+    def _abort(self) -> None:
+        """Drop the open split unwritten and release the bag (recovery's way out on an error: a
+        partial copy must never be listed, the crashed file it came from stays for the next try)."""
+        with self._mutex:
+            self._stop_flusher.set()
+            split, self._open_split = self._open_split, None
+            if split is not None:
+                split.writer.abort()
+                shutil.rmtree(split.writer.path, ignore_errors=True)
             self._state = "closed"
-            return
-        try:
-            if self._open_split is None and not self._closed:
-                self._open_split = self._start_split(0)
-            if self._open_split is not None:
-                self._close_split()
-        finally:
-            self._state = "closed"
-        staging = self.path / STAGING_DIR
-        if staging.exists() and not any(staging.iterdir()):
-            staging.rmdir()
+            self._release_lock()
 
     def __enter__(self) -> SplitBagWriter:
         self.open()
@@ -302,6 +442,7 @@ class SplitBagWriter:
             _fsync_path(staged)
         os.replace(staged, final)
         shutil.rmtree(split.writer.path)
+        self._pending_since = None
         self._closed.append(SplitInfo(final.name, split.start_ns, split.end_ns, MappingProxyType(split.topic_counts)))
         self._write_metadata()
 

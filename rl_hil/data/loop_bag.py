@@ -41,7 +41,7 @@ import yaml
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from rl_hil.bag import SplitBagWriter, absolute_topic, parse_topic_spec
+from rl_hil.bag import BagError, SplitBagWriter, absolute_topic, parse_topic_spec, recover_if_needed
 from rl_hil.bag.reader import deserialize
 from rl_hil.data.loop_topics import (
     ARM_JOINT,
@@ -317,6 +317,10 @@ def _open_reader(bag: Path) -> tuple[Reader, list[Path]]:
     metadata_path = bag / "metadata.yaml"
     if not bag.is_dir() or not metadata_path.is_file():
         raise LoopBagError(f"{bag} is not a rosbag2 bag (a directory with metadata.yaml)")
+    try:
+        recover_if_needed(bag)  # a recorder that died left its open split: make it a listed split
+    except BagError as error:
+        raise LoopBagError(f"bag {bag}: its recorder died and it cannot be recovered: {error}") from None
     try:
         information = yaml.safe_load(metadata_path.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
         files = [bag / PurePath(name).name for name in information["relative_file_paths"]]
