@@ -1,6 +1,8 @@
 """The recorder node: writes the loop's topics to a rosbag2 bag (MCAP + metadata.yaml) with
-:class:`rl_hil.bag.SplitBagWriter`, split by duration and/or size so a crash loses at most the open
-split.
+:class:`rl_hil.bag.SplitBagWriter`, split by duration and/or size and flushed to disk every
+``flush_interval_s``, so a crash (even SIGKILL) loses at most about that much; ``rl-hil bag recover``
+(or any rl_hil reader) makes the bag whole again. What :class:`rl_hil.bag.RecordLimiter`'s bounds
+drop is counted per topic and reason.
 
 Run it like ``ros2 run``: ``rl-hil-recorder --ros-args --params-file config/recorder.yaml
 -p bag_path:=bags/run1``.
@@ -16,7 +18,16 @@ Parameters (all read once at start; a bad value stops the node with a message na
 | ``max_split_size_mb`` | double | 0.0 | close a split before it passes this many MB (10^6 B) of messages; 0 = no limit |
 | ``queue_depth`` | int | 1000 | subscription history per topic (1 s of a 1 kHz topic while the recorder is held up) |
 | ``diagnostics_period_s`` | double | 1.0 | period of the recorder's own ``diagnostics`` status; 0 = only at the end |
-| ``fsync`` | bool | true | fsync each closed split and metadata.yaml (survives power loss too) |
+| ``fsync`` | bool | true | fsync each flushed chunk, closed split and metadata.yaml (survives power loss too) |
+| ``flush_interval_s`` | double | 0.5 | [0.01, 1] s: a received message is on disk within 1.25 × this |
+| ``max_message_size_kb`` | double | 64.0 | drop a message whose CDR payload is larger (kB = 10^3 B); 0 = no limit |
+| ``max_topic_rate_hz`` | double | 10000.0 | per topic, drop past this many messages/s (over 1 s); 0 = no limit |
+| ``max_topic_bandwidth_mb_s`` | double | 2.0 | per topic, drop past this many MB/s of payload (over 1 s); 0 = no limit |
+| ``max_bag_size_mb`` | double | 20000.0 | drop every message once the bag's messages reach this many MB; 0 = no limit |
+
+Dropped messages are counted per topic and reason (``bag_size``, ``message_size``, ``rate``,
+``bandwidth``: :mod:`rl_hil.bag.limits`), in the diagnostics (level WARN once anything was dropped)
+and in ``recorder_counts.json``, and logged (at most once a second).
 
 What is recorded: each message exactly as received (CDR bytes, ``raw=True``: never re-serialized),
 at bag time = the system clock (ns) when the recorder takes the message from the middleware. Subscriptions use each topic's
@@ -26,8 +37,8 @@ subscription would not match their best-effort publishers), reliable for ``polic
 
 SIGTERM / SIGINT: stop taking new work, take what is already queued (up to 0.5 s), close the open
 split, write metadata.yaml and ``recorder_counts.json`` (in the bag directory), log the counts,
-exit 0. The counts file holds, per topic, messages received and written, for comparison with the
-plant and policy nodes' own counters.
+exit 0. The counts file holds, per topic, messages received, written, dropped by the limits (per
+reason) and not written for an error, for comparison with the plant and policy nodes' own counters.
 """
 
 from __future__ import annotations
@@ -49,7 +60,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from rl_hil.bag import SplitBagWriter, TopicSpec, TopicSpecError, parse_topic_spec
+from rl_hil.bag import RecordLimiter, RecordLimits, SplitBagWriter, TopicSpec, TopicSpecError, parse_topic_spec
 from rl_hil_nodes.messages import (
     DIAGNOSTICS_TOPIC,
     JOINT_STATES_TOPIC,
@@ -61,7 +72,8 @@ from rl_hil_nodes.messages import (
 
 NODE_NAME = "recorder"
 COUNTS_FILE = "recorder_counts.json"
-"""Written into the bag directory at shutdown: ``{"topics": {name: {"received", "written", "write_errors"}}, ...}``."""
+"""Written into the bag directory at shutdown: ``{"topics": {name: {"received", "written", "write_errors",
+"dropped": {reason: n}}}, ...}``."""
 DRAIN_QUIET_S = 0.05
 DRAIN_MAX_S = 0.5
 
@@ -109,12 +121,27 @@ class RecorderNode(Node):
         specs = self._topic_specs()
         split_duration_s = self._non_negative("max_split_duration_s")
         split_size_mb = self._non_negative("max_split_size_mb")
+        flush_interval_s = self._non_negative("flush_interval_s")
+        message_kb = self._non_negative("max_message_size_kb")
+        rate_hz = self._non_negative("max_topic_rate_hz")
+        bandwidth_mb_s = self._non_negative("max_topic_bandwidth_mb_s")
+        bag_mb = self._non_negative("max_bag_size_mb")
+        self.limiter = RecordLimiter(
+            [spec.name for spec in specs],
+            RecordLimits(
+                max_message_bytes=max(1, round(message_kb * 1e3)) if message_kb else None,
+                max_rate_hz=rate_hz or None,
+                max_bandwidth_bytes_s=bandwidth_mb_s * 1e6 or None,
+                max_bag_bytes=max(1, round(bag_mb * 1e6)) if bag_mb else None,
+            ),
+        )
         self.writer = SplitBagWriter(
             self.bag_path,
             specs,
             max_split_duration_s=split_duration_s or None,
             max_split_size_bytes=max(1, round(split_size_mb * 1e6)) if split_size_mb else None,
             fsync=bool(self.get_parameter("fsync").value),
+            flush_interval_s=flush_interval_s,
             custom_data={"recorder_node": self.get_fully_qualified_name()},
         )
         self.writer.open()
@@ -151,15 +178,16 @@ class RecorderNode(Node):
             self.create_timer(period_s, self.publish_diagnostics)
         self.get_logger().info(
             f"recording {', '.join(s.name for s in specs)} to {self.bag_path} "
-            f"(split every {split_duration_s or 'unlimited'} s / {split_size_mb or 'unlimited'} MB)"
+            f"(split every {split_duration_s or 'unlimited'} s / {split_size_mb or 'unlimited'} MB, "
+            f"flushed every {flush_interval_s} s; {self.limiter.limits})"
         )
 
     # -- parameters ------------------------------------------------------------------------------
 
     def _declare_parameters(self) -> None:
-        def number(description: str, upper: float) -> ParameterDescriptor:
+        def number(description: str, upper: float, lower: float = 0.0) -> ParameterDescriptor:
             return ParameterDescriptor(
-                description=description, floating_point_range=[FloatingPointRange(from_value=0.0, to_value=upper)]
+                description=description, floating_point_range=[FloatingPointRange(from_value=lower, to_value=upper)]
             )
 
         self.declare_parameter("bag_path", "", ParameterDescriptor(description="bag directory to create"))
@@ -181,7 +209,12 @@ class RecorderNode(Node):
             ),
         )
         self.declare_parameter("diagnostics_period_s", 1.0, number("recorder status period s, 0 = off", 3600.0))
-        self.declare_parameter("fsync", True, ParameterDescriptor(description="fsync closed splits"))
+        self.declare_parameter("fsync", True, ParameterDescriptor(description="fsync flushed chunks and closed splits"))
+        self.declare_parameter("flush_interval_s", 0.5, number("open split flushed to disk every s", 1.0, 0.01))
+        self.declare_parameter("max_message_size_kb", 64.0, number("per message kB (10^3 B), 0 = no limit", 1.0e6))
+        self.declare_parameter("max_topic_rate_hz", 10000.0, number("per topic messages/s, 0 = no limit", 1.0e6))
+        self.declare_parameter("max_topic_bandwidth_mb_s", 2.0, number("per topic MB/s, 0 = no limit", 1.0e4))
+        self.declare_parameter("max_bag_size_mb", 20000.0, number("bag MB (10^6 B), 0 = no limit", 1.0e9))
 
     def _non_negative(self, name: str) -> float:
         # Range descriptors already reject negatives from --params-file; NaN slips through them.
@@ -234,9 +267,17 @@ class RecorderNode(Node):
         return on_message
 
     def on_message(self, topic: str, data: bytes, received_ns: int) -> None:
-        """Write one message at its receive time (system clock, ns); a failure is counted, never raised."""
+        """Write one message at its receive time (system clock, ns) unless a bound drops it; a drop or
+        a failure is counted, never raised."""
         self.received[topic] += 1
         self.last_receive_monotonic = time.monotonic()
+        reason = self.limiter.admit(topic, len(data), self.last_receive_monotonic)
+        if reason is not None:
+            self.get_logger().warning(
+                f"dropping {topic} messages over the recorder's {reason} bound: {self.limiter.limits}",
+                throttle_duration_sec=1.0,
+            )
+            return
         try:
             self.writer.write(topic, received_ns, data)
         except Exception as error:  # a full disk must not take the node (or the loop) down silently
@@ -256,6 +297,7 @@ class RecorderNode(Node):
                     "received": self.received[topic],
                     "written": written[topic],
                     "write_errors": self.write_errors[topic],
+                    "dropped": dict(self.limiter.dropped[topic]),
                 }
                 for topic in self.received
             },
@@ -267,11 +309,18 @@ class RecorderNode(Node):
         status.name = self.get_name()
         status.hardware_id = str(self.bag_path)
         errors = sum(self.write_errors.values())
-        status.level = DiagnosticStatus.WARN if errors else DiagnosticStatus.OK
-        status.message = f"{errors} messages could not be written" if errors else "recording"
+        dropped = self.limiter.dropped_total()
+        status.level = DiagnosticStatus.WARN if errors or dropped else DiagnosticStatus.OK
+        problems = [f"{errors} messages could not be written"] if errors else []
+        problems += [f"{dropped} messages dropped over the limits"] if dropped else []
+        status.message = "; ".join(problems) or "recording"
         status.values = [KeyValue(key="splits_closed", value=str(counters["splits"]))]
         for topic, counts in counters["topics"].items():
-            status.values += [KeyValue(key=f"{topic} {key}", value=str(value)) for key, value in counts.items()]
+            for key, value in counts.items():
+                if key == "dropped":  # only the reasons that dropped something: the status stays short
+                    status.values += [KeyValue(key=f"{topic} dropped {r}", value=str(n)) for r, n in value.items() if n]
+                else:
+                    status.values.append(KeyValue(key=f"{topic} {key}", value=str(value)))
         message = DiagnosticArray()
         message.header.stamp = self.get_clock().now().to_msg()
         message.status = [status]
@@ -289,8 +338,15 @@ class RecorderNode(Node):
                 summary = ", ".join(
                     f"{topic} {c['written']}/{c['received']}" for topic, c in counters["topics"].items()
                 )
+                drops = ", ".join(
+                    f"{topic} {reason} {n}"
+                    for topic, c in counters["topics"].items()
+                    for reason, n in c["dropped"].items()
+                    if n
+                )
                 self.get_logger().info(
                     f"closed {self.bag_path} ({counters['splits']} splits); written/received: {summary}"
+                    + (f"; dropped over the limits: {drops}" if drops else "")
                 )
         return self.counters()
 

@@ -1,6 +1,7 @@
 """The recorder node as a process (``python -m rl_hil_nodes.recorder --ros-args ...``): it records
 every message the loop publishes at 1 kHz, exits 0 on SIGTERM with a closed bag and its counts
-file, leaves the closed splits readable when killed with SIGKILL, and refuses bad parameters.
+file, loses at most the last second when killed with SIGKILL (after ``rl-hil bag recover``), drops
+and counts a flood of oversized messages, and refuses bad parameters.
 
 Each test runs the recorder in a ROS domain of its own (160-169 belong to these tests) with
 discovery on localhost only; the test's own node joins that domain through a separate context.
@@ -182,38 +183,91 @@ def test_recorder_holds_every_message_of_a_1khz_loop_and_exits_0_on_sigterm(tmp_
     for topic, numbers in recorder_counts["topics"].items():
         assert numbers["received"] == numbers["written"] == counts[topic]
         assert numbers["write_errors"] == 0
+        assert sum(numbers["dropped"].values()) == 0  # the default bounds hold the loop whole
 
 
-def test_sigkill_leaves_the_closed_splits_readable(tmp_path):
+def test_sigkill_loses_at_most_the_last_second_once_the_bag_is_recovered(tmp_path):
     bag = tmp_path / "killed"
     log_path = tmp_path / "recorder.log"
     metadata = bag / "metadata.yaml"
     # No recorder status messages: the splits are then cut by the samples alone.
-    ros_args = ("-p", f"bag_path:={bag}", "-p", "max_split_duration_s:=0.3", "-p", "diagnostics_period_s:=0.0")
+    ros_args = ("-p", f"bag_path:={bag}", "-p", "max_split_duration_s:=2.0", "-p", "diagnostics_period_s:=0.0")
     with recorder_process(166, log_path, *ros_args) as process:
         with loop_node(166) as node:
             states = node.create_publisher(JointState, JOINT_STATES_TOPIC, LOOP_QOS)
             _wait_for_recorder([states], process, log_path)
-            sent = []
+            sent, sent_at = [], []
             for index in _paced(5000, 1000.0):
                 sent.append(_joint_state(index))
                 states.publish(sent[-1])
-                if (
-                    index % 50 == 0
-                    and len(yaml.safe_load(metadata.read_text())["rosbag2_bagfile_information"]["files"]) >= 3
-                ):
+                sent_at.append(time.monotonic())
+                if index == 3500:  # 1.5 s into the second split (of 2 s)
+                    killed_at = time.monotonic()
                     process.send_signal(signal.SIGKILL)
                     break
         assert process.wait(timeout=EXIT_TIMEOUT_S) == -signal.SIGKILL
 
+    closed_before = yaml.safe_load(metadata.read_text())["rosbag2_bagfile_information"]["message_count"]
+    assert list((bag / STAGING_DIR).iterdir())  # the open split, to recover
+    result = subprocess.run(
+        [sys.executable, "-m", "rl_hil.cli", "bag", "recover", str(bag)], capture_output=True, text=True, cwd=REPO
+    )
+    assert result.returncode == 0, result.stderr
+    assert not (bag / STAGING_DIR).exists()
     info = yaml.safe_load(metadata.read_text())["rosbag2_bagfile_information"]
-    assert len(info["files"]) >= 3
     read = [deserialize_message(m.message, JointState) for m in read_raw(bag, [JOINT_STATES_TOPIC])]
-    assert len(read) == info["message_count"] >= 3 * 250
-    assert read == sent[: len(read)]  # the closed splits hold every sample up to the open split
-    assert len(read) < len(sent)
-    assert list((bag / STAGING_DIR).iterdir())  # the open split, lost with the process
+    assert read == sent[: len(read)]  # every sample up to the last flush, in order
+    older_than_a_second = sum(1 for t in sent_at if t < killed_at - 1.0)
+    assert len(read) >= older_than_a_second > closed_before
+    assert len(read) == info["message_count"] == message_counts(bag)["/joint_states"]
     assert not counts_path(bag).exists()
+
+
+def test_a_flood_of_oversized_messages_is_dropped_and_counted(tmp_path):
+    bag = tmp_path / "flood"
+    log_path = tmp_path / "recorder.log"
+    # Reliable: every message arrives, so every one is counted.
+    topics = (
+        "topics:=['joint_states:sensor_msgs/msg/JointState:reliable:100', "
+        "'diagnostics:diagnostic_msgs/msg/DiagnosticArray:reliable:100']"
+    )
+    with recorder_process(168, log_path, "-p", f"bag_path:={bag}", "-p", topics) as process:
+        with loop_node(168) as node:
+            states = node.create_publisher(JointState, JOINT_STATES_TOPIC, RECORD_QOS)
+            _wait_for_recorder([states], process, log_path)
+            normal = []
+            for index in _paced(90, 100.0):
+                if index % 3 == 2:  # 30 at 33 Hz: position with 10^5 elements, 0.8 MB each
+                    big = _joint_state(index)
+                    big.position = [0.0] * 100_000
+                    states.publish(big)
+                else:
+                    normal.append(_joint_state(index))
+                    states.publish(normal[-1])
+            time.sleep(0.5)
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=EXIT_TIMEOUT_S) == 0, log_path.read_text()
+
+    counts = json.loads(counts_path(bag).read_text())["topics"]["/joint_states"]
+    assert counts["received"] == 90
+    assert counts["written"] == 60 and counts["dropped"] == {
+        "bag_size": 0,
+        "message_size": 30,
+        "rate": 0,
+        "bandwidth": 0,
+    }
+    assert [deserialize_message(m.message, JointState) for m in read_raw(bag, [JOINT_STATES_TOPIC])] == normal
+    assert sum(p.stat().st_size for p in bag.iterdir()) < 100_000
+    assert "message_size" in log_path.read_text()
+    statuses = [
+        s
+        for m in read_raw(bag, [DIAGNOSTICS_TOPIC])
+        for s in deserialize_message(m.message, DiagnosticArray).status
+        if s.name == "recorder"
+    ]
+    final = statuses[-1]
+    assert final.level == DiagnosticStatus.WARN and "30 messages dropped" in final.message
+    assert {kv.key: kv.value for kv in final.values}["/joint_states dropped message_size"] == "30"
 
 
 @pytest.mark.parametrize(
@@ -224,6 +278,8 @@ def test_sigkill_leaves_the_closed_splits_readable(tmp_path):
         (["-p", "topics:=[joint_states:sensor_msgs/msg/NoSuchType]"], "topics"),
         (["-p", "topics:=[joint_states:sensor_msgs/msg/JointState:sometimes]"], "topics"),
         (["-p", "max_split_duration_s:=fast"], "max_split_duration_s"),
+        (["-p", "flush_interval_s:=5.0"], "flush_interval_s"),
+        (["-p", "max_topic_rate_hz:=-1.0"], "max_topic_rate_hz"),
     ],
 )
 def test_bad_parameters_stop_the_recorder_with_a_message_naming_them(tmp_path, ros_args, named):
