@@ -21,12 +21,12 @@ import pytest
 import yaml
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
+from test_bag import _sample  # a device sample as the plant publishes it
 
 from rl_hil.bag import BagInUseError, SplitBagWriter, message_counts, read_messages, recover, writer_is_alive
 from rl_hil.bag.recover import CRASHED_SUFFIX
 from rl_hil.bag.writer import LOCK_FILE, STAGING_DIR
 from rl_hil.data.loop_bag import LoopBagWriter, read_loop_bag
-from test_bag import _sample  # a device sample as the plant publishes it
 
 REPO = Path(__file__).resolve().parents[1]
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -37,7 +37,9 @@ LOSS_BOUND_S = 1.0
 def _state(index: int) -> bytes:
     types = STORE.types
     message = types["sensor_msgs/msg/JointState"](
-        header=types["std_msgs/msg/Header"](stamp=types["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=str(index)),
+        header=types["std_msgs/msg/Header"](
+            stamp=types["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=str(index)
+        ),
         name=["arm_joint", "pendulum_joint"],
         position=np.array([0.001 * index, 3.0]),
         velocity=np.array([0.5, -0.25]),

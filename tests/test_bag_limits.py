@@ -58,7 +58,9 @@ def test_every_message_is_admitted_or_counted_once_and_the_bounds_hold(bounds, s
         assert limiter.admitted_bytes <= bounds.max_bag_bytes
     if bounds.max_message_bytes is not None:
         assert all(size <= bounds.max_message_bytes for _, size, _ in passed)
-        assert all(r == "message_size" for _, size, _, r in decisions if size > bounds.max_message_bytes and r != "bag_size")
+        assert all(
+            r == "message_size" for _, size, _, r in decisions if size > bounds.max_message_bytes and r != "bag_size"
+        )
     # Token buckets: in any span [a, b] of a topic, at most one window's budget + rate * (b - a).
     for topic in TOPICS:
         mine = [(size, now) for t, size, now in passed if t == topic]

@@ -89,9 +89,9 @@ def _wait_for_recorder(publishers, process, log_path: Path) -> None:
     deadline = time.monotonic() + DISCOVERY_TIMEOUT_S
     while any(p.get_subscription_count() == 0 for p in publishers):
         assert process.poll() is None, f"recorder exited early:\n{log_path.read_text()}"
-        assert time.monotonic() < deadline, (
-            f"recorder not discovered in {DISCOVERY_TIMEOUT_S} s:\n{log_path.read_text()}"
-        )
+        assert (
+            time.monotonic() < deadline
+        ), f"recorder not discovered in {DISCOVERY_TIMEOUT_S} s:\n{log_path.read_text()}"
         time.sleep(0.05)
     # Both ends of a match are discovered separately; give the recorder's side time to see ours.
     time.sleep(0.5)

@@ -218,7 +218,9 @@ def recover(path: str | os.PathLike) -> RecoveryReport:
     except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError, ValueError) as error:
         raise BagError(f"bag {bag}: metadata.yaml is not rosbag2 metadata ({type(error).__name__}: {error})") from None
     if information.get("storage_identifier") != "mcap":
-        raise BagError(f"bag {bag}: only MCAP bags can be recovered, this one is {information.get('storage_identifier')!r}")
+        raise BagError(
+            f"bag {bag}: only MCAP bags can be recovered, this one is {information.get('storage_identifier')!r}"
+        )
 
     staging = bag / STAGING_DIR
     writer = SplitBagWriter(bag, specs, flush_interval_s=None, custom_data=custom_data)
@@ -247,9 +249,7 @@ def recover(path: str | os.PathLike) -> RecoveryReport:
             messages = _copy_messages(crashed, writer) if discarded is not None else 0
             if messages:
                 writer.split()
-                recovered.append(
-                    RecoveredSplit(writer.closed_splits[-1].path, crashed.name, messages, discarded or 0)
-                )
+                recovered.append(RecoveredSplit(writer.closed_splits[-1].path, crashed.name, messages, discarded or 0))
             crashed.unlink()
         for leftover in staging.iterdir():  # empty split folders of a writer that died while starting one
             if leftover.is_dir():
