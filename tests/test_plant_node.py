@@ -374,6 +374,7 @@ def test_diagnostics_carry_the_gate_and_link_counters(harness):
 
 
 @pytest.mark.flaky(reruns=1)
+@pytest.mark.realtime  # a wall-clock rate: out of `make test` (a loaded machine misses it), in `make test-realtime`
 def test_the_loop_runs_near_1_khz_with_the_board_simulated_in_this_process(harness, stall_monitor):
     """The sim board's physics (about 0.25 ms per sample here) and the probe answering every sample
     share this process and its GIL with the node, on a machine that runs other jobs, so the bounds
