@@ -48,10 +48,11 @@ test: venv
 	  exec $(PY) -m pytest $(PYTEST_ARGS); \
 	fi
 
-# The cross-process slcan closed loop (tests marked realtime), kept out of `make test` while its
-# intermittent failure in the full suite is not understood.
+# Tests that judge wall-clock timing (marked realtime): the cross-process slcan closed loop and the
+# 1 kHz plant node. Out of `make test`, whose tests must pass on a loaded machine; timing targets
+# proper live in bench/ (bench/loop_latency.py states them against the machine's own floor).
 test-realtime: venv
-	@$(MAKE) --no-print-directory test PYTEST_ARGS="-m realtime -rsR tests/test_hil_loop.py $(PYTEST_ARGS)"
+	@$(MAKE) --no-print-directory test PYTEST_ARGS="-m realtime -rsR tests/test_hil_loop.py tests/test_plant_node.py $(PYTEST_ARGS)"
 
 bench: venv
 	@mkdir -p $(OUT)/bench
