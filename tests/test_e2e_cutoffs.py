@@ -229,7 +229,16 @@ class Run:
             self.node.destroy_client(client)
 
     def rearm(self) -> Trigger.Response:
-        return self.call(Trigger, "/policy_node/rearm", Trigger.Request())
+        """The supervisor's two steps: re-arm the policy node, then (if it took) arm the plant node,
+        whose gate disarmed on the policy's cutoff. The plant refuses until the policy's first
+        command after the rearm says it is no longer latched: retried for up to 1 s."""
+        answer = self.call(Trigger, "/policy_node/rearm", Trigger.Request())
+        if answer.success:
+            deadline = time.monotonic() + 1.0
+            while not (armed := self.call(Trigger, "/plant_node/arm", Trigger.Request())).success:
+                assert time.monotonic() < deadline, f"the plant refused to arm: {armed.message}"
+                time.sleep(0.02)
+        return answer
 
     def lifecycle_state(self, node_name: str) -> int:
         return self.call(GetState, f"/{node_name}/get_state", GetState.Request()).current_state.id
