@@ -111,3 +111,12 @@ def test_the_key_file_is_private_and_checked(tmp_path):
         read_key_file(bad)
     with pytest.raises(ConfigError, match="missing.key"):
         read_key_file(tmp_path / "missing.key")
+
+
+@pytest.mark.parametrize("digits", ["²", "١٢", "１２"])  # superscript, Arabic-Indic, full-width
+def test_non_ascii_digits_are_not_tags(digits):
+    # str.isdigit() holds for all three and int("²") raises: found by bench/fuzz_decoders.py.
+    mac = "00" * 16
+    for text in (f"rlhil1:{digits}:0:{mac}", f"rlhil1:1:{digits}:{mac}"):
+        assert parse_tag(text) is None
+        assert CommandVerifier(KEY).verify(0, 0.0, text) == ("no_tag", 0)

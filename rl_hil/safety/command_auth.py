@@ -78,7 +78,8 @@ def parse_tag(text: object) -> CommandTag | None:
     if len(parts) != 4 or parts[0] != TAG_PREFIX:
         return None
     sequence, flags, mac = parts[1:]
-    if not (sequence.isdigit() and flags.isdigit() and len(mac) == 2 * TAG_BYTES):
+    # ASCII digits only: str.isdigit() is also true of "²" and other digits int() refuses.
+    if not (_is_decimal(sequence) and _is_decimal(flags) and len(mac) == 2 * TAG_BYTES):
         return None
     if len(sequence) > 20 or len(flags) > 10:
         return None
@@ -90,6 +91,10 @@ def parse_tag(text: object) -> CommandTag | None:
     if value >= 2**64 or flag_bits & ~KNOWN_FLAGS:
         return None
     return CommandTag(value, flag_bits, raw)
+
+
+def _is_decimal(text: str) -> bool:
+    return text.isascii() and text.isdigit()
 
 
 def _mac(key: bytes, stamp_ns: int, volts: float, sequence: int, flags: int) -> bytes:
