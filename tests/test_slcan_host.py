@@ -196,3 +196,49 @@ def test_device_poll_takes_a_sample_behind_an_adapter_reply_in_one_chunk(pty_pai
         assert device.poll() is None
         assert time.monotonic() - t0 < 0.05  # poll never waits for a sample
         assert device.counters.timeouts == 0
+
+
+@pytest.mark.parametrize(
+    "line",
+    [b"t12\r", b"T1234567\r", b"hello\r", b"t2018" + b"00" * 8 + b"XY\r", b"t-1210\r", b"d1238" + b"00" * 8 + b"\r"],
+)
+def test_a_malformed_line_is_a_value_error_and_the_bus_reads_on(raw_pty, line) -> None:
+    # python-can's parser raised IndexError on the first two (a crash of the HAL's receive), let the
+    # trailing garbage and the minus sign through, and returned nothing, uncounted, for "hello".
+    master, bus = raw_pty
+    os.write(master, line + encode_frame(0x42, b"\x01"))
+    with pytest.raises(ValueError, match="malformed line"):
+        for _ in range(100):
+            bus.recv(timeout=0.01)
+    (message,) = _frames(bus, 1)
+    assert message.arbitration_id == 0x42
+
+
+@pytest.mark.parametrize("reply", [b"\r", b"\a", b"z\r", b"Z\r", b"V1013\r", b"NQUBE\r", b"F00\r"])
+def test_adapter_replies_are_no_frames_and_no_errors(raw_pty, reply) -> None:
+    master, bus = raw_pty
+    os.write(master, reply + encode_frame(0x42, b"\x01"))
+    (message,) = _frames(bus, 1)
+    assert message.arbitration_id == 0x42
+
+
+def test_device_counts_a_malformed_line_as_rejected_and_reads_on(pty_pair) -> None:
+    master, path = pty_pair
+    device = create_device({"backend": "can", "can": {"interface": "slcan", "channel": path, "options": SLCAN_BUS_KWARGS}})
+    with device:
+        _read_until(master, b"O\r")
+        status = StatusState(1_000, 0.0, False, False, False, False, 0, 1)
+        os.write(
+            master,
+            b"t12\r"
+            + encode_frame(*protocol.encode(EncoderState(12, -3, 1)))
+            + encode_frame(*protocol.encode(status)),
+        )
+        sample = None
+        for _ in range(200):  # bounded: the pty may hand the chunk over in pieces
+            sample = device.poll()
+            if sample is not None:
+                break
+            time.sleep(0.002)
+        assert sample is not None and sample.arm_counts == 12
+        assert device.counters.rejected == 1 and "malformed line" in device.counters.last_error

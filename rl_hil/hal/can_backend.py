@@ -125,6 +125,7 @@ class CanDevice(Device):
                 continue
             if message.is_error_frame or message.is_remote_frame or message.is_extended_id:
                 self.counters.rejected += 1
+                self.counters.last_error = "an error, remote or extended frame from the adapter (the board sends none)"
                 continue
             sample = self._feed(message.arbitration_id, bytes(message.data), self._clock())
             if sample is not None:

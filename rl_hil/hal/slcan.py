@@ -147,8 +147,8 @@ def encode_frame(arbitration_id: int, data: bytes, extended: bool = False) -> by
     return encode(Frame(arbitration_id, bytes(data), extended))
 
 
-def _parse_line(line: bytes) -> Event | None:
-    """The event of one complete line, or None if it is malformed."""
+def parse_line(line: bytes) -> Event | None:
+    """The event of one complete line (without its terminator), or None if it is malformed."""
     spec = _FRAME.get(line[0])
     if spec is not None:
         pattern, extended, remote = spec
@@ -201,7 +201,7 @@ class SlcanParser:
                 continue
             if not line:
                 continue
-            event = _parse_line(line) if len(line) <= _MAX_LINE else None
+            event = parse_line(line) if len(line) <= _MAX_LINE else None
             if event is None:
                 self.malformed += 1
             else:

@@ -14,12 +14,22 @@ open/close/bitrate commands and the line parser are python-can's. Ports whose py
 file descriptor fall back to python-can's reader (pyserial's ``spy://`` wrapper does have one, and
 its read logging is bypassed).
 
-Lines are ended by ``\r`` (frames, OK) or ``\a`` (error), as Lawicel defines them. Two deliberate
-differences from python-can's reader, both so that bad bytes from the adapter are counted rather
-than taken for a dead port: a non-ASCII byte raises ``UnicodeDecodeError`` (python-can's raises
-``CanOperationError``, which the HAL treats as the adapter gone), and a run of more than
-:data:`MAX_PENDING_BYTES` without a terminator (a wrong baud rate, noise) is dropped with a
-``ValueError`` instead of growing without bound. The HAL counts both as rejected frames.
+Lines are ended by ``\r`` (frames, OK) or ``\a`` (error), as Lawicel defines them. Deliberate
+differences from python-can's reader, so that bad bytes from the adapter are counted rather than
+taken for a dead port, ignored, or let through:
+
+- a byte that is not UTF-8 raises ``UnicodeDecodeError`` (python-can's raises ``CanOperationError``,
+  which the HAL treats as the adapter gone);
+- a run of more than :data:`MAX_PENDING_BYTES` without a terminator (a wrong baud rate, noise) is
+  dropped with a ``ValueError`` instead of growing without bound;
+- every line is checked before python-can parses it (:func:`is_frame_or_reply`), and one that is
+  neither a classic CAN frame (:func:`rl_hil.hal.slcan.parse_line`) nor an adapter reply raises
+  ``ValueError``. python-can's parser reads frames by position and trusts the rest: ``"t12\r"``
+  raised ``IndexError`` (out of the HAL's receive, a crash), trailing garbage was ignored, and a
+  line with an unknown first letter came back as nothing, uncounted. CAN FD lines are refused here
+  too (the board sends classic frames only).
+
+The HAL counts each of these as one rejected frame.
 """
 
 from __future__ import annotations
@@ -27,17 +37,33 @@ from __future__ import annotations
 import io
 import math
 import os
+import re
 import select
 import time
 
 import can
 from can.interfaces.slcan import slcanBus
 
+from rl_hil.hal.slcan import Frame, parse_line
+
 MAX_PENDING_BYTES = 4096
 """Bytes kept without a line terminator before they are dropped as garbage (longest valid line: 30)."""
 
 _TERMINATORS = (ord("\r"), ord("\a"))
 _READ_CHUNK = 65536
+_FRAME_LETTERS = frozenset("tTrR")
+# Lawicel replies to the host's commands: OK (empty), transmit acks, version, serial number, flags.
+_ADAPTER_REPLY = re.compile(r"(?:[zZ]|[Vv][0-9A-Fa-f]{4}|N[0-9A-Za-z]{4}|F[0-9A-Fa-f]{2})?")
+
+
+def is_frame_or_reply(line: str) -> bool:
+    """Whether ``line`` (terminator included) is a well-formed classic CAN frame or an adapter reply."""
+    body = line[:-1]
+    if not body.isascii():
+        return False
+    if body[:1] in _FRAME_LETTERS:
+        return isinstance(parse_line(body.encode("ascii")), Frame)
+    return _ADAPTER_REPLY.fullmatch(body) is not None
 
 
 class ChunkedSlcanBus(slcanBus):
@@ -93,6 +119,12 @@ class ChunkedSlcanBus(slcanBus):
         return line.decode()
 
     def _read(self, timeout: float | None) -> str | None:
+        line = self._read_line(timeout)
+        if line is not None and not is_frame_or_reply(line):
+            raise ValueError(f"malformed line from the adapter: {line[:40]!r}")
+        return line
+
+    def _read_line(self, timeout: float | None) -> str | None:
         if self._fd is None:
             if not self.serialPortOrig.is_open:
                 raise can.CanOperationError("Could not read from serial device: the port is closed")
