@@ -697,7 +697,7 @@ class _CommandFuzzer:
             stamp = max(0, newest_ns + offset)
             return "genuine, old or future stamp", self.genuine_message(stamp, volts)
         if roll < 0.46:
-            return "genuine, second for one sample", self.genuine_message(newest_ns, volts)
+            return "genuine, again for the newest sample", self.genuine_message(newest_ns, volts)
         if roll < 0.50 and self.genuine:
             return "replayed", rng.choice(self.genuine)
         if roll < 0.62:
