@@ -407,54 +407,43 @@ class Bringup:
             self._transition("policy_node", Transition.TRANSITION_DEACTIVATE, "deactivate")
 
     def rearm_policy(self, timeout_s: float = REARM_TIMEOUT_S) -> str:
-        """Clear a latched cutoff of the **active** policy node through its ``~/rearm``; returns the
-        node's answer. The node refuses while the condition is visible on its latest sample, before
-        a sample arrived since the latch (right after an activation), or while samples are stale;
-        refusals are retried every 0.1 s for ``timeout_s``, then RunFailed with the node's reason."""
-        from std_srvs.srv import Trigger
-
-        client = self.node.create_client(Trigger, "/policy_node/rearm")
-        try:
-            self._wait_for(client.service_is_ready, "/policy_node/rearm (is the policy node active?)")
-            deadline = time.monotonic() + timeout_s
-            for _ in range(1000):  # bounded; the deadline ends it first
-                future = client.call_async(Trigger.Request())
-                self._wait_for(future.done, "the policy node's answer to rearm")
-                answer = future.result()
-                if answer.success:
-                    self.policy_latched = None
-                    print(f"bringup: policy_node {answer.message}", flush=True)
-                    self.arm_plant()
-                    return answer.message
-                if time.monotonic() > deadline:
-                    break
-                self._spin(0.1)
-            raise RunFailed(f"policy_node refused to rearm for {timeout_s:g} s: {answer.message}")
-        finally:
-            self.node.destroy_client(client)
+        """Clear a latched cutoff of the **active** policy node through its ``~/rearm``, then arm the
+        plant (:meth:`arm_plant`); returns the policy node's answer. The node refuses while the
+        condition is visible on its latest sample, before a sample arrived since the latch (right
+        after an activation), or while samples are stale; refusals are retried every 0.1 s for
+        ``timeout_s``, then RunFailed with the node's reason."""
+        message = self._trigger("policy_node", "rearm", "is the policy node active?", timeout_s)
+        self.policy_latched = None
+        self.arm_plant()
+        return message
 
     def arm_plant(self, timeout_s: float = REARM_TIMEOUT_S) -> str:
         """The supervisor's ``/plant_node/arm``: the policy's (signed) commands may move the motor
         from now on, until the plant's gate disarms itself (a stopped command stream, a policy
         cutoff). Refusals (the policy's latest command still says it is latched) are retried every
         0.1 s for ``timeout_s``, then RunFailed with the plant's reason."""
+        return self._trigger("plant_node", "arm", "is the plant node up?", timeout_s)
+
+    def _trigger(self, target: str, service: str, hint: str, timeout_s: float) -> str:
+        """Call ``/<target>/<service>`` (std_srvs/Trigger) until it succeeds; its message, printed.
+        A refusal is retried every 0.1 s for ``timeout_s``, then RunFailed with the node's reason."""
         from std_srvs.srv import Trigger
 
-        client = self.node.create_client(Trigger, "/plant_node/arm")
+        client = self.node.create_client(Trigger, f"/{target}/{service}")
         try:
-            self._wait_for(client.service_is_ready, "/plant_node/arm (is the plant node up?)")
+            self._wait_for(client.service_is_ready, f"/{target}/{service} ({hint})")
             deadline = time.monotonic() + timeout_s
             for _ in range(1000):  # bounded; the deadline ends it first
                 future = client.call_async(Trigger.Request())
-                self._wait_for(future.done, "the plant node's answer to arm")
+                self._wait_for(future.done, f"the {target}'s answer to {service}")
                 answer = future.result()
                 if answer.success:
-                    print(f"bringup: plant_node {answer.message}", flush=True)
+                    print(f"bringup: {target} {answer.message}", flush=True)
                     return answer.message
                 if time.monotonic() > deadline:
                     break
                 self._spin(0.1)
-            raise RunFailed(f"plant_node refused to arm for {timeout_s:g} s: {answer.message}")
+            raise RunFailed(f"{target} refused to {service} for {timeout_s:g} s: {answer.message}")
         finally:
             self.node.destroy_client(client)
 
