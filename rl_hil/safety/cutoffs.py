@@ -31,7 +31,9 @@ published from its device stamp: host arrival minus stamp has a lower envelope (
 transport seen), tracked as a running minimum that may rise by :data:`CLOCK_DRIFT_ALLOWANCE` per
 second of device time (so a device clock running slow against the host's is followed); the age is
 ``now − (stamp + envelope)``, never less than the time since arrival. So the age counts DDS
-transport and executor queueing as well as the policy's own work: what matters to the motor.
+transport and executor queueing beyond the fastest seen, as well as the policy's own work: what
+matters to the motor. A gap (``stale_sample``) restarts the estimate (the clocks' relation may
+have changed: a board that restarted).
 
 - age > ``deadline_s``: the command is **late**. Counted (``late_commands``, ``worst_command_age_s``
   in the diagnostics) and sent: one late command is late, not a fault. The plant decides whether a
