@@ -3,7 +3,7 @@
     python bench/bringup_repeat.py [--runs 10] [--duration 20] [--busy 0] [--out DIR] [--json PATH]
 
 Runs the project's console script (``rl-hil`` next to this Python: the venv's) as
-``rl-hil bringup --duration D --out DIR/run-NN`` N times in a row; bringup draws its own ROS domain id
+``rl-hil bringup --duration D --out DIR/run-NN --expect-upright`` (as ``make run``) N times in a row; bringup draws its own ROS domain id
 and keeps discovery on this host. ``--busy K`` starts K ``python -c 'while 1: pass'`` processes for
 the whole series (competing for the cores with the loop; killed after the last run). During each run
 this process runs a :class:`rl_hil.timing_floor.TimingFloor` (1 ms, at the policy node's SCHED_FIFO
@@ -245,7 +245,7 @@ def watchdog_of(run_dir: Path | None) -> float:
 def run_once(index: int, duration_s: float, out: Path, floor_priority: int) -> dict[str, Any]:
     """One ``rl-hil bringup`` with the floor probe alongside; returns its row."""
     out.mkdir(parents=True, exist_ok=True)
-    argv = [str(rl_hil_command()), "bringup", "--duration", f"{duration_s:g}", "--out", str(out)]
+    argv = [str(rl_hil_command()), "bringup", "--duration", f"{duration_s:g}", "--out", str(out), "--expect-upright"]
     floor = TimingFloor(period_s=FLOOR_PERIOD_S, priority=floor_priority)
     load_before = [round(x, 2) for x in os.getloadavg()]
     with (out / "bringup.log").open("wb") as log:
