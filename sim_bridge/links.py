@@ -73,5 +73,11 @@ class SlcanLink:
             return None
         return frame.arbitration_id, bytes(frame.data)
 
+    def counters(self) -> dict[str, int]:
+        """What the adapter counted of the host's bytes and its own frames (for ``device.json``)."""
+        a = self.adapter
+        return {"malformed_lines": a.malformed, "frames_in": a.frames_in, "frames_out": a.frames_out,
+                "frames_rejected": a.frames_rejected, "dropped_tx": a.dropped_tx, "dropped_closed": a.dropped_closed}  # fmt: skip
+
     def close(self) -> None:
         self.adapter.close()

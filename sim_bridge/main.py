@@ -118,6 +118,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "commands": device.command_log if args.log_commands else [],
             # (device time s, amplifier on, cause): with "commands", the voltage applied at any time.
             "amplifier_events": device.amplifier_log if args.log_commands else [],
+            # The adapter's side of the wire (slcan): lines it could not parse (answered with BELL),
+            # frames refused while the channel was closed, frames it could not hand to the host.
+            "link": link.counters() if isinstance(link, SlcanLink) else {},
         }
         args.stats_json.parent.mkdir(parents=True, exist_ok=True)
         args.stats_json.write_text(json.dumps(payload))
