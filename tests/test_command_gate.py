@@ -357,3 +357,30 @@ def test_arming_options_are_checked():
         CommandGateConfig(max_command_gap_s=0.0)
     with pytest.raises(ConfigError, match="require_arm"):
         CommandGateConfig(require_arm="yes")
+
+
+@pytest.mark.parametrize("volts", [math.nan, math.inf, -math.inf, 1e9, 6.5])
+def test_an_invalid_command_from_the_armed_sender_disarms_until_the_next_arm(volts):
+    """A broken policy (it signed NaN or too many volts): not 0 V for one sample, 0 V until the arm."""
+    g = armed_gate()
+    g.on_sample(PERIOD)
+    d = g.on_command(PERIOD, volts)
+    assert d.volts == 0.0 and not d.accepted and g.disarmed == "invalid_command"
+    for k in range(2, 6):
+        g.on_sample(k * PERIOD)
+        assert g.on_command(k * PERIOD, 1.0).reason == "disarmed"
+    assert g.arm()[0]
+    g.on_sample(6 * PERIOD)
+    assert g.on_command(6 * PERIOD, 1.0).accepted
+
+
+def test_without_require_arm_the_gate_never_disarms():
+    g = gate()  # require_arm=False
+    g.on_sample(PERIOD)
+    assert g.on_command(PERIOD, math.nan).reason == "non_finite"
+    for k in range(2, 20):  # a gap too
+        g.on_sample(k * PERIOD)
+    g.on_sample(20 * PERIOD)
+    assert g.on_command(20 * PERIOD, 0.0, sender_cutoff=True).accepted  # its 0 V is applied as any command
+    g.on_sample(21 * PERIOD)
+    assert g.disarmed is None and g.on_command(21 * PERIOD, 1.0).accepted

@@ -265,6 +265,12 @@ def test_stale_or_invalid_command_is_rejected_counted_and_zeroes_the_device(harn
     latched = [volts for _, _, volts in model.command_log]
     first = latched.index(2.0)
     assert 0.0 in latched[first:], "the rejection did not put 0 V on the board"
+    if reason in ("non_finite", "over_limit"):
+        # The armed sender itself is broken: 0 V until the supervisor arms again.
+        assert h.node.gate.disarmed == "invalid_command" and model.applied_voltage_v == 0.0 and model.amplifier_on
+        assert h.node.arm()[0]
+        wait_for(lambda: model.applied_voltage_v == pytest.approx(2.0), 5.0, "2 V again after the arm")
+        return
     assert gate_counts(h)["rejected"] == 1 and model.amplifier_on and model.applied_voltage_v == pytest.approx(2.0)
 
 

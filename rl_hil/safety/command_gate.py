@@ -19,6 +19,9 @@ policy — lets commands through. The gate disarms itself, latched until the nex
   the first command accepted after arming, so the supervisor may arm before the policy's first
   command has come through discovery): a stream that stopped and resumes is not trusted again
   without the supervisor;
+- ``invalid_command``: the sender asked for NaN/inf volts or more than ``voltage_limit_v`` (the
+  node gives the gate only commands that proved their sender, so this is the armed policy itself
+  broken, not a stranger): 0 V stays until the supervisor arms again;
 - ``policy_cutoff``: the sender says it is latched on a cutoff (``on_command(..., sender_cutoff=True)``):
   a cutoff anywhere reaches the plant, and the plant stays at 0 V even if the policy's latch were
   cleared behind the supervisor's back.
@@ -73,7 +76,7 @@ REJECT_REASONS = (
 
 ACCEPTED = "accepted"
 
-DISARM_REASONS = ("not_armed", "command_stream_gap", "policy_cutoff")
+DISARM_REASONS = ("not_armed", "command_stream_gap", "invalid_command", "policy_cutoff")
 """Why the gate is disarmed: never armed since it was made (or reset), or what disarmed it."""
 
 MAX_COMMAND_AGE_S = 1.0
@@ -91,7 +94,9 @@ class CommandGateConfig:
     missing_commands_to_zero: int = 1
     """Consecutive samples without a command after which the node writes 0 V itself (>= 1)."""
     require_arm: bool = True
-    """Commands pass only after :meth:`CommandGate.arm` (the supervisor's call); see "Arming"."""
+    """Commands pass only after :meth:`CommandGate.arm` (the supervisor's call), and the gate
+    disarms itself as "Arming" says; False: armed from the start and never disarmed (the freshness
+    rules alone, for a plant driven by hand)."""
     max_command_gap_s: float = 0.05
     """Longest device time without an accepted command before the gate disarms [s]; (0, 1]. The
     default is the board's 50 ms watchdog."""
@@ -208,7 +213,9 @@ class CommandGate:
         return True, "armed" if was is None else f"armed (was disarmed: {was})"
 
     def _disarm(self, reason: str) -> None:
-        if self._disarmed is None:
+        """Disarm (latched until :meth:`arm`) where arming is in force; without ``require_arm``
+        the gate never disarms, and its other rules are all there is."""
+        if self._disarmed is None and self.config.require_arm:
             self._disarmed = reason
             self.counters.disarms[reason] += 1
 
@@ -256,8 +263,10 @@ class CommandGate:
         if tracked:
             self._answered[stamp_ns] = True
         if not math.isfinite(v):
+            self._disarm("invalid_command")
             return self._reject("non_finite")
         if abs(v) > self.config.voltage_limit_v:
+            self._disarm("invalid_command")
             return self._reject("over_limit")
         self._sender_cutoff = bool(sender_cutoff)
         if sender_cutoff:
