@@ -9,19 +9,20 @@ Lifecycle (the node starts unconfigured; a lifecycle client drives ``~/change_st
   read its first samples and check that ``control_rate_hz`` is the device's sample rate. A bad
   parameter or an unreachable device fails the transition with a message naming the cause; the node
   stays unconfigured with nothing open.
-- activate: amplifier on at 0 V (``Device.enable``), then the device thread runs: ``read()`` →
-  ``CommandGate.on_sample`` → publish ``joint_states`` → 0 V if the gate says so → serve commands
-  until the next sample is due.
-- ``voltage_command`` (its own thread, ``plant-commands``): the gate (:mod:`rl_hil.safety.command_gate`) decides; the
-  decided voltage (0 V for a rejected command) is written at once. The HAL device is not
-  thread-safe, so one thread at a time uses it: over slcan the device thread waits for the next
-  sample in ``select()`` on the serial port and a wake pipe, holding the device lock only while it
-  reads a sample whose bytes have arrived and while it writes; the callback writes itself when the
-  lock is free, else hands the voltage over (the device thread writes it right after its read).
-  Other transports (sim, python-can virtual bus) have no descriptor to wait on: the device thread
-  alone uses the device, waits on a condition for commands until most of the period has passed,
-  then blocks in ``read()``; a lock held across that read would delay every command to the next
-  sample.
+- activate: amplifier on at 0 V (``Device.enable``), then the device loop runs
+  (:class:`rl_hil.plant_loop.PlantLoop`, ROS-free; this node only wires it to topics): its device
+  thread ``read()`` → ``CommandGate.on_sample`` → hands the sample to the loop's publisher thread →
+  0 V if the gate says so → serves commands until the next sample is due. The publisher thread
+  (``plant-publish``) sends ``joint_states``. The device thread never publishes: a participant
+  joining the domain can block a Fast DDS publish for tens of ms (discovery, the shared-memory port
+  check), and in the device thread that tripped the board's 50 ms watchdog (2 of 6 runs of a fault
+  campaign). A sample not yet sent when the next one is read is replaced (``samples_overwritten``).
+  rclpy holds the GIL inside ``publish``, which would stall the device thread all the same, so every
+  publish of this node goes through :mod:`rl_hil_nodes.nogil_publish` (the GIL released while DDS sends).
+- ``voltage_command`` (its own thread, ``plant-commands``): decoded and authenticated here, then
+  ``PlantLoop.command``: the gate (:mod:`rl_hil.safety.command_gate`) decides and the decided
+  voltage (0 V for a rejected command) is written at once, by this thread when the device is free
+  (slcan), else by the device thread (the locking is described in :mod:`rl_hil.plant_loop`).
 - deactivate: stop the thread, 0 V, amplifier off. cleanup: close the device (0 V, amplifier off).
 - a fault (any exception in the device thread: HAL timeout, device fault, transport error) → the
   thread itself commands 0 V with the amplifier off and publishes an ERROR diagnostic at once; then
@@ -30,13 +31,13 @@ Lifecycle (the node starts unconfigured; a lifecycle client drives ``~/change_st
   again or cleaned up. Runtime faults do not use lifecycle error processing: rclpy enters that only
   from a failing transition callback.
 
-Executor: single-threaded, for services, parameters and timers. The device thread publishes
-``joint_states`` itself (no hand-off latency), and with rclpy 7.1's EventsExecutor spinning, a
-publish from another thread blocks forever and guard conditions are refused (measured here), so this
-node does not use it. ``voltage_command`` is served by a thread of its own (``plant-commands``,
+Executor: single-threaded, for services, parameters and timers. With rclpy 7.1's EventsExecutor
+spinning, a publish from another thread (the publisher thread's) blocks forever and guard conditions
+are refused (measured here), so this node does not use it. ``voltage_command`` is served by a thread of its own (``plant-commands``,
 :mod:`rl_hil_nodes.direct_subscription`: the executor's per-wake bookkeeping was two thirds of this
 node's CPU at 1 kHz). The executor thread asks for SCHED_FIFO (``EXECUTOR_PRIORITY``) before
-``rclpy.init``, so the DDS threads made from it inherit it; the command thread asks for the same.
+``rclpy.init``, so the DDS threads made from it inherit it; the command thread asks for the same;
+the device thread asks for 20, the publisher thread for 19 (:mod:`rl_hil.plant_loop`).
 
 Parameters (all read at configure; changes are refused while the node is configured):
 
@@ -83,15 +84,10 @@ command_log_file          string    optional: JSON file of every voltage the dev
 from __future__ import annotations
 
 import argparse
-import contextlib
-import json
 import math
-import os
-import select
 import sys
 import threading
 import time
-from array import array
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -109,12 +105,14 @@ from std_srvs.srv import Trigger
 from rl_hil import __version__
 from rl_hil._validation import ConfigError
 from rl_hil.hal.device import CanConfig, Device, DeviceConfig, create_device
-from rl_hil.hal.errors import DeviceTimeoutError, HalError, ProtocolError
+from rl_hil.hal.errors import HalError
 from rl_hil.hal.sample import DeviceSample, StatusFlags
 from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
+from rl_hil.plant_loop import CommandLog, PlantLoop, catch_up
 from rl_hil.realtime import freeze_heap, request_realtime
 from rl_hil.safety.command_auth import FLAG_CUTOFF, CommandVerifier, parse_tag, read_key_file
 from rl_hil.safety.command_gate import CommandGate, CommandGateConfig
+from rl_hil_nodes import nogil_publish
 from rl_hil_nodes.direct_subscription import DirectSubscription
 from rl_hil_nodes.messages import (
     ARM_JOINT,
@@ -138,9 +136,6 @@ RATE_CHECK_SAMPLES = 5
 """Samples read at configure; the smallest gap between them must be one control period."""
 RATE_TOLERANCE = 0.25
 """Relative mismatch between that gap and 1 / control_rate_hz that fails configure."""
-COMMAND_WAIT_FRACTION = 0.75
-"""On a device that paces itself, serve commands for this fraction of a period after a sample,
-then block in ``read()`` for the next one (a command arriving later is written right after it)."""
 
 
 def _float_range(low: float, high: float) -> list[FloatingPointRange]:
@@ -282,70 +277,6 @@ def wait_for_port_file(path: Path, timeout_s: float) -> str:
         time.sleep(0.02)
 
 
-COMMAND_LOG_CAPACITY = 1_000_000
-"""Most rows a :class:`CommandLog` keeps (about 17 min at 1 kHz, 40 MB); later writes are counted
-as dropped, so a forgotten log never grows without bound."""
-
-
-class CommandLog:
-    """Every voltage the device thread wrote, for measuring the loop (``bench/loop_latency.py``).
-
-    One row per write: ``kind`` (:data:`KINDS` index), ``stamp_ns`` (device time of the sample
-    the write answers, the ``voltage_command`` stamp; for the node's own 0 V, the newest sample's;
-    -1 for a malformed command), ``number`` (the HAL's ``commands_sent`` after the write: the
-    board's 8-bit command counter unwrapped from the device's first command, number 1),
-    ``counter`` (that 8-bit counter), ``host_ns`` (``time.monotonic_ns()`` after the write).
-    Appends cost a few array stores (no allocation but the arrays' occasional growth); the file
-    is written by the executor thread while the device thread is stopped.
-    """
-
-    COLUMNS = ("kind", "stamp_ns", "number", "counter", "host_ns")
-    KINDS = ("accepted", "rejected", "zero")
-    """accepted: a policy command the gate accepted; rejected: a command the gate refused (0 V
-    written); zero: the node's own 0 V (no fresh command, ``missing_commands_to_zero``)."""
-    ACCEPTED, REJECTED, ZERO = 0, 1, 2
-
-    def __init__(self, capacity: int = COMMAND_LOG_CAPACITY) -> None:
-        self.capacity = capacity
-        self._columns = tuple(array("q") for _ in self.COLUMNS)
-        self.dropped = 0
-        self.saved: tuple[int, int] | None = None
-        """(rows, dropped) at the last :meth:`write`."""
-
-    def __len__(self) -> int:
-        return len(self._columns[0])
-
-    def append(self, kind: int, stamp_ns: int, number: int, counter: int, host_ns: int) -> None:
-        columns = self._columns
-        if len(columns[0]) >= self.capacity:
-            self.dropped += 1
-            return
-        columns[0].append(kind)
-        columns[1].append(stamp_ns)
-        columns[2].append(number)
-        columns[3].append(counter)
-        columns[4].append(host_ns)
-
-    def rows(self) -> list[tuple[int, ...]]:
-        return list(zip(*self._columns, strict=True))
-
-    def write(self, path: Path, **extra: Any) -> None:
-        """Replace ``path`` atomically with ``{"columns", "kinds", "rows", "dropped", **extra}``."""
-        payload = {"columns": list(self.COLUMNS), "kinds": list(self.KINDS), "dropped": self.dropped, **extra}
-        payload["rows"] = [list(row) for row in self.rows()]
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(payload, separators=(",", ":")))
-        os.replace(tmp, path)
-        self.saved = (len(self), self.dropped)
-
-
-SELECT_WAIT_PERIODS = 1.5
-"""A device thread waiting for the next sample's bytes gives up after this many periods from the
-last sample and calls read(), which then waits up to read_timeout_s (frames already parsed into
-python-can's own buffer, should there be any, are picked up there)."""
-
-
 def _describe(error: BaseException) -> str:
     """``Type: message`` of ``error`` and of up to two causes (python-can hides the serial error there)."""
     parts, seen = [], 0
@@ -356,20 +287,6 @@ def _describe(error: BaseException) -> str:
     return " <- ".join(parts)
 
 
-def _transport_fd(device: Device) -> int | None:
-    """The file descriptor the device's frames arrive on, when select() can wait on it (slcan: its
-    serial port), else None (the in-process sim, python-can's virtual bus)."""
-    bus = getattr(device, "bus", None)
-    if bus is None or getattr(bus, "serialPortOrig", None) is None:
-        return None
-    try:
-        return int(bus.fileno())
-    except (NotImplementedError, OSError, ValueError, TypeError):
-        return None
-
-
-DEVICE_THREAD_PRIORITY = 20
-"""SCHED_FIFO priority of the device thread (above the virtual board's 10: the host must answer)."""
 EXECUTOR_PRIORITY = 16
 """SCHED_FIFO priority of the executor thread, requested before ``rclpy.init`` so that the DDS
 threads created from it (the shared-memory and UDP receivers that wake the executor for each
@@ -397,31 +314,17 @@ class PlantNode(LifecycleNode):
         """The latched fault of the device thread (empty if none); cleared by activate and cleanup."""
         self.state_label = "unconfigured"
         self.samples_published = 0
+        """joint_states sent (the one before enable, then the loop's publisher thread's)."""
         self.commands_received = 0
         self.commands_ignored_inactive = 0
         # stamp [ns] of the joint state published just before enable (activate): an answer to it is ignored
         self._pre_enable_stamp_ns = -1
-        self.commands_written = 0
-        self.zeros_written = 0
-        self._cond = threading.Condition()
-        self._pending: tuple[float, int, int] | None = None
-        """(volts, stamp ns of the answered sample or -1, CommandLog kind) decided for the device thread."""
         self.command_log: CommandLog | None = None
         """Every write of the device thread, when parameter ``command_log_file`` is set."""
-        # Wakes the device thread out of select() when a command is decided (see _serve_until_readable).
-        # Made once and kept for the node's life: a command callback may still write to it while
-        # the loop stops, and a closed (or reused) descriptor must never be written.
-        self._wake_r, self._wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
-        self._device_lock = threading.Lock()
-        """Held by whichever thread touches the device, when ``_direct_writes``."""
-        self._direct_writes = False
-        """True while the device thread waits in select() (slcan): the command callback then writes
-        the decided voltage itself when the device is free (see _on_command)."""
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self.loop: PlantLoop | None = None
+        """The device loop (rl_hil.plant_loop) of the open device: made at configure, run while active."""
         self._active = False
         self._fault_pending = False
-        self._board_flags = StatusFlags()
         self._joint_pub = None
         self._command_sub = None
         self._startup: dict[str, float] | None = None
@@ -465,6 +368,11 @@ class PlantNode(LifecycleNode):
         self._pre_enable_stamp_ns = -1  # a device just opened: its stamps start again
         self.gate = CommandGate(settings.gate)
         self.command_log = CommandLog() if settings.command_log_file else None
+        self.loop = PlantLoop(
+            device, self.gate, settings.period_s, self._publish_sample, self._on_loop_fault,
+            simulated_clock=settings.device.backend == "sim", command_log=self.command_log,
+            log_error=self._log_loop_error, on_step=self._mark_startup,
+        )  # fmt: skip
         self._joint_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, LOOP_QOS)
         # Served by a thread of its own, not the executor (nodes/direct_subscription.py: why).
         self._command_sub = DirectSubscription(
@@ -500,7 +408,7 @@ class PlantNode(LifecycleNode):
         return device
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        assert self.device is not None and self.gate is not None
+        assert self.device is not None and self.gate is not None and self.loop is not None
         if self._command_sub is None or not self._command_sub.alive:
             stopped = HalError("the voltage_command thread has stopped; clean up and configure again")
             return self._fail("activate", stopped)
@@ -516,8 +424,10 @@ class PlantNode(LifecycleNode):
         # enable sequence: logged once per activation (at the first write, or at a fault before it),
         # for the intermittent where nothing reached the board within its watchdog after enable.
         started = time.monotonic()
+        assert self.settings is not None
+        timeout_s = self.settings.open_timeout_s
         try:
-            sample = self._catch_up(self.device)
+            sample = catch_up(self.device, timeout_s)
             # The first joint state goes out now, with the amplifier off. Fast DDS opens a participant's
             # (a process's) shared-memory port with the first message to it, and its health check of
             # the port sleeps 333 ms when one of the port's listeners is busy at that instant. In the
@@ -528,10 +438,10 @@ class PlantNode(LifecycleNode):
                 message = joint_state_from_sample(sample, self.settings.joint_names)
                 # the answer to it is a command for the inactive node: ignored, as any before activate
                 self._pre_enable_stamp_ns = stamp_nanoseconds(message.header.stamp)
-                self._joint_pub.publish(message)
+                nogil_publish.publish(self._joint_pub, message)
                 self.samples_published += 1
             published = time.monotonic()
-            self._catch_up(self.device)
+            catch_up(self.device, timeout_s)
             enabling = time.monotonic()
             self.device.enable()
         except Exception as error:  # noqa: BLE001 - the HAL's errors, or the publish: amplifier off, named
@@ -546,46 +456,11 @@ class PlantNode(LifecycleNode):
         self.gate.reset()
         self.fault = self.last_error = ""
         self._fault_pending = False
-        with self._cond:  # the command thread may be deciding one right now
-            self._pending = None
-        self._stop.clear()
         self._active = True
         self.state_label = "active"
-        self._thread = threading.Thread(target=self._device_loop, name="plant-device", daemon=True)
-        self._thread.start()
+        self.loop.start()
         self._report_now()
         return TransitionCallbackReturn.SUCCESS
-
-    def _catch_up(self, device: Device) -> DeviceSample:
-        """Read until the newest sample is fresh (bounded by ``device_open_timeout_s``); returns it.
-
-        Between configure and activate nobody reads: the adapter's buffer fills with old samples
-        (at 1 kHz the pty holds ~1 s of them, and the board drops the rest). Parsing that backlog
-        over python-can's slcan takes hundreds of ms, longer than the board's 50 ms watchdog, so
-        ``enable`` doing it (it drains only 20 ms) saw the watchdog trip again or its own write time
-        out (measured: one activation in four failed at 1 kHz). Done here, with the amplifier off;
-        over slcan the backlog is dropped, not parsed.
-        """
-        assert self.settings is not None
-        bus = getattr(device, "bus", None)
-        if bus is not None and getattr(bus, "serialPortOrig", None) is not None:
-            # slcan: drop the queued bytes instead of parsing them. Parsing a second of 1 kHz samples
-            # keeps this (SCHED_FIFO) thread busy for most of a second, and the kernel's real-time
-            # throttling then stalls every real-time thread on the machine (seen: "RT throttling
-            # activated", then write timeouts and late samples). A frame cut in half by the flush is
-            # rejected (counted) by the HAL's parser.
-            try:
-                bus.flush()
-            except Exception as error:  # noqa: BLE001 - python-can wraps serial errors variously
-                raise HalError(f"cannot drop the adapter's queued frames: {error}") from error
-        deadline = time.monotonic() + self.settings.open_timeout_s
-        for _ in range(10_000):  # bounded: each pass parses what is queued, or waits one read timeout
-            try:
-                return device.read()  # parses everything queued; raises while the newest sample is stale
-            except (DeviceTimeoutError, ProtocolError):
-                if time.monotonic() > deadline:
-                    raise
-        raise DeviceTimeoutError(f"no fresh sample within {self.settings.open_timeout_s} s")
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._stop_loop()
@@ -641,6 +516,9 @@ class PlantNode(LifecycleNode):
         if self._joint_pub is not None:
             self.destroy_publisher(self._joint_pub)
         self._command_sub = self._joint_pub = None
+        if self.loop is not None:
+            self.loop.close()  # no command can reach it any more
+        self.loop = None
 
     def _fail(self, transition: str, error: BaseException) -> TransitionCallbackReturn:
         self.last_error = f"{transition} failed: {error}"
@@ -650,38 +528,24 @@ class PlantNode(LifecycleNode):
 
     def _stop_loop(self) -> None:
         self._active = False
-        self._stop.set()
-        with self._cond:
-            self._cond.notify_all()
-        self._wake()
-        thread, self._thread = self._thread, None
-        if thread is not None and thread is not threading.current_thread():
+        loop = self.loop
+        if loop is not None:
             assert self.settings is not None
-            thread.join(timeout=self.settings.device.read_timeout_s + self.settings.open_timeout_s + 1.0)
-            if thread.is_alive():
-                self.get_logger().error("device thread did not stop; commanding 0 V anyway")
+            if not loop.stop(timeout_s=self.settings.device.read_timeout_s + self.settings.open_timeout_s + 1.0):
+                self.get_logger().error("device or publisher thread did not stop; commanding 0 V anyway")
 
     def _make_safe(self) -> None:
-        """0 V, amplifier off. Never raises: the board's watchdog is the backstop if this fails."""
-        device = self.device
-        if device is None or not device.is_open:
-            return
-        self._direct_writes = False
-        # A command callback writing at this moment holds the lock for tens of µs; never wait longer.
-        locked = self._device_lock.acquire(timeout=0.05)
-        try:
-            device.write_voltage(0.0)
-            device.disable()
-        except Exception as error:  # noqa: BLE001 - the caller is already on an error or stop path
-            self.get_logger().error(f"could not command 0 V: {error}; the board's watchdog will")
-        finally:
-            if locked:
-                self._device_lock.release()
+        """0 V, amplifier off (PlantLoop.make_safe). Never raises."""
+        if self.loop is not None:
+            self.loop.make_safe()
+
+    def _log_loop_error(self, text: str) -> None:
+        self.get_logger().error(text)
 
     # -- the loop --------------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:
-        """Command thread (``plant-commands``): the gate decides; the voltage is written here when the device is free
-        (slcan: the device thread waits in select()), else handed to the device thread."""
+        """Command thread (``plant-commands``): decode and authenticate; the loop's gate decides and
+        the voltage is written (``PlantLoop.command``)."""
         self.commands_received += 1
         command = decode_command(msg, self._arm_joint())
         stamp_ns, volts, tag = command if command is not None else (-1, math.nan, "")
@@ -700,130 +564,34 @@ class PlantNode(LifecycleNode):
         elif command is not None:
             parsed = parse_tag(tag)  # unsigned mode: a cutoff flag can only take the motor to 0 V
             flags = parsed.flags if parsed is not None else 0
-        with self._cond:
-            gate = self.gate
-            if gate is None:
-                return
-            if command is not None:
-                decision = gate.on_command(stamp_ns, volts, sender_cutoff=bool(flags & FLAG_CUTOFF))
-            else:
-                stamp_ns, decision = -1, gate.on_malformed()
-            kind = CommandLog.ACCEPTED if decision.accepted else CommandLog.REJECTED
-        pending = (decision.volts, stamp_ns, kind)
-        # The device is free (the device thread is waiting in select()): write now, from this
-        # thread. A hand-off costs the device thread's wake-up and the GIL: measured (when this ran
-        # on the executor) 0.4 ms p50 from decision to write at 1 kHz; written here, 0.1 ms p50
-        # (the serial write itself) at 500 Hz.
-        if self._direct_writes and self._device_lock.acquire(blocking=False):
-            written, error = False, None
-            try:
-                device = self.device
-                if self._active and device is not None and device.is_open:
-                    with self._cond:
-                        self._pending = None  # superseded: never put an older decision after this one
-                    written = True
-                    try:
-                        self._apply(device, pending)
-                    except Exception as caught:  # noqa: BLE001 - a transport fault here is the loop's fault
-                        error = caught
-            finally:
-                self._device_lock.release()
-            if error is not None:
-                self._stop.set()  # the device thread leaves its loop; the executor then deactivates
-                self._on_fault(error, "command write")  # 0 V, amplifier off, ERROR diagnostic
-            if written:
-                return
-        with self._cond:
-            self._pending = pending
-            self._cond.notify_all()
-        self._wake()
+        loop = self.loop
+        if loop is None:
+            return
+        if command is not None:
+            loop.command(stamp_ns, volts, sender_cutoff=bool(flags & FLAG_CUTOFF))
+        else:
+            loop.command_malformed()
 
-    def _wake(self) -> None:
-        try:
-            os.write(self._wake_w, b"x")
-        except (BlockingIOError, OSError):
-            pass  # the pipe is full: the device thread has a wake-up waiting already
+    def _publish_sample(self, sample: DeviceSample) -> None:
+        """The loop's publisher thread: one sample on ``joint_states``. The GIL is released while
+        Fast DDS sends (nogil_publish: rclpy holds it, and a publish blocked by a joining
+        participant would stall the device thread with it)."""
+        assert self.settings is not None and self._joint_pub is not None
+        nogil_publish.publish(self._joint_pub, joint_state_from_sample(sample, self.settings.joint_names))
+        self.samples_published += 1
+
+    @property
+    def commands_written(self) -> int:
+        """Commands the loop wrote to the device (since configure)."""
+        return self.loop.commands_written if self.loop is not None else 0
+
+    @property
+    def zeros_written(self) -> int:
+        """The loop's own 0 V writes: no fresh command (since configure)."""
+        return self.loop.zeros_written if self.loop is not None else 0
 
     def _arm_joint(self) -> str:
         return self.settings.joint_names[0] if self.settings is not None else ARM_JOINT
-
-    def _device_loop(self) -> None:
-        """Device thread: read → gate → publish → serve commands, until stopped or a fault."""
-        settings, device, gate, publisher = self.settings, self.device, self.gate, self._joint_pub
-        assert settings is not None and device is not None and gate is not None and publisher is not None
-        period = settings.period_s
-        # The sim backend returns at once (simulated clock): pace it on the wall clock. A real or
-        # virtual board paces itself: read() blocks until its next sample.
-        paced_here = settings.device.backend == "sim"
-        # This thread alone meets the board's 50 ms watchdog; on a loaded machine (training on both
-        # cores) normal scheduling let it stall 54 ms and the watchdog tripped. SCHED_FIFO where
-        # permitted: the loop blocks on the transport between samples, so it leaves the core to others.
-        self.realtime = request_realtime(DEVICE_THREAD_PRIORITY)
-        log = self.command_log
-        readable_fd = None if paced_here else _transport_fd(device)
-        # select() path: the device lock is held while this thread uses the device, released while
-        # it waits; the command callback may write in between. Otherwise this thread alone writes.
-        lock = self._device_lock if readable_fd is not None else contextlib.nullcontext()
-        self._direct_writes = readable_fd is not None
-        next_tick = time.monotonic()
-        self._mark_startup("device thread running")
-        polled: DeviceSample | None = None  # a sample _serve_until_readable already took off the port
-        try:
-            while not self._stop.is_set():
-                with lock:
-                    sample = polled if polled is not None else device.read()
-                    polled = None
-                    self._write_pending(device)  # a command decided while read() waited: apply it now
-                self._mark_startup("first sample read")
-                message = joint_state_from_sample(sample, settings.joint_names)
-                stamp_ns = stamp_nanoseconds(message.header.stamp)
-                with self._cond:
-                    gate.on_sample(stamp_ns)
-                    zero = gate.should_zero()
-                publisher.publish(message)
-                self.samples_published += 1
-                self._board_flags = sample.flags
-                if zero:
-                    with lock:
-                        device.write_voltage(0.0)
-                        self.zeros_written += 1
-                        self._mark_startup("first write (the gate's 0 V)", last=True)
-                        if log is not None:
-                            log.append(CommandLog.ZERO, stamp_ns, device.counters.commands_sent,
-                                       device.command_counter, time.monotonic_ns())  # fmt: skip
-                if readable_fd is not None:
-                    deadline = sample.host_time_s + SELECT_WAIT_PERIODS * period
-                    polled = self._serve_until_readable(device, readable_fd, deadline)
-                    continue
-                if paced_here:
-                    next_tick += period
-                    if next_tick < time.monotonic() - period:
-                        next_tick = time.monotonic()  # fell behind (machine stalled): restart the grid
-                    deadline = next_tick
-                else:
-                    deadline = sample.host_time_s + COMMAND_WAIT_FRACTION * period
-                self._serve_commands(device, deadline)
-        except Exception as error:  # noqa: BLE001 - any fault ends at 0 V, reported, never a crash
-            self._direct_writes = False
-            self._on_fault(error)
-        finally:
-            self._direct_writes = False
-
-    def _write_pending(self, device: Device) -> None:
-        with self._cond:
-            pending, self._pending = self._pending, None
-        if pending is not None:
-            self._apply(device, pending)
-
-    def _apply(self, device: Device, pending: tuple[float, int, int]) -> None:
-        """Write one decided command (the caller is the one thread using the device now)."""
-        volts, stamp_ns, kind = pending
-        device.write_voltage(volts)
-        self.commands_written += 1
-        self._mark_startup("first write (a command)", last=True)
-        log = self.command_log
-        if log is not None:
-            log.append(kind, stamp_ns, device.counters.commands_sent, device.command_counter, time.monotonic_ns())
 
     def _mark_startup(self, step: str, last: bool = False) -> None:
         """Note the first time ``step`` happens after enable; log the steps at the first write."""
@@ -846,62 +614,13 @@ class PlantNode(LifecycleNode):
         steps = ", ".join(f"{name} {(t - enabled) * 1e3:+.1f} ms" for name, t in steps_at.items())
         self.get_logger().info(f"after the enable sequence began: {steps}{ending}")
 
-    def _serve_commands(self, device: Device, deadline: float) -> None:
-        """Write each decided command as it comes until ``deadline`` (time.monotonic) or stop."""
-        for _ in range(10_000):  # bounded: each pass waits for a command or ends at the deadline
-            with self._cond:
-                remaining = deadline - time.monotonic()
-                if self._pending is None and remaining > 0.0 and not self._stop.is_set():
-                    self._cond.wait(timeout=remaining)
-            self._write_pending(device)
-            if time.monotonic() >= deadline or self._stop.is_set():
-                return
-
-    def _serve_until_readable(self, device: Device, fd: int, deadline: float) -> DeviceSample | None:
-        """Write each decided command at once until the transport brings the next sample.
-
-        One select() on the transport and the wake pipe: a command is written the moment the
-        gate decides it, and the next sample is taken the moment its frames arrive. (Waiting on
-        the condition until a fixed fraction of the period, then blocking in read(), held a command
-        that came after that point until the next sample was parsed: measured at 1 kHz, 0.45 ms p50
-        from decision to write.) Bytes that complete no sample — the board's heartbeat (every
-        100 ms), an adapter reply, a sample's first frame — are taken with ``device.poll()`` and the
-        wait goes on; returning to a blocking read() on them held the lock until the next sample and
-        made that period's command late (measured at 500 Hz: 2 % of commands, every 100 ms). Returns
-        the sample polled, or None at ``deadline`` (time.monotonic) or on stop, so read() reports a
-        silent board with its own timeout.
-        """
-        wake = self._wake_r
-        for _ in range(10_000):  # bounded: each pass ends on a command, a frame, or the deadline
-            if self._stop.is_set():
-                return None
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                return None
-            try:
-                ready, _, _ = select.select([fd, wake], [], [], remaining)
-            except InterruptedError:
-                continue
-            if wake in ready:
-                try:
-                    os.read(wake, 4096)
-                except BlockingIOError:
-                    pass
-            with self._device_lock:
-                self._write_pending(device)
-                sample = device.poll() if fd in ready else None
-            if sample is not None:
-                return sample
-        return None
-
     def arm(self) -> tuple[bool, str]:
         """The supervisor lets the (signed) policy's commands move the motor: (ok, message)."""
         gate = self.gate
         if gate is None or not self._active:
             ok, message = False, f"refused: the plant node is {self.state_label}, not active"
         else:
-            with self._cond:
-                ok, message = gate.arm()
+            ok, message = self.loop.arm() if self.loop is not None else (False, "refused: no device loop")
         # Two call sites: rclpy's logger refuses one call site logging at two severities.
         if ok:
             self.get_logger().info(f"arm: {message}")
@@ -917,13 +636,12 @@ class PlantNode(LifecycleNode):
 
     def _on_command_thread_failure(self, error: BaseException) -> None:
         """The command thread's wait failed: no command arrives any more, so this is a fault."""
-        self._stop.set()  # the device thread leaves its loop; the executor then deactivates
-        self._on_fault(error, "command subscription")
+        if self.loop is not None:
+            self.loop.fail(error, "command subscription")  # 0 V, amplifier off, then _on_loop_fault
 
-    def _on_fault(self, error: BaseException, where: str = "device loop") -> None:
-        """Device thread (or the command thread, ``where``): 0 V and amplifier off first, then
-        report; the executor deactivates."""
-        self._make_safe()
+    def _on_loop_fault(self, error: BaseException, where: str) -> None:
+        """The loop stopped on a fault (device, publisher or command thread, ``where``), the device
+        already at 0 V with the amplifier off: report; the executor deactivates."""
         self._active = False
         try:  # a fault before the loop's first write: say how far it got (no-op after the first write)
             self._log_startup(" (no write before the fault)", fault=time.monotonic())
@@ -931,9 +649,6 @@ class PlantNode(LifecycleNode):
             pass
         self.fault = _describe(error)
         self.last_error = f"{where} stopped: {self.fault}"
-        sample = getattr(error, "sample", None)
-        if sample is not None:
-            self._board_flags = sample.flags
         self.get_logger().error(f"{self.last_error}; 0 V, amplifier off, deactivating")
         self._fault_pending = True
         try:
@@ -955,7 +670,7 @@ class PlantNode(LifecycleNode):
         gate, active = self.gate, self._active
         zeroing = gate.should_zero() if gate is not None and active else False
         disarmed = (gate.disarmed or "") if gate is not None and active else ""
-        flags = self._board_flags
+        flags = self.loop.board_flags if self.loop is not None else StatusFlags()
         return (self.state_label, bool(self.fault), zeroing, flags.amplifier_on, flags.faults(), disarmed)
 
     def _report_now(self) -> None:
@@ -963,7 +678,7 @@ class PlantNode(LifecycleNode):
         self._last_reported = self._status_key()
         period = self.settings.diagnostics_period_s if self.settings is not None else PARAMETERS["diagnostics_period_s"][0]
         self._next_periodic_s = time.monotonic() + period
-        self._diagnostics_pub.publish(self.diagnostics())
+        nogil_publish.publish(self._diagnostics_pub, self.diagnostics())
 
     def diagnostics(self) -> DiagnosticArray:
         """The node's health as one DiagnosticStatus (name = node name, hardware_id = backend)."""
@@ -1001,6 +716,7 @@ class PlantNode(LifecycleNode):
             "commands_ignored_inactive": self.commands_ignored_inactive,
             "commands_written": self.commands_written,
             "zeros_written": self.zeros_written,
+            "samples_overwritten": self.loop.samples_overwritten if self.loop is not None else 0,
             "command_callback_failures": self._command_sub.callback_failures if self._command_sub is not None else 0,
         }
         if self.gate is not None:
