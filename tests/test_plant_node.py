@@ -8,9 +8,12 @@ Voltages are checked on the device side: the board model's ``applied_voltage_v``
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import threading
 import time
 import uuid
+from pathlib import Path
 
 import pytest
 import rclpy
@@ -492,3 +495,88 @@ def test_a_command_stream_that_stopped_does_not_resume_by_itself(harness, tmp_pa
     assert board(h).amplifier_on  # the node kept feeding the watchdog with its own 0 V
     assert h.node.arm()[0]
     wait_for(lambda: board(h).applied_voltage_v == pytest.approx(2.0), 5.0, "2 V again after the arm")
+
+
+# -- tools joining the domain mid-run ---------------------------------------------------------------
+
+
+def periods_without_a_command(command_log: list[tuple[int, float, float]], period_s: float) -> int:
+    """Board periods in which no command latched, from the board's (counter, time, volts) log."""
+    times = [t for _, t, _ in command_log]
+    return sum(max(0, round((b - a) / period_s) - 1) for a, b in zip(times, times[1:]))
+
+
+JOINS = 20
+
+
+def join_and_leave(index: int) -> int:
+    """One participant (a Context of its own, the domain and localhost discovery from the
+    environment: conftest) subscribes to joint_states and voltage_command, spins 100 ms (up to
+    0.5 s while nothing came), leaves.
+    Returns how many messages it got."""
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        joiner = Node(f"joiner_{index}_{uuid.uuid4().hex[:6]}", context=ctx)
+        got: list[JointState] = []
+        joiner.create_subscription(JointState, JOINT_STATES_TOPIC, got.append, LOOP_QOS)
+        joiner.create_subscription(JointState, VOLTAGE_COMMAND_TOPIC, got.append, LOOP_QOS)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(joiner)
+        # ~100 ms, longer (up to 0.5 s) until the first message if discovery is slow (a loaded machine)
+        start = time.monotonic()
+        while time.monotonic() < start + (0.1 if got else 0.5):
+            executor.spin_once(timeout_sec=0.01)
+        executor.shutdown()
+        joiner.destroy_node()
+        return len(got)
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+JOINER_PROCESS = (
+    "import sys, test_plant_node as t\n"
+    "print(sum(t.join_and_leave(k) for k in range(int(sys.argv[1]))))\n"
+)
+
+
+@pytest.mark.parametrize("where", ["another process", "this process"])
+def test_participants_joining_and_leaving_the_domain_do_not_disturb_the_loop(harness, stall_monitor, where):
+    """Issue 18: a node joining mid-run (a foreign node, a subscriber to every topic) stalled the
+    plant past the board's 50 ms watchdog in 2 of 6 runs. Here 20 participants, one after another,
+    subscribe to joint_states and voltage_command, spin 100 ms and leave, while a policy answers
+    every sample; the board runs in real time. In this process rclpy holds the GIL while it makes
+    and deletes a participant (tens of ms), which stalls every thread here, the board's included
+    (so its watchdog excuses it): periods without a command are then counted, not asserted."""
+    rate = 250.0
+    channel = f"plant-{uuid.uuid4().hex}"
+    model = VirtualQube({"state_rate_hz": rate})
+    runner = RealTimeRunner(model, PythonCanLink("virtual", channel))
+    thread = runner.start_thread(60.0)
+    try:
+        h = harness(backend="can", can_interface="virtual", can_channel=channel, control_rate_hz=rate)
+        h.configure_and_activate()
+        h.answer_volts = 0.5
+        wait_for(lambda: model.applied_voltage_v == pytest.approx(0.5), 5.0, "the board to apply 0.5 V")
+        model.log_commands = True
+        if where == "this process":
+            received = sum(join_and_leave(k) for k in range(JOINS))
+        else:
+            result = subprocess.run([sys.executable, "-c", JOINER_PROCESS, str(JOINS)], cwd=Path(__file__).parent,
+                                    capture_output=True, text=True, timeout=120)  # fmt: skip
+            assert result.returncode == 0, result.stderr[-2000:]
+            received = int(result.stdout.split()[-1])
+        h.wait_samples(10)
+        missed = periods_without_a_command(list(model.command_log), 1.0 / rate)
+        print(f"\n{JOINS} joins from {where} at {rate:g} Hz: {missed} of {len(model.command_log)} board periods "
+              f"without a command, {received} messages to the joiners, {h.node.loop.samples_overwritten} samples "
+              f"overwritten, watchdog trips {model.counters.watchdog_trips}, worst stall here "
+              f"{stall_monitor.worst_s * 1e3:.1f} ms")  # fmt: skip
+        assert received > 0  # the joiners did match the loop's topics
+        assert model.counters.watchdog_trips == 0 and model.amplifier_on
+        assert h.node.state_label == "active" and not h.node.fault
+        assert h.node.trigger_deactivate() == SUCCESS
+    finally:
+        runner.stop.set()
+        thread.join(timeout=5.0)
+        runner.link.close()
