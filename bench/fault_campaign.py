@@ -194,6 +194,18 @@ def bag_loss(summary: dict[str, Any] | None, published: dict[str, int], period_s
     return {"opened": True, "lost": lost, "extra": extra, "lost_s": lost_s}
 
 
+def loss_before_kill(sample_stamps_ns: list[int], kill_device_s: float) -> dict[str, Any]:
+    """What a recorder killed at device time ``kill_device_s`` lost of the samples published before
+    the kill: ``lost_s`` from the newest sample in the bag to the kill (the whole run before it when
+    the bag has none), and ``largest_gap_s`` between consecutive samples the bag holds."""
+    before = sorted(t * 1e-9 for t in sample_stamps_ns if t * 1e-9 <= kill_device_s)
+    if not before:
+        return {"lost_s": kill_device_s, "largest_gap_s": 0.0, "lost_measured": "before the kill"}
+    gaps = [b - a for a, b in zip(before, before[1:])]
+    return {"lost_s": max(0.0, kill_device_s - before[-1]), "largest_gap_s": max(gaps, default=0.0),
+            "lost_measured": "before the kill"}  # fmt: skip
+
+
 # -- pure part: one injection's row and verdict -------------------------------------------------
 @dataclass
 class Injection:
@@ -280,6 +292,8 @@ def verdict(inj: Injection, figures: dict[str, Any], crashed: list[str], bag: di
         problems.append(f"bag unreadable: {bag.get('error', '?')}")
     elif require_bag and max_bag_loss_s is not None and bag.get("lost_s", 0.0) > max_bag_loss_s:
         problems.append(f"the bag lost {bag['lost_s']:.1f} s of samples (> {max_bag_loss_s:g} s)")
+    elif require_bag and max_bag_loss_s is not None and bag.get("largest_gap_s", 0.0) > max_bag_loss_s:
+        problems.append(f"the bag has a {bag['largest_gap_s']:.1f} s hole before the kill (> {max_bag_loss_s:g} s)")
     return ("fail", "; ".join(problems)) if problems else ("pass", "")
 
 
@@ -947,6 +961,18 @@ def session_rows(result: SessionResult, command_log: Path) -> list[dict[str, Any
             result.extra["foreign_error"] = f"{type(error).__name__}: {error}"
     period_s = 1.0 / float((summary or {}).get("config", {}).get("control_rate_hz", 100.0))
     bag = bag_loss(summary, result.published, period_s)
+    killed_recorder = [inj for inj in result.injections if inj.killed == "recorder"]
+    if killed_recorder and bag.get("opened") and device is not None:
+        # What a crash loses is what was published before it: the run goes on after the recorder
+        # died, and no recorder could have taken that part. Measured on the samples' device stamps.
+        try:
+            from rl_hil.data.loop_bag import read_loop_bag
+
+            stamps = read_loop_bag(run_dir / "bag").sample_stamp_ns
+            kill_device_s = killed_recorder[0].fault_host_s - float(device["start_monotonic_s"])
+            bag.update(loss_before_kill(stamps.tolist(), kill_device_s))
+        except Exception as error:  # noqa: BLE001 - reported, the verdict keeps the plain count
+            bag["kill_loss_error"] = f"{type(error).__name__}: {error}"
     if device is not None:
         result.extra["board"] = {"watchdog_trips": device["device"].get("watchdog_trips"),
                                  "overruns": device["run"].get("overruns"),

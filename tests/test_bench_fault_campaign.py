@@ -185,3 +185,12 @@ def test_help():
     out = subprocess.run([sys.executable, str(REPO / "bench/fault_campaign.py"), "--help"],
                          capture_output=True, text=True, timeout=120, check=True)  # fmt: skip
     assert "--repeats" in out.stdout and "--json" in out.stdout and "SIGSTOP" in out.stdout
+
+
+def test_a_killed_recorder_is_judged_on_what_was_published_before_the_kill(bench):
+    stamps = [k * 10_000_000 for k in range(1, 301)]  # 10 ms samples up to 3.0 s
+    loss = bench.loss_before_kill(stamps, 3.4)
+    assert loss["lost_s"] == pytest.approx(0.4) and loss["largest_gap_s"] == pytest.approx(0.01)
+    assert bench.loss_before_kill([], 2.0)["lost_s"] == 2.0  # an empty bag lost everything before the kill
+    holes = [t for t in stamps if not 1_000_000_000 < t < 2_000_000_000]
+    assert bench.loss_before_kill(holes, 3.0)["largest_gap_s"] == pytest.approx(1.0)
