@@ -21,8 +21,9 @@ policy_node:
     max_sample_gap_s: 0.05
     # Deadlines (docs/ros2.md, "Deadlines"): a command older than deadline_s (from its sample's
     # publication) is late, counted in diagnostics; late_commands_to_cutoff of them in a row, or one
-    # older than hard_deadline_s, cut off as missed_deadline [s].
-    deadline_s: 0.005
+    # older than hard_deadline_s, cut off as missed_deadline [s]. deadline_s is one period at
+    # 100 Hz; at another rate set it to that rate's period.
+    deadline_s: 0.01
     late_commands_to_cutoff: 10
     hard_deadline_s: 0.05
     # The run's command key (mode 0600; rl-hil bringup writes one per run): commands are signed so

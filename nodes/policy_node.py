@@ -35,7 +35,7 @@ Parameters (read at configure; changes take effect at the next configure)
 | voltage_band_v            | double | 12.0    | \\|actor's V\\| beyond it cuts off [V] (exploration noise excluded) |
 | saturation_v              | double | 12.0    | commands clamped to ±this [V]; at most the plant profile's limit   |
 | max_sample_gap_s          | double | 0.05    | gap (arrivals, stamps, the node's own checks) → ``stale_sample`` [s]|
-| deadline_s                | double | 0.005   | a command older than this is late: counted, not a fault [s]        |
+| deadline_s                | double | 0.01    | a command older than this is late: counted, not a fault [s]        |
 | hard_deadline_s           | double | 0.05    | one command older than this → ``missed_deadline`` [s]              |
 | late_commands_to_cutoff   | int    | 10      | late commands in a row → ``missed_deadline`` (1..10000)            |
 | command_key_file          | string | ""      | the run's command key (0600): commands are signed for the plant    |
@@ -98,7 +98,7 @@ _DOUBLE_PARAMETERS = (
     ("voltage_band_v", 12.0, 0.1, 24.0, "|requested voltage| beyond this cuts off [V]"),
     ("saturation_v", 12.0, 0.1, 24.0, "commands are clamped to +-this [V] (at most the policy's plant limit)"),
     ("max_sample_gap_s", 0.05, 0.001, 10.0, "gap between samples (arrivals, stamps) or the node's own checks before a stale_sample cutoff [s]"),
-    ("deadline_s", 0.005, 0.0001, 1.0, "a command older than this (from the sample's publication) is late: counted [s]"),
+    ("deadline_s", 0.01, 0.0001, 1.0, "a command older than this (from the sample's publication) is late: counted [s]; one period at 100 Hz"),
     ("hard_deadline_s", 0.05, 0.0001, 1.0, "a single command older than this cuts off as missed_deadline [s]"),
     ("diagnostics_period_s", 1.0, 0.01, 60.0, "period of the diagnostics message [s]"),
     ("exploration_std_v", 0.0, 0.0, 3.0, "stationary std of the exploration noise on the actor's volts [V]; 0 = off"),

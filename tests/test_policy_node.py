@@ -212,7 +212,7 @@ def test_parameters_of_wrong_type_or_range_are_refused_at_declaration(context):
 def test_params_file_is_read(tmp_path):
     config = (REPO / "config" / "policy_node.yaml").read_text()
     path = tmp_path / "params.yaml"
-    config = config.replace("models/ddpg_qube/policy.npz", str(POLICY)).replace("deadline_s: 0.005", "deadline_s: 0.02")
+    config = config.replace("models/ddpg_qube/policy.npz", str(POLICY)).replace("deadline_s: 0.01", "deadline_s: 0.02")
     path.write_text(config)
     ctx = rclpy.Context()
     rclpy.init(args=["--ros-args", "--params-file", str(path), "-p", "arm_limit_deg:=120.0"], context=ctx)

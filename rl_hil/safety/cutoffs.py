@@ -27,13 +27,15 @@ sample, not time. A gap always latches: a node that was frozen never resumes dri
 Deadlines (the policy of docs/ros2.md, "Deadlines"; in the spirit of ros2_control's controller
 manager, which counts overruns and carries on). A command's **age** is the host time from the
 sample's publication to the command going out. The monitor estimates when each sample was
-published from its device stamp: host arrival minus stamp has a lower envelope (the fastest
-transport seen), tracked as a running minimum that may rise by :data:`CLOCK_DRIFT_ALLOWANCE` per
-second of device time (so a device clock running slow against the host's is followed); the age is
+published from its device stamp: host arrival minus stamp has a lower envelope, the fastest
+transport of the last :data:`ENVELOPE_WINDOW_S` of device time (a sliding minimum); the age is
 ``now − (stamp + envelope)``, never less than the time since arrival. So the age counts DDS
-transport and executor queueing beyond the fastest seen, as well as the policy's own work: what
-matters to the motor. A gap (``stale_sample``) restarts the estimate (the clocks' relation may
-have changed: a board that restarted).
+transport and executor queueing beyond the recent fastest, as well as the policy's own work: what
+matters to the motor. The window lets the estimate follow what is not the policy's doing and
+lasts: a device clock drifting against the host's, and a board that serves its own ticks late for
+seconds (a virtual board on a slow VM: its stalls are the board's, not the host's). A gap
+(``stale_sample``) restarts the estimate (the clocks' relation may have changed: a board that
+restarted).
 
 - age > ``deadline_s``: the command is **late**. Counted (``late_commands``, ``worst_command_age_s``
   in the diagnostics) and sent: one late command is late, not a fault. The plant decides whether a
@@ -49,6 +51,7 @@ seconds from one monotonic clock (``time.monotonic()``); the two meet only in th
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from rl_hil._validation import ConfigError, require_int, require_positive
@@ -66,9 +69,10 @@ CUTOFF_REASONS = (
 """Reason names, in the order that defines their codes (:func:`cutoff_code`)."""
 
 
-CLOCK_DRIFT_ALLOWANCE = 1e-4
-"""How fast the estimate of a sample's publication time may drift later, in seconds per second of
-device time (100 ppm: far above a crystal's drift, far below any lateness worth counting)."""
+ENVELOPE_WINDOW_S = 1.0
+"""Device time over which the fastest transport (arrival − stamp) is taken as the envelope [s]:
+long against a burst of lateness (tens of periods at 100 Hz), short against a board that lags its
+own schedule for minutes."""
 
 
 def cutoff_code(reason: str | None) -> int:
@@ -89,8 +93,9 @@ class SafetyLimits:
     max_sample_gap_s: float = 0.05
     """Longest gap before ``stale_sample`` [s]: between arrivals and between the periodic checks
     (host time), between sample stamps (device time). The board's watchdog is 50 ms."""
-    deadline_s: float = 0.005
-    """A command older than this (its age: see "Deadlines") is late: counted, not a fault [s]."""
+    deadline_s: float = 0.01
+    """A command older than this (its age: see "Deadlines") is late: counted, not a fault [s]. The
+    default is one period of the tutorial's 100 Hz: an older command misses its period."""
     late_commands_to_cutoff: int = 10
     """Late commands in a row that latch ``missed_deadline`` (a sustained overrun) (>= 1)."""
     hard_deadline_s: float = 0.05
@@ -178,8 +183,8 @@ class SafetyMonitor:
         self._gap_arrival_s: float | None = None
         self._last_check_s: float | None = None
         # Lower envelope of (arrival − stamp) [s] and the stamp it was last moved at (the age estimate).
-        self._envelope_s: float | None = None
-        self._envelope_stamp_ns = 0
+        self._envelope: deque[tuple[int, float]] = deque()
+        """(stamp ns, arrival − stamp s) with increasing offsets: the sliding window's minimum first."""
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -233,7 +238,7 @@ class SafetyMonitor:
         # What came before a (re)start is not a gap of this run: the references start afresh.
         self._gap_stamp_ns = self._gap_arrival_s = None
         self._last_check_s = self._started_s
-        self._envelope_s = None
+        self._envelope.clear()
         self.consecutive_late = 0
 
     def begin_sample(self, stamp_ns: int, arrival_s: float) -> None:
@@ -273,20 +278,21 @@ class SafetyMonitor:
         if gap:
             self._trip("stale_sample", gap)
             # Across a discontinuity the two clocks' relation is learnt afresh (a board that restarted).
-            self._envelope_s = None
+            self._envelope.clear()
         self._gap_stamp_ns, self._gap_arrival_s = stamp_ns, arrival_s
 
     def _track_envelope(self, stamp_ns: int, arrival_s: float) -> None:
-        """The lower envelope of arrival − stamp [s]: the fastest transport seen, allowed to drift."""
+        """The sliding minimum of arrival − stamp [s] over :data:`ENVELOPE_WINDOW_S` (a monotonic deque)."""
         offset_s = arrival_s - stamp_ns * 1e-9
         if not _finite(offset_s):
             return
-        if self._envelope_s is None:
-            self._envelope_s = offset_s
-        else:
-            drift_s = max(0, stamp_ns - self._envelope_stamp_ns) * 1e-9 * CLOCK_DRIFT_ALLOWANCE
-            self._envelope_s = min(self._envelope_s + drift_s, offset_s)
-        self._envelope_stamp_ns = stamp_ns
+        window = self._envelope
+        while window and window[-1][1] >= offset_s:
+            window.pop()
+        window.append((stamp_ns, offset_s))
+        oldest = stamp_ns - round(ENVELOPE_WINDOW_S * 1e9)
+        while window[0][0] < oldest:
+            window.popleft()
 
     def command_age_s(self, now_s: float) -> float:
         """Age of a command sent at host time ``now_s`` answering the newest sample [s]: from the
@@ -296,9 +302,9 @@ class SafetyMonitor:
         if arrival is None or stamp is None or not _finite(now_s):
             return math.inf
         since_arrival = now_s - arrival
-        if self._envelope_s is None:
+        if not self._envelope:
             return since_arrival
-        return max(since_arrival, now_s - (stamp * 1e-9 + self._envelope_s))
+        return max(since_arrival, now_s - (stamp * 1e-9 + self._envelope[0][1]))
 
     def check_state(self, theta: float, alpha: float, theta_dot: float, alpha_dot: float) -> bool:
         """Check the sample's state (rad, rad/s); True if it is finite (the action may be computed)."""
