@@ -38,9 +38,12 @@ checked too). The window runs from the first answered sample to the end of the s
 
 The machine's floor, measured in the same run (``rl_hil.timing_floor``): a thread of this bench at
 the policy node's SCHED_FIFO priority (the lowest of the loop's real-time threads) sleeps to
-deadlines at the loop's period for the whole supervised run, and records how late it woke. On this
-VM an idle machine already wakes such a thread p99 ≈ 3 ms late at 1 ms, so each target is stated
-against the floor of its own run: 500 Hz latency p99 ≤ floor p99 + 1.5 ms and no missed period
+deadlines at the loop's period for ``FLOOR_ALONE_S`` right before each rate's loop starts, and
+records how late it woke (``floor``); the same probe runs through the supervised run too
+(``floor_during``, the ``during`` column), where it shows the machine and the loop's own load
+together (the board, plant and policy threads run at and above its priority on two cores). On this
+VM an idle machine already wakes such a thread p99 ≈ 3 ms late at 1 ms in its slow phases, so each
+target is stated against the floor measured alone in its own run: 500 Hz latency p99 ≤ floor p99 + 1.5 ms and no missed period
 beyond the floor's; 1000 Hz p99 ≤ floor p99 + 2 ms and ≤ 0.1 % missed beyond the floor's, where
 the floor's missed share is its share of periods woken more than a period late (a thread at the
 loop's priority could not have answered those in time). On a machine with no floor the targets are
@@ -86,6 +89,9 @@ DEFAULT_DOMAIN_ID = 190
 """First ROS_DOMAIN_ID of the runs; rate i runs in this + i (this bench's range is 190-199)."""
 MAX_DOMAIN_ID = 232
 """Largest ROS_DOMAIN_ID DDS's port mapping allows."""
+
+FLOOR_ALONE_S = 5.0
+"""How long the machine's floor is measured alone before each rate's run [s]."""
 
 TARGETS = {500.0: (1.5, 0.0), 1000.0: (2.0, 0.001)}
 """rate [Hz] → (p99 latency limit above the floor's p99 [ms], largest fraction of missed periods
@@ -370,6 +376,13 @@ def run_rate(
     speed_before = cpu_speed()
     failure: str | None = None
     window_end = math.nan
+    # The machine's floor alone, just before the loop: what any thread at the loop's priority gets
+    # here now. Measured during the run as well (``floor_during``), where it also shows the loop's
+    # own load: the board, plant and policy threads run at and above that priority on two cores.
+    alone = TimingFloor(period_s=1.0 / rate_hz, priority=EXECUTOR_PRIORITY)
+    alone.start()
+    time.sleep(FLOOR_ALONE_S)
+    floor_alone = alone.stop()
     floor = TimingFloor(period_s=1.0 / rate_hz, priority=EXECUTOR_PRIORITY)
     try:
         bringup.start()
@@ -394,7 +407,8 @@ def run_rate(
         "cpu_speed_before": speed_before,
         "cpu_speed_after": speed_after,
         "cutoffs": list(bringup.cutoffs_seen),
-        "floor": floor_result.as_dict() if floor_result is not None else None,
+        "floor": floor_alone.as_dict(),
+        "floor_during": floor_result.as_dict() if floor_result is not None else None,
         "run_dir": str(bringup.run_dir),
         "exit_codes": {name: child.process.returncode for name, child in bringup.children.items()},
     }
@@ -417,7 +431,7 @@ def run_rate(
 def format_table(rows: list[dict[str, Any]]) -> str:
     header = (
         f"{'rate':>5}  {'p50':>7} {'p99':>7} {'max':>8}  {'samples':>7} {'late':>6} {'missed':>6} {'missed%':>7} {'brd':>3}  "
-        f"{'lost':>4} {'rej':>4} {'zeros':>5}  {'dev jit p99':>11}  {'floor p99':>9} {'max':>7} {'>T%':>6}  "
+        f"{'lost':>4} {'rej':>4} {'zeros':>5}  {'dev jit p99':>11}  {'floor p99':>9} {'max':>7} {'>T%':>6} {'during':>7}  "
         f"{'load 1m':>11}  {'cpu spread':>10}  cutoffs"
     )
     lines = [header, "-" * len(header)]
@@ -438,7 +452,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             f"{r['rate_hz']:>5.0f}  {lat['p50_ms']:>7.3f} {lat['p99_ms']:>7.3f} {lat['max_ms']:>8.3f}  "
             f"{r['samples']:>7d} {r['late']:>6d} {r['missed']:>6d} {100 * r['missed_fraction']:>6.3f}% {r['missed_board_stalled']:>3d}  "
             f"{join['unlatched']:>4d} {join['rejected']:>4d} {join['zeros']:>5d}  "
-            f"{r['device_run']['jitter_p99_us'] / 1e3:>8.3f} ms  {_floor_cells(r.get('floor'))}  "
+            f"{r['device_run']['jitter_p99_us'] / 1e3:>8.3f} ms  {_floor_cells(r.get('floor'))} {_during_cell(r.get('floor_during'))}  "
             f"{load:>11}  {spread:>10}  {', '.join(r['cutoffs']) or 'none'}"
             + (f"  (failed: {r['failure']})" if r["failure"] else "")
         )
@@ -448,11 +462,17 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         " applied; brd = of those, samples the board itself sent only with the next one (it stalled a period);\n"
         " lost = accepted commands the board never\n"
         " latched; rej = commands the plant gate refused; zeros = the plant's own 0 V writes;\n"
-        " floor = this machine's wake-up lateness of a thread at the loop's priority and period, same run\n"
+        " floor = this machine's wake-up lateness of a thread at the loop's priority and period, alone just before\n"
+        " the run (during = its p99 through the run: the machine with the loop on it)\n"
         " (rl_hil.timing_floor); >T% = its share of periods woken more than a period late;\n"
         " cpu spread = slowest CPU's time for a fixed workload over the fastest's, before/after the run)"
     )
     return "\n".join(lines)
+
+
+def _during_cell(floor: dict[str, Any] | None) -> str:
+    """The floor's p99 during the run [ms] (the machine with the loop on it), or a dash."""
+    return f"{floor['p99_ms']:>7.2f}" if floor and floor.get("periods") else f"{'-':>7}"
 
 
 def _floor_cells(floor: dict[str, Any] | None) -> str:
