@@ -30,7 +30,8 @@ $(STAMP): pyproject.toml $(CONSTRAINTS)
 	@touch $@
 
 # The main job: the closed ROS 2 loop on the virtual QUBE with the shipped swing-up actor
-# (localhost-only discovery and a fresh ROS domain id are set by rl-hil bringup itself).
+# (localhost-only discovery and a fresh ROS domain id are set by rl-hil bringup itself). It fails
+# unless the pendulum is swung up and held with no cutoff; .ci/run calls the same command.
 run: venv
 	$(VENV)/bin/rl-hil bringup --duration 20 --out $(OUT)/bringup --expect-upright
 

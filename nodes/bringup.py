@@ -609,6 +609,8 @@ class Bringup:
         (a report that fails is ``bag_error``)."""
         from rl_hil.loop_report import machine_stalls, read_run
 
+        # The run's command key is worth nothing after the run and must not outlive it on disk.
+        (self.run_dir / "command.key").unlink(missing_ok=True)
         summary: dict[str, Any] = {
             "run_dir": str(self.run_dir),
             "bag": str(self.bag_path),
@@ -660,16 +662,19 @@ EXIT_MACHINE_STALLED = 3
 def judge(summary: dict[str, Any], expect_upright: bool) -> tuple[int, str]:
     """(exit status, message) of a finished run: 0 when it did what was asked (the loop ran, its bag
     is complete, and with ``expect_upright`` the pendulum was swung up and held with no cutoff);
-    1 when it did not; :data:`EXIT_MACHINE_STALLED` when it did not and the board's record shows
-    the machine could not hold the rate, so the failure says nothing about the policy or the code."""
+    1 when it did not; :data:`EXIT_MACHINE_STALLED` when only the control failed (not upright, not
+    held, a cutoff) and the board's record shows the machine could not hold the rate, so the failure
+    says nothing about the policy. A failed process or a wrong record is 1 whatever the machine did."""
     metrics = summary.get("metrics", {})
-    problems = []
+    # What a slow machine can explain (the control itself) and what it cannot (a process that
+    # failed, a record that is wrong): only the former is excused.
+    broken, problems = [], []
     if summary.get("failure"):
-        problems.append(f"the run failed: {summary['failure']}")
+        broken.append(f"the run failed: {summary['failure']}")
     if "bag_error" in summary:
-        problems.append("the bag could not be read")
+        broken.append("the bag could not be read")
     elif not summary.get("counts_match", False):
-        problems.append("the bag's counts do not match what the nodes published")
+        broken.append("the bag's counts do not match what the nodes published")
     if expect_upright:
         upright = metrics.get("time_to_upright_s", math.inf)
         if not math.isfinite(upright):
@@ -678,15 +683,15 @@ def judge(summary: dict[str, Any], expect_upright: bool) -> tuple[int, str]:
             problems.append(f"upright at {upright:.2f} s but not held to the end")
         if metrics.get("cutoffs"):
             problems.append(f"cutoffs: {', '.join(metrics['cutoffs'])}")
-    if not problems:
+    if not problems and not broken:
         return 0, "bringup: ok"
     stalls = summary.get("machine_stalls", {})
-    if stalls.get("held_rate") is False:
+    if not broken and stalls.get("held_rate") is False:
         return EXIT_MACHINE_STALLED, (
             f"bringup: {'; '.join(problems)} — and {stalls['message']}: this machine could not run the loop in "
             "real time during the run, so the run says nothing about the policy (try again on a quieter machine)"
         )
-    return 1, f"bringup: FAILED: {'; '.join(problems)}"
+    return 1, f"bringup: FAILED: {'; '.join(broken + problems)}"
 
 
 def print_summary(summary: dict[str, Any]) -> None:

@@ -48,6 +48,12 @@ def stamp_from_seconds(seconds: float) -> Time:
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
+def valid_stamp(stamp: Time) -> bool:
+    """A stamp of a real time: ``sec >= 0`` and ``0 <= nanosec < 10⁹`` (the message type admits
+    nanosec up to 2³²−1, which would name a second that ``sec`` does not)."""
+    return int(stamp.sec) >= 0 and 0 <= int(stamp.nanosec) < 1_000_000_000
+
+
 def stamp_nanoseconds(stamp: Time) -> int:
     """A stamp as integer nanoseconds (exact; compare these, not floats)."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
@@ -100,10 +106,11 @@ def decode_joint_state(msg: JointState, joint_names: tuple[str, str] | list[str]
 
 def decode_command(msg: JointState, arm_joint: str = ARM_JOINT) -> tuple[int, float, str] | None:
     """(stamp [ns], volts [V], tag text) of a ``voltage_command``, or None when it is malformed:
-    ``effort`` not exactly one value, or named for another joint (``name`` empty or ``[arm_joint]``).
-    Never raises; the voltage may be non-finite (the gate decides)."""
+    ``effort`` not exactly one value, named for another joint (``name`` empty or ``[arm_joint]``),
+    or a stamp that names no time (:func:`valid_stamp`). Never raises; the voltage may be non-finite
+    (the gate decides)."""
     try:
-        if len(msg.effort) != 1 or list(msg.name) not in ([], [arm_joint]):
+        if len(msg.effort) != 1 or list(msg.name) not in ([], [arm_joint]) or not valid_stamp(msg.header.stamp):
             return None
         return stamp_nanoseconds(msg.header.stamp), float(msg.effort[0]), str(msg.header.frame_id)
     except (TypeError, ValueError, AttributeError):

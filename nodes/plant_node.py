@@ -355,7 +355,7 @@ class PlantNode(LifecycleNode):
             if settings.slcan_port_file and not values["slcan_port"]:
                 port = wait_for_port_file(Path(settings.slcan_port_file), settings.open_timeout_s)
                 settings = settings_from_parameters(values, slcan_port=port)
-            verifier = CommandVerifier(read_key_file(Path(settings.command_key_file))) if settings.command_key_file else None
+            verifier = self._verifier_for(settings.command_key_file)
             device = self._open_device(settings)
         except (ConfigError, HalError, OSError) as error:
             return self._fail("configure", error)
@@ -613,6 +613,16 @@ class PlantNode(LifecycleNode):
         enabled = steps_at.pop("enabled", math.nan)
         steps = ", ".join(f"{name} {(t - enabled) * 1e3:+.1f} ms" for name, t in steps_at.items())
         self.get_logger().info(f"after the enable sequence began: {steps}{ending}")
+
+    def _verifier_for(self, key_file: str) -> CommandVerifier | None:
+        """The verifier of the key in ``key_file`` (None: no key). The node's verifier is kept when
+        the key is the same (a cleanup and configure within one run): its record of the sequence
+        numbers taken is what refuses a command captured before the reconfigure."""
+        if not key_file:
+            return None
+        key = read_key_file(Path(key_file))
+        previous = self.verifier
+        return previous if previous is not None and previous.key == key else CommandVerifier(key)
 
     def arm(self) -> tuple[bool, str]:
         """The supervisor lets the (signed) policy's commands move the motor: (ok, message)."""

@@ -83,6 +83,7 @@ from rl_hil_nodes.messages import (
     VOLTAGE_COMMAND_TOPIC,
     decode_joint_state,
     policy_detail,
+    valid_stamp,
     stamp_nanoseconds,
     voltage_command,
 )
@@ -185,6 +186,8 @@ class PolicyNode(LifecycleNode):
         self.monitor: SafetyMonitor | None = None
         self.exploration: ExplorationNoise | None = None
         self.malformed_messages = 0
+        self.invalid_stamps = 0
+        """joint_states whose stamp names no time (nanosec >= 10⁹, sec < 0): ignored."""
         self.commands_published = 0
         self.details_published = 0
         self.action_errors = 0
@@ -354,6 +357,12 @@ class PolicyNode(LifecycleNode):
         if not self._active or monitor is None or runtime is None or exploration is None or self._command_pub is None:
             return  # not active (configured, or a callback queued when the node left the active state)
         stamp = msg.header.stamp
+        if not valid_stamp(stamp):
+            # No sample has such a stamp: rejected and counted, and it moves no reference of the
+            # monitor (a stamp past the int32 seconds it could be answered with must not be kept).
+            self.malformed_messages += 1
+            self.invalid_stamps += 1
+            return
         stamp_ns = stamp_nanoseconds(stamp)
         state = decode_joint_state(msg, self._joint_names)
         if state is None:
@@ -457,6 +466,7 @@ class PolicyNode(LifecycleNode):
             "worst_command_age_s": f"{monitor.worst_command_age_s:.6f}",
             "signed_commands": self.signer is not None,
             "malformed_messages": self.malformed_messages,
+            "invalid_stamps": self.invalid_stamps,
             "commands_published": self.commands_published,
             "details_published": self.details_published,
             "action_errors": self.action_errors,

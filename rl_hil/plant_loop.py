@@ -328,11 +328,13 @@ class PlantLoop:
         # A command callback writing at this moment holds the lock for tens of µs; never wait longer.
         locked = self._device_lock.acquire(timeout=0.05)
         try:
-            device.write_voltage(0.0)
-            device.disable()
-        except Exception as error:  # noqa: BLE001 - the caller is already on an error or stop path
-            if self._log_error is not None:
-                self._log_error(f"could not command 0 V: {error}; the board's watchdog will")
+            # Each on its own: a 0 V write that fails must not keep the amplifier from going off.
+            for step in (lambda: device.write_voltage(0.0), device.disable):
+                try:
+                    step()
+                except Exception as error:  # noqa: BLE001 - the caller is already on an error or stop path
+                    if self._log_error is not None:
+                        self._log_error(f"could not command 0 V / amplifier off: {error}; the board's watchdog will")
         finally:
             if locked:
                 self._device_lock.release()
@@ -479,8 +481,8 @@ class PlantLoop:
         """0 V and amplifier off first, then ``on_fault`` (once per start)."""
         self._stop.set()  # the other threads leave their loops
         self._direct_writes = False
+        self._running = False  # before the 0 V: a command thread must not write after it
         self.make_safe()
-        self._running = False
         sample = getattr(error, "sample", None)
         if sample is not None:
             self.board_flags = sample.flags

@@ -149,3 +149,8 @@ def test_a_good_run_exits_0_and_a_broken_record_exits_1():
     assert judge(broken, expect_upright=True)[0] == 1
     failed = {**_run_summary(), "failure": "plant_node exited"}
     assert "plant_node exited" in judge(failed, expect_upright=False)[1]
+    # A slow machine excuses a failed swing-up, never a failed process or a wrong record.
+    stalled = {"held_rate": False, "message": "the machine could not hold 1 kHz: ..."}
+    for broken in ({"failure": "plant_node exited"}, {"bag_error": "IndexError"}, {"counts_match": False}):
+        summary = {**_run_summary(held_to_end=False), **broken, "machine_stalls": stalled}
+        assert judge(summary, expect_upright=True)[0] == 1, broken

@@ -384,3 +384,14 @@ def test_without_require_arm_the_gate_never_disarms():
     assert g.on_command(20 * PERIOD, 0.0, sender_cutoff=True).accepted  # its 0 V is applied as any command
     g.on_sample(21 * PERIOD)
     assert g.disarmed is None and g.on_command(21 * PERIOD, 1.0).accepted
+
+
+def test_an_arm_nobody_takes_up_expires():
+    """The policy died right after the arm: a sender that starts streaming later is not trusted."""
+    g = CommandGate(CommandGateConfig())
+    g.on_sample(0)
+    assert g.arm()[0]
+    for k in range(1, 502):  # 5.01 s of samples, no command
+        g.on_sample(k * PERIOD)
+    assert g.disarmed == "command_stream_gap"
+    assert g.on_command(501 * PERIOD, 1.0).reason == "disarmed"

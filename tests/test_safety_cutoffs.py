@@ -378,3 +378,29 @@ def test_a_restart_is_not_a_gap():
     m.start(5.0)  # deactivate, then activate again 5 s later
     d = feed(m, round(5.01 * 1e9), 5.0103)
     assert d.cutoff is None and d.command_v == 6.0
+
+
+def test_lateness_that_builds_up_slowly_still_meets_the_hard_bound():
+    """A queue that grows by 5 ms per second: the window absorbs it (never 10 ms behind its own
+    last second), the absolute age does not, and the hard bound latches once it passes 50 ms."""
+    m = monitor(deadline_s=0.01, hard_deadline_s=0.05)
+    latched_at = None
+    for k in range(1, 1201):
+        d = feed(m, k * 10 * MS, k * 0.01 + 0.0003 + 0.00005 * k)
+        if d.cutoff and latched_at is None:
+            latched_at = k
+    assert m.latched == "missed_deadline" and "hard_deadline_s" in m.latch_detail
+    assert 990 <= latched_at <= 1030  # at about 50 ms of accumulated delay (+ 1 ms of allowed drift in 10 s)
+
+
+@pytest.mark.parametrize(("ramp_s", "latches"), [(2.0, False), (0.0, True)])
+def test_a_board_lag_that_comes_slowly_is_followed_and_one_that_steps_is_late(ramp_s, latches):
+    """The virtual board on a slow VM serves its ticks 8 ms late for 5 s. Rising over 2 s (4 ms
+    per second of the 1 s window) it is followed and nothing latches; at once, it is 8 ms of
+    lateness for longer than late_commands_to_cutoff commands, and it latches."""
+    m = monitor(deadline_s=0.005)
+    for k in range(1, 1001):
+        ramp = 1.0 if ramp_s == 0.0 else min(1.0, max(0.0, (k - 200) * 0.01 / ramp_s))
+        lag = 0.008 * ramp if 200 <= k < 700 else 0.0
+        feed(m, k * 10 * MS, k * 0.01 + 0.0003 + lag)
+    assert (m.latched == "missed_deadline") is latches

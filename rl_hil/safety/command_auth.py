@@ -122,13 +122,20 @@ def write_key_file(path: Path) -> bytes:
 
 
 def read_key_file(path: Path) -> bytes:
-    """The key in ``path``. Refuses (ConfigError, naming the file) a missing file, one that group
-    or others may read or write (as ssh refuses such a private key), and one that is not a key."""
+    """The key in ``path``. Refuses (ConfigError, naming the file) a missing file, a link, one of
+    another user, one that group or others may read or write (as ssh refuses such a private key),
+    and one that is not a key."""
     try:
-        mode = os.stat(path).st_mode
-        text = Path(path).read_text()
-    except OSError as error:
-        raise ConfigError(f"command key file {str(path)!r}: {error.strerror or error}") from None
+        # One open, then fstat and read of that file: no window between the check and the read.
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+        with os.fdopen(fd) as file:
+            info = os.fstat(file.fileno())
+            text = file.read(4096)
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"command key file {str(path)!r}: {getattr(error, 'strerror', None) or error}") from None
+    mode = info.st_mode
+    if info.st_uid != os.geteuid():
+        raise ConfigError(f"command key file {str(path)!r} belongs to another user (uid {info.st_uid})")
     if mode & (stat.S_IRWXG | stat.S_IRWXO):
         raise ConfigError(
             f"command key file {str(path)!r} is accessible by others (mode {stat.S_IMODE(mode):04o}): "

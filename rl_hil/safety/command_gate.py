@@ -17,8 +17,9 @@ policy — lets commands through. The gate disarms itself, latched until the nex
 - ``command_stream_gap``: no command was accepted for more than ``max_command_gap_s`` of device time
   (between the newest sample and the one the last accepted command answered; the clock starts at
   the first command accepted after arming, so the supervisor may arm before the policy's first
-  command has come through discovery): a stream that stopped and resumes is not trusted again
-  without the supervisor;
+  command has come through discovery; none within :data:`FIRST_COMMAND_WITHIN_S` of the arming
+  disarms too, so an arm nobody took up does not wait for a sender forever): a stream that stopped
+  and resumes is not trusted again without the supervisor;
 - ``invalid_command``: the sender asked for NaN/inf volts or more than ``voltage_limit_v`` (the
   node gives the gate only commands that proved their sender, so this is the armed policy itself
   broken, not a stranger): 0 V stays until the supervisor arms again;
@@ -75,6 +76,11 @@ REJECT_REASONS = (
 """Why a command was rejected, in the order the checks run."""
 
 ACCEPTED = "accepted"
+
+FIRST_COMMAND_WITHIN_S = 5.0
+"""Device time after an arm within which the first command must be accepted [s] (discovery of a
+just-activated policy took up to 2 s here under load)."""
+_FIRST_COMMAND_NS = round(FIRST_COMMAND_WITHIN_S * 1e9)
 
 DISARM_REASONS = ("not_armed", "command_stream_gap", "invalid_command", "policy_cutoff")
 """Why the gate is disarmed: never armed since it was made (or reset), or what disarmed it."""
@@ -190,6 +196,8 @@ class CommandGate:
         """The newest stamp an accepted command answered since arming (the gap clock), or None."""
         self._sender_cutoff = False
         """The newest command from the sender said it is latched on a cutoff."""
+        self._armed_at_ns: int | None = None
+        """The newest sample stamp when the gate was last armed."""
 
     @property
     def newest_stamp_ns(self) -> int | None:
@@ -201,13 +209,14 @@ class CommandGate:
         return self._disarmed
 
     def arm(self) -> tuple[bool, str]:
-        """The supervisor lets the sender's commands through from the newest sample on; (ok,
-        message). Refused while the sender says it is latched (re-arm the policy first)."""
+        """The supervisor lets the sender's commands through (each still under the freshness rules);
+        (ok, message). Refused while the sender says it is latched (re-arm the policy first)."""
         if self._sender_cutoff:
             return False, "refused: the policy says it is latched on a cutoff; re-arm the policy first"
         was = self._disarmed
         self._disarmed = None
         self._trusted_since_ns = None
+        self._armed_at_ns = self._newest_ns
         self.counters.arms += 1
         self.counters.consecutive_missing = 0
         return True, "armed" if was is None else f"armed (was disarmed: {was})"
@@ -236,6 +245,9 @@ class CommandGate:
         self._newest_ns = stamp_ns
         since = self._trusted_since_ns
         if self._disarmed is None and since is not None and stamp_ns - since > self._max_gap_ns:
+            self._disarm("command_stream_gap")
+        armed_at = self._armed_at_ns
+        if self._disarmed is None and since is None and armed_at is not None and stamp_ns - armed_at > _FIRST_COMMAND_NS:
             self._disarm("command_stream_gap")
         self._answered[stamp_ns] = False
         oldest_allowed = stamp_ns - self._max_age_ns

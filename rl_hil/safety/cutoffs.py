@@ -42,7 +42,12 @@ restarted).
   late command is still fresh enough to apply (its ``command_max_age_s``).
 - ``late_commands_to_cutoff`` late commands in a row: a sustained overrun, ``missed_deadline``.
 - age > ``hard_deadline_s`` (default 50 ms, the board's watchdog): the sample is one the board has
-  given up on, ``missed_deadline`` at once.
+  given up on, ``missed_deadline`` at once. This bound is judged on the **absolute** age: against
+  the fastest transport since the loop started (or since the last gap), allowed to drift only
+  :data:`CLOCK_DRIFT_ALLOWANCE`, so lateness that builds up too slowly for the window to show
+  (a queue that grows) still meets it. A board that steps to lagging by more than ``deadline_s``
+  and stays there is late for ``late_commands_to_cutoff`` commands before the window forgets the
+  old minimum: that latches, as it should when the lag arrives at once.
 
 Stamps are integer nanoseconds of device time (compared exactly); arrival and "now" times are host
 seconds from one monotonic clock (``time.monotonic()``); the two meet only in the age estimate.
@@ -68,6 +73,11 @@ CUTOFF_REASONS = (
 )
 """Reason names, in the order that defines their codes (:func:`cutoff_code`)."""
 
+
+CLOCK_DRIFT_ALLOWANCE = 1e-4
+"""How fast the absolute envelope (the hard bound's) may drift later, in seconds per second of
+device time (100 ppm: far above a crystal's drift against the host's, far below any lateness worth
+a cutoff)."""
 
 ENVELOPE_WINDOW_S = 1.0
 """Device time over which the fastest transport (arrival − stamp) is taken as the envelope [s]:
@@ -185,6 +195,8 @@ class SafetyMonitor:
         # Lower envelope of (arrival − stamp) [s] and the stamp it was last moved at (the age estimate).
         self._envelope: deque[tuple[int, float]] = deque()
         """(stamp ns, arrival − stamp s) with increasing offsets: the sliding window's minimum first."""
+        self._absolute: tuple[int, float] | None = None
+        """(stamp ns, offset s) of the fastest transport since start or the last gap (drifting)."""
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -239,6 +251,7 @@ class SafetyMonitor:
         self._gap_stamp_ns = self._gap_arrival_s = None
         self._last_check_s = self._started_s
         self._envelope.clear()
+        self._absolute = None
         self.consecutive_late = 0
 
     def begin_sample(self, stamp_ns: int, arrival_s: float) -> None:
@@ -279,6 +292,7 @@ class SafetyMonitor:
             self._trip("stale_sample", gap)
             # Across a discontinuity the two clocks' relation is learnt afresh (a board that restarted).
             self._envelope.clear()
+            self._absolute = None
         self._gap_stamp_ns, self._gap_arrival_s = stamp_ns, arrival_s
 
     def _track_envelope(self, stamp_ns: int, arrival_s: float) -> None:
@@ -293,6 +307,25 @@ class SafetyMonitor:
         oldest = stamp_ns - round(ENVELOPE_WINDOW_S * 1e9)
         while window[0][0] < oldest:
             window.popleft()
+        absolute = self._absolute
+        if absolute is None or offset_s <= self._absolute_offset_s(stamp_ns):
+            self._absolute = (stamp_ns, offset_s)
+
+    def _absolute_offset_s(self, stamp_ns: int) -> float:
+        """The absolute envelope at ``stamp_ns``: its minimum plus the drift allowed since [s]."""
+        assert self._absolute is not None
+        since_ns, offset_s = self._absolute
+        return offset_s + max(0, stamp_ns - since_ns) * 1e-9 * CLOCK_DRIFT_ALLOWANCE
+
+    def absolute_age_s(self, now_s: float) -> float:
+        """:meth:`command_age_s` against the absolute envelope (the hard bound's) [s]."""
+        arrival, stamp = self._last_arrival_s, self._last_stamp_ns
+        if arrival is None or stamp is None or not _finite(now_s):
+            return math.inf
+        since_arrival = now_s - arrival
+        if self._absolute is None:
+            return since_arrival
+        return max(since_arrival, now_s - (stamp * 1e-9 + self._absolute_offset_s(stamp)))
 
     def command_age_s(self, now_s: float) -> float:
         """Age of a command sent at host time ``now_s`` answering the newest sample [s]: from the
@@ -353,19 +386,24 @@ class SafetyMonitor:
         """Count a late command; latch ``missed_deadline`` on a sustained overrun or one beyond the
         hard bound (module docstring, "Deadlines")."""
         limits = self.limits
-        age = self.command_age_s(now_s)
-        if not _finite(age):
+        age, absolute = self.command_age_s(now_s), self.absolute_age_s(now_s)
+        if not (_finite(age) and _finite(absolute)):
             self._trip("missed_deadline", "the host clock gave no finite time")
             return
         self.worst_command_age_s = max(self.worst_command_age_s, age)
+        if absolute > limits.hard_deadline_s:
+            self.late_commands += 1
+            self.consecutive_late += 1
+            self._trip(
+                "missed_deadline", f"a command {absolute * 1e3:.1f} ms old (> hard_deadline_s {limits.hard_deadline_s} s)"
+            )
+            return
         if age <= limits.deadline_s:
             self.consecutive_late = 0
             return
         self.late_commands += 1
         self.consecutive_late += 1
-        if age > limits.hard_deadline_s:
-            self._trip("missed_deadline", f"a command {age * 1e3:.1f} ms old (> hard_deadline_s {limits.hard_deadline_s} s)")
-        elif self.consecutive_late >= limits.late_commands_to_cutoff:
+        if self.consecutive_late >= limits.late_commands_to_cutoff:
             self._trip(
                 "missed_deadline",
                 f"{self.consecutive_late} late commands in a row (> deadline_s {limits.deadline_s} s; "
