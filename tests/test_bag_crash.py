@@ -314,3 +314,25 @@ def test_rl_hil_bag_recover_command(tmp_path):
     assert "30 messages recovered" in result.stdout and "crashed_0.mcap" in result.stdout
     assert "missing is not a rosbag2 bag" in result.stderr
     assert message_counts(crashed, from_metadata=True)["/joint_states"] == 30
+
+
+def test_a_recovery_killed_while_copying_loses_nothing_when_run_again(tmp_path):
+    """Recovery's own writer stages its copy of split k under the dead writer's name for split k.
+    Killed while copying, it leaves that partial copy beside the whole crashed file: run again, the
+    partial copy is dropped and the crashed file copied whole (it must never overwrite it)."""
+    bag = tmp_path / "live"
+    writer = SplitBagWriter(bag, TOPICS, max_split_duration_s=1.0, flush_interval_s=None)
+    writer.open()
+    for index in range(150):  # splits 0 and 1 closed (50 each), 50 messages in split 2
+        writer.write("joint_states", index * 20_000_000, _state(index))
+    writer.flush()
+    crashed = _crash_copy(writer, tmp_path / "crashed")
+    writer.close()
+    staging = crashed / STAGING_DIR
+    whole = staging / ("live_2" + CRASHED_SUFFIX)
+    os.replace(staging / "live_2" / "live_2.mcap", whole)  # recovery ended and moved it, then...
+    partial = staging / "live_2" / "live_2.mcap"  # ...began its copy and was killed
+    partial.write_bytes(whole.read_bytes()[: whole.stat().st_size // 3])
+    report = recover(crashed)
+    assert sum(s.messages for s in report.splits) == 50
+    assert message_counts(crashed)["/joint_states"] == 150 and not staging.exists()

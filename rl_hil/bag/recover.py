@@ -239,8 +239,13 @@ def recover(path: str | os.PathLike) -> RecoveryReport:
                 crashed.unlink()  # its split is listed already: recovered before, or closed normally
                 continue
             if crashed.parent != staging:  # still where the writer left it: end it and take it out
-                discarded = _end_in_place(crashed)
                 moved = staging / (crashed.parent.name + CRASHED_SUFFIX)
+                if moved.exists():
+                    # An earlier recovery died while copying ``moved`` into a split of this name:
+                    # a partial copy of a file that is still here whole. Drop it; ``moved`` comes next.
+                    shutil.rmtree(crashed.parent)
+                    continue
+                discarded = _end_in_place(crashed)
                 os.replace(crashed, moved)
                 shutil.rmtree(crashed.parent)
                 crashed = moved

@@ -237,6 +237,8 @@ class SplitBagWriter:
         self._lock_fd: int | None = None
         self._pending_since: float | None = None  # monotonic time of the oldest unflushed message
         self._stop_flusher = threading.Event()
+        self.flush_error: str | None = None
+        """Why the periodic flush stopped (None while it runs): every later write raises with it."""
         self._flusher: threading.Thread | None = None
 
     # -- public API ------------------------------------------------------------------------------
@@ -310,7 +312,13 @@ class SplitBagWriter:
         while not self._stop_flusher.wait(self.flush_interval_s / 4):
             with self._mutex:
                 if self._state == "open" and self._flush_due():
-                    self._flush()
+                    try:
+                        self._flush()
+                    except Exception as error:  # noqa: BLE001 - kept and raised by the next write
+                        # A full disk, a failing fsync: the thread must not die silently, and the
+                        # promise of at most one interval lost no longer holds, so the writer says so.
+                        self.flush_error = f"{type(error).__name__}: {error}"
+                        return
 
     def _flush_due(self) -> bool:
         return self._pending_since is not None and time.monotonic() - self._pending_since >= self.flush_interval_s
@@ -331,6 +339,8 @@ class SplitBagWriter:
         with self._mutex:
             if self._state != "open":
                 raise BagError(f"bag {self.path} is not open for writing")
+            if self.flush_error is not None:
+                raise BagError(f"bag {self.path}: the periodic flush failed ({self.flush_error}); nothing is flushed any more")
             split = self._open_split
             if split is not None and split.topic_counts and self._limit_reached(split, timestamp_ns, record_bytes):
                 self._close_split()
