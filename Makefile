@@ -53,7 +53,7 @@ test: venv
 # 1 kHz plant node. Out of `make test`, whose tests must pass on a loaded machine; timing targets
 # proper live in bench/ (bench/loop_latency.py states them against the machine's own floor).
 test-realtime: venv
-	@$(MAKE) --no-print-directory test PYTEST_ARGS="-m realtime -rsR tests/test_hil_loop.py tests/test_plant_node.py $(PYTEST_ARGS)"
+	@$(MAKE) --no-print-directory test PYTEST_ARGS="-m realtime -rsR tests/test_hil_loop.py tests/test_plant_node.py tests/test_plant_loop.py $(PYTEST_ARGS)"
 
 bench: venv
 	@mkdir -p $(OUT)/bench

@@ -37,6 +37,8 @@ from rl_hil.realtime import request_realtime
 
 WAIT_TIMEOUT_NS = 100_000_000
 """Longest wait before the stop flag is looked at again (the stop guard normally wakes it at once)."""
+STRAY_INDEX_RETRIES = 3
+"""Waits in a row that may fail on a QoS event handler's stray index before it is a failure."""
 TAKE_LIMIT = 1000
 """Messages taken per wake at most (bounded; the queue depth is far below it)."""
 
@@ -66,6 +68,8 @@ class DirectSubscription:
         self._priority = priority
         self._on_failure = on_failure
         self.callback_failures = 0
+        self.stray_event_indices = 0
+        """Waits that failed on a QoS event handler's stray index (see ``_run``) and were retried."""
         self.subscription = node.create_subscription(msg_type, topic, callback, qos)
         # Out of the executor's sight: it builds its wait set from these lists.
         node._subscriptions.remove(self.subscription)
@@ -111,16 +115,26 @@ class DirectSubscription:
             request_realtime(self._priority)
         context = self._node.context
         # A context shut down (SIGINT/SIGTERM) ends the thread within one wait timeout.
+        stray_indices = 0
         while not self._stop.is_set() and context.ok():
             try:
                 events, messages = self._wait_and_take()
-            except Exception as error:  # noqa: BLE001 - context shut down, handle destroyed, rcl error
-                # SIGINT/SIGTERM shut the context down before the node destroys this: not an error.
-                if not self._stop.is_set() and context.ok():
-                    self._node.get_logger().error(f"{self._thread.name}: wait failed, no more messages served: {error}")
-                    if self._on_failure is not None:
-                        self._on_failure(error)
+            except IndexError as error:
+                # A QoS event handler keeps the index of the last wait set it was added to. Made
+                # while the node's executor spins in another thread (a configure called from outside
+                # it), the executor may add the handler to its own, larger wait set once more before
+                # it sees it removed; this wait then reads that index ("wait set index too big"). The
+                # next wait sets it again: tolerated a few times in a row, then a failure.
+                stray_indices += 1
+                self.stray_event_indices += 1
+                if stray_indices <= STRAY_INDEX_RETRIES:
+                    continue
+                self._fail(error, context)
                 return
+            except Exception as error:  # noqa: BLE001 - context shut down, handle destroyed, rcl error
+                self._fail(error, context)
+                return
+            stray_indices = 0
             for handler, data in events:
                 if data:  # rclpy's default QoS callbacks: a warning in the node's log
                     self._call(handler.callback, data)
@@ -128,6 +142,14 @@ class DirectSubscription:
                 if self._stop.is_set():
                     break
                 self._call(self._callback, message)
+
+    def _fail(self, error: BaseException, context: Any) -> None:
+        """The wait failed: unless stopping, log it and call ``on_failure`` (no message is served any more)."""
+        # SIGINT/SIGTERM shut the context down before the node destroys this: not an error.
+        if not self._stop.is_set() and context.ok():
+            self._node.get_logger().error(f"{self._thread.name}: wait failed, no more messages served: {error}")
+            if self._on_failure is not None:
+                self._on_failure(error)
 
     def _wait_and_take(self) -> tuple[list[tuple[Any, Any]], list[Any]]:
         """One wait; then the QoS events that fired and every message queued (bounded)."""

@@ -33,7 +33,9 @@ from rl_hil.plants.qube import TUTORIAL, wrap_angle
 from rl_hil_sim_bridge.links import PythonCanLink
 from rl_hil_sim_bridge.runner import RealTimeRunner, prepare_process
 
-pytestmark = pytest.mark.flaky(reruns=1)
+# Every test here runs the board in real time on the wall clock, in this process or beside it: out of
+# `make test` (a loaded machine misses such deadlines), in `make test-realtime`.
+pytestmark = [pytest.mark.flaky(reruns=1), pytest.mark.realtime]
 
 BALANCE_SECONDS = 30.0
 
@@ -141,7 +143,6 @@ def slcan_device(tmp_path: Path):
         process.wait(timeout=10.0)
 
 
-@pytest.mark.realtime
 def test_lqr_balances_over_slcan_to_the_virtual_qube_process(slcan_device, stall_monitor):
     port, process, stats = slcan_device
     config = {"backend": "can", "can": {"interface": "slcan", "channel": port, "options": SLCAN_BUS_KWARGS}}

@@ -134,6 +134,7 @@ def test_the_mailbox_keeps_the_newest_and_counts_what_it_replaced():
     assert box.take(0.001) is None
 
 
+@pytest.mark.realtime  # the board on the wall clock in this process: make test-realtime
 def test_the_real_time_board_watchdog_stays_fed_through_a_blocked_publish(stall_monitor):
     """Over python-can's virtual bus the board runs on the wall clock: a device thread that published
     itself would leave it 200 ms without a command, four times its watchdog."""

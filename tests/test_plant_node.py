@@ -547,6 +547,12 @@ JOINER_PROCESS = (
 )
 
 
+# Wall-clock: the board runs in real time in this process, sharing its GIL with the node, and in
+# the full suite on a loaded machine it missed its 250 Hz (a plant fault) with no join to blame; in
+# `make test` the mechanism is tested on the simulated clock instead (tests/test_plant_loop.py: a
+# publish blocked for 200 ms does not stop the device writes), and bench/fault_campaign.py case 7
+# joins a live bringup.
+@pytest.mark.realtime
 @pytest.mark.parametrize("where", ["another process", "this process"])
 def test_participants_joining_and_leaving_the_domain_do_not_disturb_the_loop(harness, stall_monitor, where):
     """Issue 18: a node joining mid-run (a foreign node, a subscriber to every topic) stalled the
