@@ -39,9 +39,11 @@ checked too). The window runs from the first answered sample to the end of the s
 The machine's floor, measured in the same run (``rl_hil.timing_floor``): a thread of this bench at
 the policy node's SCHED_FIFO priority (the lowest of the loop's real-time threads) sleeps to
 deadlines at the loop's period for ``FLOOR_ALONE_S`` right before each rate's loop starts, and
-records how late it woke (``floor``); the same probe runs through the supervised run too
-(``floor_during``, the ``during`` column), where it shows the machine and the loop's own load
-together (the board, plant and policy threads run at and above its priority on two cores). On this
+records how late it woke (``floor``); with ``--floor-during`` the same probe runs through the
+supervised run too (``floor_during``, the ``during`` column), where it shows the machine and the
+loop's own load together (the board, plant and policy threads run at and above its priority on two
+cores) and adds load of its own at the policy's priority (a Python thread waking every period),
+so it is off by default. On this
 VM an idle machine already wakes such a thread p99 ≈ 3 ms late at 1 ms in its slow phases, so each
 target is stated against the floor measured alone in its own run: 500 Hz latency p99 ≤ floor p99 + 1.5 ms and no missed period
 beyond the floor's; 1000 Hz p99 ≤ floor p99 + 2 ms and ≤ 0.1 % missed beyond the floor's, where
@@ -350,7 +352,8 @@ def cpu_speed(repeats: int = 60, rest_s: float = 0.002) -> dict[str, Any]:
 
 
 def run_rate(
-    rate_hz: float, seconds: float, domain_id: int, run_root: Path, policy: Path, record: bool = True
+    rate_hz: float, seconds: float, domain_id: int, run_root: Path, policy: Path, record: bool = True,
+    floor_during: bool = False,
 ) -> dict[str, Any]:
     """One bringup run at ``rate_hz`` for ``seconds`` of controlled run, with the machine's floor
     (``floor``: a :class:`TimingFloor` at the loop's period and the policy node's priority over the
@@ -377,8 +380,9 @@ def run_rate(
     failure: str | None = None
     window_end = math.nan
     # The machine's floor alone, just before the loop: what any thread at the loop's priority gets
-    # here now. Measured during the run as well (``floor_during``), where it also shows the loop's
-    # own load: the board, plant and policy threads run at and above that priority on two cores.
+    # here now. With ``floor_during`` it is measured through the run as well, where it also shows
+    # the loop's own load (the board, plant and policy threads run at and above that priority on two
+    # cores) and adds its own: a Python thread at the policy's priority waking every period.
     alone = TimingFloor(period_s=1.0 / rate_hz, priority=EXECUTOR_PRIORITY)
     alone.start()
     time.sleep(FLOOR_ALONE_S)
@@ -386,7 +390,8 @@ def run_rate(
     floor = TimingFloor(period_s=1.0 / rate_hz, priority=EXECUTOR_PRIORITY)
     try:
         bringup.start()
-        floor.start()
+        if floor_during:
+            floor.start()
         bringup.supervise(seconds)
     except RunFailed as error:
         failure = str(error)
@@ -536,6 +541,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--domain-id", type=int, default=DEFAULT_DOMAIN_ID, help="ROS_DOMAIN_ID of the first run")
     parser.add_argument("--keep-runs", type=Path, help="keep the run directories (bags, logs) here")
     parser.add_argument("--no-recorder", action="store_true", help="the loop alone, without the recorder process")
+    parser.add_argument(
+        "--floor-during",
+        action="store_true",
+        help="run the floor probe through each run too (the 'during' column; it loads the loop's priority itself)",
+    )
     args = parser.parse_args(argv)
     if not 0 < args.seconds <= 600:
         parser.error("--seconds must be in (0, 600]")
@@ -549,7 +559,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         for i, rate in enumerate(args.rates):
             print(f"measuring the loop at {rate:.0f} Hz for {args.seconds:g} s (load {load_text()}) ...", flush=True)
-            rows.append(run_rate(rate, args.seconds, args.domain_id + i, run_root, args.policy, not args.no_recorder))
+            rows.append(run_rate(rate, args.seconds, args.domain_id + i, run_root, args.policy, not args.no_recorder,
+                                 args.floor_during))  # fmt: skip
     finally:
         if args.keep_runs is None:
             shutil.rmtree(run_root, ignore_errors=True)
