@@ -26,6 +26,7 @@ def test_more_than_ten_minutes_of_logged_data_is_refused(bench, capsys):
     assert "budget is 600 s" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # a minute of training end to end: out of make test (under 6 min), in make test-realtime
 def test_a_short_lockstep_loop_runs_end_to_end(bench, tmp_path):
     out = tmp_path / "bench"
     code = bench.main(
@@ -68,6 +69,7 @@ def test_the_ros_loop_cuts_episodes_at_the_gaps_between_answered_samples(bench, 
         assert np.isclose(mine.episode_return, theirs.episode_return, rtol=1e-6)
 
 
+@pytest.mark.slow  # a minute of training end to end: out of make test (under 6 min), in make test-realtime
 def test_the_identified_simulation_method_fits_the_rig_and_trains_in_it(bench, tmp_path):
     out = tmp_path / "bench"
     code = bench.main(

@@ -73,6 +73,7 @@ def fits(logged: dict[str, Path]) -> dict[str, Identification]:
     return {name: identify_dataset(build_dataset([logged[name]], POLICY)[0], FAST) for name in ("real_style", "plain")}
 
 
+@pytest.mark.slow  # its own 15 ms board's logs and fit (~40 s): out of make test, run with RUN_SLOW=1
 def test_the_sub_step_delay_search_finds_a_delay_between_whole_periods(logged: dict[str, Path]) -> None:
     dataset, _ = build_dataset([logged["half_period"]], POLICY)
     options = dataclasses.replace(FAST, refine_delay=True, delay_steps=(1, 2))
