@@ -229,15 +229,22 @@ def test_a_truncated_record_is_cut_and_every_complete_chunk_kept(tmp_path):
     writer.close()
 
 
-def test_recovery_stopped_halfway_finishes_when_run_again_and_writes_nothing_twice(tmp_path):
+def _three_splits_crashed_in_the_third(tmp_path: Path) -> tuple[Path, Path]:
+    """(the bag closed normally, a copy of it as its writer left it, dead in split 2): splits 0
+    and 1 closed with 50 messages each, 50 messages in the open split 2."""
     bag = tmp_path / "live"
     writer = SplitBagWriter(bag, TOPICS, max_split_duration_s=1.0, flush_interval_s=None)
     writer.open()
-    for index in range(150):  # splits 0 and 1 closed (50 each), 50 messages in split 2
+    for index in range(150):
         writer.write("joint_states", index * 20_000_000, _state(index))
     writer.flush()
     crashed = _crash_copy(writer, tmp_path / "crashed")
     writer.close()
+    return bag, crashed
+
+
+def test_recovery_stopped_halfway_finishes_when_run_again_and_writes_nothing_twice(tmp_path):
+    bag, crashed = _three_splits_crashed_in_the_third(tmp_path)
 
     # Stopped after ending and moving the crashed file, before writing its split.
     staged = crashed / STAGING_DIR / "live_2" / "live_2.mcap"
@@ -320,14 +327,7 @@ def test_a_recovery_killed_while_copying_loses_nothing_when_run_again(tmp_path):
     """Recovery's own writer stages its copy of split k under the dead writer's name for split k.
     Killed while copying, it leaves that partial copy beside the whole crashed file: run again, the
     partial copy is dropped and the crashed file copied whole (it must never overwrite it)."""
-    bag = tmp_path / "live"
-    writer = SplitBagWriter(bag, TOPICS, max_split_duration_s=1.0, flush_interval_s=None)
-    writer.open()
-    for index in range(150):  # splits 0 and 1 closed (50 each), 50 messages in split 2
-        writer.write("joint_states", index * 20_000_000, _state(index))
-    writer.flush()
-    crashed = _crash_copy(writer, tmp_path / "crashed")
-    writer.close()
+    _, crashed = _three_splits_crashed_in_the_third(tmp_path)
     staging = crashed / STAGING_DIR
     whole = staging / ("live_2" + CRASHED_SUFFIX)
     os.replace(staging / "live_2" / "live_2.mcap", whole)  # recovery ended and moved it, then...
