@@ -319,25 +319,23 @@ class SafetyMonitor:
 
     def absolute_age_s(self, now_s: float) -> float:
         """:meth:`command_age_s` against the absolute envelope (the hard bound's) [s]."""
-        arrival, stamp = self._last_arrival_s, self._last_stamp_ns
-        if arrival is None or stamp is None or not _finite(now_s):
-            return math.inf
-        since_arrival = now_s - arrival
-        if self._absolute is None:
-            return since_arrival
-        return max(since_arrival, now_s - (stamp * 1e-9 + self._absolute_offset_s(stamp)))
+        stamp = self._last_stamp_ns
+        return self._age_s(now_s, None if self._absolute is None or stamp is None else self._absolute_offset_s(stamp))
 
     def command_age_s(self, now_s: float) -> float:
         """Age of a command sent at host time ``now_s`` answering the newest sample [s]: from the
         sample's estimated publication (its stamp plus the envelope), at least the time since its
         arrival; inf before any sample."""
+        return self._age_s(now_s, self._envelope[0][1] if self._envelope else None)
+
+    def _age_s(self, now_s: float, envelope_s: float | None) -> float:
+        """``now_s`` − the newest sample's publication estimated as stamp + ``envelope_s``, at least
+        the time since its arrival (all of it when there is no envelope yet); inf before any sample."""
         arrival, stamp = self._last_arrival_s, self._last_stamp_ns
         if arrival is None or stamp is None or not _finite(now_s):
             return math.inf
         since_arrival = now_s - arrival
-        if not self._envelope:
-            return since_arrival
-        return max(since_arrival, now_s - (stamp * 1e-9 + self._envelope[0][1]))
+        return since_arrival if envelope_s is None else max(since_arrival, now_s - (stamp * 1e-9 + envelope_s))
 
     def check_state(self, theta: float, alpha: float, theta_dot: float, alpha_dot: float) -> bool:
         """Check the sample's state (rad, rad/s); True if it is finite (the action may be computed)."""
