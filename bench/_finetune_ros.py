@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from rl_hil.data.loop_bag import read_loop_bag
-from rl_hil.lockstep import episode_metrics
+from rl_hil.loop.lockstep import episode_metrics
 from rl_hil.safety.cutoffs import CUTOFF_REASONS
 
 SETTLE_S = 6.0

@@ -6,7 +6,7 @@ Runs the project's console script (``rl-hil`` next to this Python: the venv's) a
 ``rl-hil bringup --duration D --out DIR/run-NN --expect-upright`` (as ``make run``) N times in a row; bringup draws its own ROS domain id
 and keeps discovery on this host. ``--busy K`` starts K ``python -c 'while 1: pass'`` processes for
 the whole series (competing for the cores with the loop; killed after the last run). During each run
-this process runs a :class:`rl_hil.timing_floor.TimingFloor` (1 ms, at the policy node's SCHED_FIFO
+this process runs a :class:`rl_hil.loop.timing_floor.TimingFloor` (1 ms, at the policy node's SCHED_FIFO
 priority, the lowest of the loop's real-time threads) and otherwise only waits on the child, so the
 probe sees the machine, not this bench.
 
@@ -39,7 +39,6 @@ import platform
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -51,8 +50,8 @@ except ImportError:  # pragma: no cover
 
 import yaml
 
-from rl_hil.hal.virtual_qube import VirtualQubeConfig
-from rl_hil.timing_floor import TimingFloor
+from rl_hil.board.virtual_qube import VirtualQubeConfig
+from rl_hil.loop.timing_floor import TimingFloor
 
 DEFAULT_JSON = Path("out/bench/bringup_repeat.json")
 DEFAULT_OUT = Path("out/bench/bringup_repeat")
@@ -67,7 +66,7 @@ BUSY_CODE = "while 1: pass"
 # -- pure parts: one run's row, its verdict, the table ---------------------------------------------
 def machine_stalls_reported(summary: dict[str, Any] | None) -> bool | None:
     """Whether the run's summary says the machine could not hold the rate: its ``machine_stalls``
-    (``rl_hil.loop_report.machine_stalls``) has ``held_rate`` false. None when the summary has no
+    (``rl_hil.loop.report.machine_stalls``) has ``held_rate`` false. None when the summary has no
     such verdict (no summary, or the board's record was missing): then nothing can be excused."""
     if not summary or not isinstance(summary.get("machine_stalls"), dict):
         return None

@@ -397,8 +397,14 @@ def foreign_main(key_path: str | None) -> int:
     from sensor_msgs.msg import JointState
 
     from rl_hil.safety.command_auth import CommandSigner, read_key_file
-    from rl_hil_nodes.messages import (JOINT_NAMES, JOINT_STATES_TOPIC, LOOP_QOS, VOLTAGE_COMMAND_TOPIC,
-                                       stamp_nanoseconds, voltage_command)  # fmt: skip
+    from rl_hil_nodes.messages import (
+        JOINT_NAMES,
+        JOINT_STATES_TOPIC,
+        LOOP_QOS,
+        VOLTAGE_COMMAND_TOPIC,
+        stamp_nanoseconds,  # fmt: skip
+        voltage_command,
+    )
 
     rclpy.init()
     node = rclpy.create_node("intruder")
@@ -494,8 +500,14 @@ def join_main(spin_s: float) -> int:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
-    from rl_hil_nodes.messages import (DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, LOOP_QOS, POLICY_DETAIL_TOPIC,
-                                       RECORD_QOS, VOLTAGE_COMMAND_TOPIC)  # fmt: skip
+    from rl_hil_nodes.messages import (
+        DIAGNOSTICS_TOPIC,
+        JOINT_STATES_TOPIC,
+        LOOP_QOS,
+        POLICY_DETAIL_TOPIC,
+        RECORD_QOS,  # fmt: skip
+        VOLTAGE_COMMAND_TOPIC,
+    )
 
     started = time.monotonic()
     rclpy.init()
@@ -562,8 +574,8 @@ def pty_garbage(kind: str, side: str, rng: random.Random) -> bytes:
     """Bytes to inject: ``random`` (256 random bytes) or ``frames`` (slcan lines that are malformed,
     or well-formed with one flipped bit in a CAN payload, of the frames the ``side`` that reads them
     expects: samples for the host, commands for the board)."""
-    from rl_hil.hal import protocol
-    from rl_hil.hal.slcan import encode_frame
+    from rl_hil.wire import protocol
+    from rl_hil.wire.slcan import encode_frame
 
     if kind == "random":
         return bytes(rng.getrandbits(8) for _ in range(256))
@@ -712,7 +724,7 @@ class Session:
         self.result.crashed = early + late
         self.result.extra["exit_codes"] = codes
         self.result.extra["plant_fault"] = b.plant_fault
-        from rl_hil.loop_report import COUNTERS_IN_DIAGNOSTICS
+        from rl_hil.loop.report import COUNTERS_IN_DIAGNOSTICS
 
         for topic, (node, key) in COUNTERS_IN_DIAGNOSTICS.items():
             if (n := self.value(node, key)) is not None:
@@ -1021,7 +1033,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--cases must be numbers from {CASES}, got {args.cases!r}")
     if not cases or not set(cases) <= set(CASES):
         parser.error(f"--cases must be numbers from {CASES}, got {args.cases!r}")
-    from rl_hil.hal.virtual_qube import VirtualQubeConfig
+    from rl_hil.board.virtual_qube import VirtualQubeConfig
     from rl_hil_nodes.bringup import BringupConfig
 
     period_s = 1.0 / BringupConfig().control_rate_hz

@@ -19,12 +19,12 @@ Per seed, with the shipped swing-up policy (``models/ddpg_qube``) as the start:
    noise on its voltage (inside the safety layer: the band cutoff and the clamp see it), record
    ``--collect-episodes`` episodes of ``--episode-s`` to a rosbag2 bag, rebuild the transitions of
    every bag so far (:func:`rl_hil.data.dataset.build_dataset`), fine-tune the current checkpoint
-   (``--method td3bc``: offline, :func:`rl_hil.finetune.finetune`; ``identified-sim``: fit the rig to
-   the data and train in its simulation, :func:`rl_hil.sim_finetune.finetune_in_simulation`), export,
+   (``--method td3bc``: offline, :func:`rl_hil.sim2real.td3bc.finetune`; ``identified-sim``: fit the rig to
+   the data and train in its simulation, :func:`rl_hil.sim2real.identified_sim.finetune_in_simulation`), export,
    redeploy. Logged data in all rounds
    together: rounds × collect episodes × episode length ≤ 10 min (checked).
 4. **after**: the evaluation episodes on the real-style board with the final policy.
-5. with ``--identify``: :func:`rl_hil.identification.identify_dataset` on all the seed's logged data
+5. with ``--identify``: :func:`rl_hil.sim2real.identification.identify_dataset` on all the seed's logged data
    (what ``rl-hil identify`` prints): which plant, friction, dead zone and delay the logs show, next
    to the simulation the policy trained in — what the gap is made of.
 
@@ -32,7 +32,7 @@ Metric: the upright fraction of an episode (share of samples with |wrap(α)| < 1
 evaluation episodes; also time to upright (median, of episodes that got there) and cutoffs.
 Recovered share of the gap = (after − before) / (sim − before). Target (issue 6): ≥ 0.8 on every seed.
 
-``--loop lockstep`` runs the loop in this process on the ``sim`` backend (:mod:`rl_hil.lockstep`: the
+``--loop lockstep`` runs the loop in this process on the ``sim`` backend (:mod:`rl_hil.loop.lockstep`: the
 policy runtime, safety monitor and exploration noise the policy node runs, the bag layout the recorder
 writes), many times faster than real time. ``--loop ros`` runs the same workflow through the ROS 2
 processes (virtual QUBE over slcan, plant node, policy node, recorder, started by
@@ -56,14 +56,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rl_hil._validation import from_mapping  # noqa: E402
+from rl_hil.board.virtual_qube import VirtualQubeConfig  # noqa: E402
+from rl_hil.config.checks import from_mapping  # noqa: E402
 from rl_hil.data.dataset import build_dataset  # noqa: E402
-from rl_hil.finetune import FinetuneOptions, finetune  # noqa: E402
-from rl_hil.hal.virtual_qube import VirtualQubeConfig  # noqa: E402
-from rl_hil.identification import IdentificationError, identify_dataset  # noqa: E402
-from rl_hil.lockstep import LockstepConfig, run_episodes  # noqa: E402
+from rl_hil.loop.lockstep import LockstepConfig, run_episodes  # noqa: E402
 from rl_hil.plants.qube import profile  # noqa: E402
-from rl_hil.sim_finetune import SimFinetuneOptions, finetune_in_simulation  # noqa: E402
+from rl_hil.sim2real.identification import IdentificationError, identify_dataset  # noqa: E402
+from rl_hil.sim2real.identified_sim import SimFinetuneOptions, finetune_in_simulation  # noqa: E402
+from rl_hil.sim2real.td3bc import FinetuneOptions, finetune  # noqa: E402
 
 START_CHECKPOINT = ROOT / "models" / "ddpg_qube" / "agent.pt"
 """The shipped saved agent (weights, optimizers, options; no replay memory: --sim-replay-fraction needs a
@@ -270,8 +270,8 @@ def parse_args(argv=None):
         "--method",
         choices=("td3bc", "identified-sim"),
         default="td3bc",
-        help="fine-tuning: offline TD3+BC on the logs (rl_hil.finetune), or identify the rig from the logs and "
-        "continue training in its simulation (rl_hil.sim_finetune)",
+        help="fine-tuning: offline TD3+BC on the logs (rl_hil.sim2real.td3bc), or identify the rig from the logs and "
+        "continue training in its simulation (rl_hil.sim2real.identified_sim)",
     )
     parser.add_argument(
         "--each-round-from",

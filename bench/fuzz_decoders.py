@@ -10,7 +10,7 @@ Three parts; in each a crash is any exception that escapes the chain under test,
 port (``create_device`` with ``interface: slcan``, i.e. :class:`rl_hil.hal.slcan_host.ChunkedSlcanBus`
 and :class:`rl_hil.hal.can_backend.CanDevice`), taken with ``device.poll()`` as the plant node
 does. Cases: frames of a valid sample stream made with the project's encoders
-(:func:`rl_hil.hal.protocol.encode`, :func:`rl_hil.hal.slcan.encode_frame`), mutations of them
+(:func:`rl_hil.wire.protocol.encode`, :func:`rl_hil.wire.slcan.encode_frame`), mutations of them
 (bit flips, hex digits, truncations, insertions, deletions, dlc, ids, extended/remote, lengths,
 random payloads with a valid checksum, lower case, replays, terminators, huge lines), random
 bytes, random printable lines, random slcan-like lines and runs longer than the HAL's line bound.
@@ -26,7 +26,7 @@ is finite.
 wrong, swapped, missing, duplicated and huge name lists, arrays of random length holding NaN, inf,
 1e308 and denormals, random stamps over the whole ``builtin_interfaces/Time`` range) through what
 the policy node runs per message: ``stamp_nanoseconds``, ``decode_joint_state``, then
-:func:`rl_hil.policy_step.policy_step` with a :class:`SafetyMonitor` and the shipped policy
+:func:`rl_hil.runtime.policy_step.policy_step` with a :class:`SafetyMonitor` and the shipped policy
 (``models/ddpg_qube/policy.npz``) with exploration noise on. The host clock is simulated (one
 control period per message), so the counts are reproducible. After a cutoff the supervisor's
 ``rearm`` is tried on every message, so the actor keeps seeing new states. Checked: every command
@@ -73,18 +73,18 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
-from rl_hil.exploration import ExplorationNoise
-from rl_hil.hal import protocol
 from rl_hil.hal.device import create_device
 from rl_hil.hal.errors import DeviceFaultError, DeviceTimeoutError
-from rl_hil.hal.protocol import EncoderState, Heartbeat, StatusState
-from rl_hil.hal.slcan import SLCAN_BUS_KWARGS, encode_frame
-from rl_hil.hal.slcan_host import MAX_PENDING_BYTES
-from rl_hil.policy_runtime import PolicyRuntime
-from rl_hil.policy_step import policy_step
+from rl_hil.hal.slcan_host import MAX_PENDING_BYTES, SLCAN_BUS_KWARGS
+from rl_hil.runtime.exploration import ExplorationNoise
+from rl_hil.runtime.policy_runtime import PolicyRuntime
+from rl_hil.runtime.policy_step import policy_step
 from rl_hil.safety.command_auth import FLAG_CUTOFF, CommandSigner, CommandVerifier, parse_tag
 from rl_hil.safety.command_gate import CommandGate, CommandGateConfig
 from rl_hil.safety.cutoffs import SafetyLimits, SafetyMonitor
+from rl_hil.wire import protocol
+from rl_hil.wire.protocol import EncoderState, Heartbeat, StatusState
+from rl_hil.wire.slcan import encode_frame
 from rl_hil_nodes.messages import (
     ARM_JOINT,
     JOINT_NAMES,

@@ -49,9 +49,9 @@ except ImportError:  # pragma: no cover
 import numpy as np
 import yaml
 
+from rl_hil.board.virtual_qube import VirtualQube
 from rl_hil.hal.device import create_device
-from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
-from rl_hil.hal.virtual_qube import VirtualQube
+from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS
 from rl_hil_sim_bridge.links import PythonCanLink
 from rl_hil_sim_bridge.runner import RealTimeRunner, prepare_process
 

@@ -6,7 +6,7 @@
 Per transport delay: the shipped swing-up policy runs on the real-style board (courseware plant,
 2 mN·m arm Coulomb friction, 0.3 V dead zone, 0.5-count encoder noise, the delay) in lockstep with
 exploration noise on its voltage, recorded to a bag as the recorder would; the transitions are
-rebuilt (:func:`rl_hil.data.dataset.build_dataset`) and :func:`rl_hil.identification.identify_dataset`
+rebuilt (:func:`rl_hil.data.dataset.build_dataset`) and :func:`rl_hil.sim2real.identification.identify_dataset`
 runs with its defaults — what ``rl-hil identify BAG --policy EXPORT`` does. The table compares each
 fitted value, and each lumped coefficient of the equations of motion per gravity torque (what the
 dynamics determine), with the board's. Prints the table and the wall time; writes JSON.
@@ -24,11 +24,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from rl_hil.board.virtual_qube import RealStyleConfig, VirtualQubeConfig  # noqa: E402
 from rl_hil.data.dataset import build_dataset  # noqa: E402
-from rl_hil.hal.virtual_qube import RealStyleConfig, VirtualQubeConfig  # noqa: E402
-from rl_hil.identification import identify_dataset  # noqa: E402
-from rl_hil.lockstep import LockstepConfig, run_episodes  # noqa: E402
+from rl_hil.loop.lockstep import LockstepConfig, run_episodes  # noqa: E402
 from rl_hil.plants.qube import profile  # noqa: E402
+from rl_hil.sim2real.identification import identify_dataset  # noqa: E402
 
 POLICY = ROOT / "models" / "ddpg_qube" / "policy.npz"
 

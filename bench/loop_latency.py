@@ -36,7 +36,7 @@ command gives the HAL's command number, so rows and latches meet by number (the 
 checked too). The window runs from the first answered sample to the end of the supervised run
 (before shutdown starts); latencies are of samples in that window.
 
-The machine's floor, measured in the same run (``rl_hil.timing_floor``): a thread of this bench at
+The machine's floor, measured in the same run (``rl_hil.loop.timing_floor``): a thread of this bench at
 the policy node's SCHED_FIFO priority (the lowest of the loop's real-time threads) sleeps to
 deadlines at the loop's period for ``FLOOR_ALONE_S`` right before each rate's loop starts, and
 records how late it woke (``floor``); with ``--floor-during`` the same probe runs through the
@@ -81,8 +81,8 @@ except ImportError:  # pragma: no cover
 
 import numpy as np
 
-from rl_hil.hal.protocol import TIMESTAMP_WRAP_US
-from rl_hil.timing_floor import TimingFloor
+from rl_hil.loop.timing_floor import TimingFloor
+from rl_hil.wire.protocol import TIMESTAMP_WRAP_US
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_JSON = Path("out/bench/loop_latency.json")
@@ -469,7 +469,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         " latched; rej = commands the plant gate refused; zeros = the plant's own 0 V writes;\n"
         " floor = this machine's wake-up lateness of a thread at the loop's priority and period, alone just before\n"
         " the run (during = its p99 through the run: the machine with the loop on it)\n"
-        " (rl_hil.timing_floor); >T% = its share of periods woken more than a period late;\n"
+        " (rl_hil.loop.timing_floor); >T% = its share of periods woken more than a period late;\n"
         " cpu spread = slowest CPU's time for a fixed workload over the fastest's, before/after the run)"
     )
     return "\n".join(lines)

@@ -40,8 +40,8 @@ Measures per (agent, seed): env steps and training wall time until the greedy po
 every one of the periodic evaluation starts (evaluated every ``--eval-every`` env steps), the final
 success rate over all starts of validation's "randomized starts" scenario, and learning throughput =
 env steps/s from the first update to the end (evaluation excluded). Evaluation runs
-``rl_hil.validate.simulate`` with greedy actions on the "randomized starts" env config and seeds of
-``rl_hil.training.validation`` (the first three during training), scored by validation's success rule
+``rl_hil.evaluation.response.simulate`` with greedy actions on the "randomized starts" env config and seeds of
+``rl_hil.evaluation.compare`` (the first three during training), scored by validation's success rule
 (held upright to the end, |θ| < 150°, upright within 5 s). Evaluation time is excluded from every
 wall time and throughput.
 
@@ -94,7 +94,6 @@ import gymnasium as gym
 import numpy as np
 
 import rl_hil.envs  # noqa: F401  (registers rl_hil/QubeSwingUp-v0)
-from rl_hil._validation import ConfigError
 from rl_hil.agents.options import (
     DDPGAgentOptions,
     TD3AgentOptions,
@@ -104,8 +103,9 @@ from rl_hil.agents.options import (
     load_yaml,
     to_mapping,
 )
-from rl_hil.training.validation import UPRIGHT_WITHIN_S, is_success, scenarios
-from rl_hil.validate import pendulum_metrics, simulate
+from rl_hil.config.checks import ConfigError
+from rl_hil.evaluation.compare import UPRIGHT_WITHIN_S, is_success, scenarios
+from rl_hil.evaluation.response import pendulum_metrics, simulate
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = REPO / "config/train/ddpg_qube.yaml"
@@ -320,7 +320,7 @@ class Evaluator:
     def __init__(self, env_id: str, env_config: dict[str, Any]) -> None:
         found = [s for s in scenarios(env_id, env_config) if s.name == EVAL_SCENARIO]
         if not found:
-            raise ConfigError(f"rl_hil.training.validation has no {EVAL_SCENARIO!r} scenario for {env_id}")
+            raise ConfigError(f"rl_hil.evaluation.compare has no {EVAL_SCENARIO!r} scenario for {env_id}")
         self.env = gym.make(env_id, config=found[0].env_config).unwrapped
         self.final_seeds = tuple(found[0].seeds)
         self.periodic_seeds = self.final_seeds[:PERIODIC_STARTS]

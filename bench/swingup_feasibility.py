@@ -38,9 +38,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from rl_hil.board.virtual_qube import RealStyleConfig, VirtualQubeConfig  # noqa: E402
 from rl_hil.control.qube_baselines import COURSEWARE_SWINGUP, EnergySwingUp  # noqa: E402
 from rl_hil.hal.device import DeviceConfig, create_device  # noqa: E402
-from rl_hil.hal.virtual_qube import RealStyleConfig, VirtualQubeConfig  # noqa: E402
 from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone  # noqa: E402
 from rl_hil.plants.qube import profile, rk4_step, wrap_angle  # noqa: E402
 

@@ -30,7 +30,7 @@ policy_node:
     # that the plant takes them from this node only. Empty: unsigned (a plant with a key refuses them).
     command_key_file: ""
     diagnostics_period_s: 1.0
-    # Exploration noise on the actor's volts (rl_hil.exploration.ExplorationNoise: Ornstein–Uhlenbeck,
+    # Exploration noise on the actor's volts (rl_hil.runtime.exploration.ExplorationNoise: Ornstein–Uhlenbeck,
     # stationary std exploration_std_v, time constant exploration_correlation_s, hard-clipped to
     # ±exploration_max_v), added inside the safety decision: the voltage band judges the actor's own
     # volts, saturation_v clamps actor + noise, a cutoff sends 0 V. policy/detail keeps the actor's

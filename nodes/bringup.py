@@ -41,7 +41,7 @@ from typing import Any
 
 import yaml
 
-from rl_hil._validation import ConfigError, from_mapping, require_positive
+from rl_hil.config.checks import ConfigError, from_mapping, require_positive
 from rl_hil.safety.command_auth import write_key_file
 
 REPO = Path(__file__).resolve().parents[1]
@@ -607,7 +607,7 @@ class Bringup:
         """Read the bag back: metrics, count checks, figure; whether the machine held the board's
         rate (``machine_stalls``, from ``device.json``); write ``bringup.json``, whatever failed
         (a report that fails is ``bag_error``)."""
-        from rl_hil.loop_report import machine_stalls, read_run
+        from rl_hil.loop.report import machine_stalls, read_run
 
         # The run's command key is worth nothing after the run and must not outlive it on disk.
         (self.run_dir / "command.key").unlink(missing_ok=True)

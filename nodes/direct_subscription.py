@@ -33,7 +33,7 @@ from typing import Any
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import QoSProfile
 
-from rl_hil.realtime import request_realtime
+from rl_hil.loop.realtime import request_realtime
 
 WAIT_TIMEOUT_NS = 100_000_000
 """Longest wait before the stop flag is looked at again (the stop guard normally wakes it at once)."""

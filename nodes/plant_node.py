@@ -10,7 +10,7 @@ Lifecycle (the node starts unconfigured; a lifecycle client drives ``~/change_st
   parameter or an unreachable device fails the transition with a message naming the cause; the node
   stays unconfigured with nothing open.
 - activate: amplifier on at 0 V (``Device.enable``), then the device loop runs
-  (:class:`rl_hil.plant_loop.PlantLoop`, ROS-free; this node only wires it to topics): its device
+  (:class:`rl_hil.loop.plant_loop.PlantLoop`, ROS-free; this node only wires it to topics): its device
   thread ``read()`` → ``CommandGate.on_sample`` → hands the sample to the loop's publisher thread →
   0 V if the gate says so → serves commands until the next sample is due. The publisher thread
   (``plant-publish``) sends ``joint_states``. The device thread never publishes: a participant
@@ -22,7 +22,7 @@ Lifecycle (the node starts unconfigured; a lifecycle client drives ``~/change_st
 - ``voltage_command`` (its own thread, ``plant-commands``): decoded and authenticated here, then
   ``PlantLoop.command``: the gate (:mod:`rl_hil.safety.command_gate`) decides and the decided
   voltage (0 V for a rejected command) is written at once, by this thread when the device is free
-  (slcan), else by the device thread (the locking is described in :mod:`rl_hil.plant_loop`).
+  (slcan), else by the device thread (the locking is described in :mod:`rl_hil.loop.plant_loop`).
 - deactivate: stop the thread, 0 V, amplifier off. cleanup: close the device (0 V, amplifier off).
 - a fault (any exception in the device thread: HAL timeout, device fault, transport error) → the
   thread itself commands 0 V with the amplifier off and publishes an ERROR diagnostic at once; then
@@ -37,7 +37,7 @@ are refused (measured here), so this node does not use it. ``voltage_command`` i
 :mod:`rl_hil_nodes.direct_subscription`: the executor's per-wake bookkeeping was two thirds of this
 node's CPU at 1 kHz). The executor thread asks for SCHED_FIFO (``EXECUTOR_PRIORITY``) before
 ``rclpy.init``, so the DDS threads made from it inherit it; the command thread asks for the same;
-the device thread asks for 20, the publisher thread for 19 (:mod:`rl_hil.plant_loop`).
+the device thread asks for 20, the publisher thread for 19 (:mod:`rl_hil.loop.plant_loop`).
 
 Parameters (all read at configure; changes are refused while the node is configured):
 
@@ -74,7 +74,7 @@ joint_names               string[]  ``[arm, pendulum]`` joint names in ``joint_s
 sim_initial_state         double[]  ``sim``: [θ, α, θ̇, α̇] at open (rad, rad/s); α = π hanging
 sim_profile               string    ``sim``: QUBE parameter profile (``tutorial``, ``courseware``)
 sim_real_style            bool      ``sim``: the real-style mismatches (friction, dead zone, noise,
-                                    delay) of ``rl_hil.hal.virtual_qube.RealStyleConfig``
+                                    delay) of ``rl_hil.board.virtual_qube.RealStyleConfig``
 command_log_file          string    optional: JSON file of every voltage the device thread wrote
                                     (:class:`CommandLog`), written at deactivate, cleanup and shutdown;
                                     empty (default) records nothing
@@ -103,13 +103,13 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from rl_hil import __version__
-from rl_hil._validation import ConfigError
+from rl_hil.config.checks import ConfigError
 from rl_hil.hal.device import CanConfig, Device, DeviceConfig, create_device
 from rl_hil.hal.errors import HalError
 from rl_hil.hal.sample import DeviceSample, StatusFlags
-from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
-from rl_hil.plant_loop import CommandLog, PlantLoop, catch_up
-from rl_hil.realtime import freeze_heap, request_realtime
+from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS
+from rl_hil.loop.plant_loop import CommandLog, PlantLoop, catch_up
+from rl_hil.loop.realtime import freeze_heap, request_realtime
 from rl_hil.safety.command_auth import FLAG_CUTOFF, CommandVerifier, parse_tag, read_key_file
 from rl_hil.safety.command_gate import CommandGate, CommandGateConfig
 from rl_hil_nodes import nogil_publish
@@ -322,7 +322,7 @@ class PlantNode(LifecycleNode):
         self.command_log: CommandLog | None = None
         """Every write of the device thread, when parameter ``command_log_file`` is set."""
         self.loop: PlantLoop | None = None
-        """The device loop (rl_hil.plant_loop) of the open device: made at configure, run while active."""
+        """The device loop (rl_hil.loop.plant_loop) of the open device: made at configure, run while active."""
         self._active = False
         self._fault_pending = False
         self._joint_pub = None

@@ -1,11 +1,11 @@
 """Policy node (``rl-hil-policy-node``, lifecycle): runs an exported actor on ``joint_states`` and
 answers every sample on ``voltage_command``, behind the isDone cutoffs (docs/ros2.md).
 
-The node converts messages and calls :class:`rl_hil.policy_runtime.PolicyRuntime` (observation with
-the training code, actor, action → volts), :class:`rl_hil.exploration.ExplorationNoise` (optional
+The node converts messages and calls :class:`rl_hil.runtime.policy_runtime.PolicyRuntime` (observation with
+the training code, actor, action → volts), :class:`rl_hil.runtime.exploration.ExplorationNoise` (optional
 bounded noise added to the actor's volts) and :class:`rl_hil.safety.cutoffs.SafetyMonitor` (order,
 repetition, arm limit, finiteness, voltage band, deadline, staleness, latching, rearm), one sample at
-a time through :func:`rl_hil.policy_step.policy_step` — the same function the in-process lockstep loop
+a time through :func:`rl_hil.runtime.policy_step.policy_step` — the same function the in-process lockstep loop
 calls; it decides nothing itself.
 
 Per sample: raw a = actor output, V_actor = 12·a, n = exploration noise, command = the safety
@@ -67,10 +67,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from rl_hil.exploration import ExplorationNoise
-from rl_hil.policy_runtime import PolicyRuntime
-from rl_hil.policy_step import policy_step
-from rl_hil.realtime import freeze_heap, request_realtime
+from rl_hil.loop.realtime import freeze_heap, request_realtime
+from rl_hil.runtime.exploration import ExplorationNoise
+from rl_hil.runtime.policy_runtime import PolicyRuntime
+from rl_hil.runtime.policy_step import policy_step
 from rl_hil.safety.command_auth import FLAG_CUTOFF, CommandSigner, read_key_file, unsigned_tag
 from rl_hil.safety.cutoffs import Decision, SafetyLimits, SafetyMonitor, cutoff_code
 from rl_hil_nodes.messages import (
@@ -83,8 +83,8 @@ from rl_hil_nodes.messages import (
     VOLTAGE_COMMAND_TOPIC,
     decode_joint_state,
     policy_detail,
-    valid_stamp,
     stamp_nanoseconds,
+    valid_stamp,
     voltage_command,
 )
 from rl_hil_nodes.spinning import spin_until, wait_for_matches

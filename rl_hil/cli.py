@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from rl_hil.validate import (
+from rl_hil.evaluation.response import (
     format_metrics,
     pendulum_metrics,
     plot_motor,
@@ -99,8 +99,8 @@ def run_validation(kind: str, out: Path, profiles: Sequence[str], seed: int, alp
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from rl_hil._validation import ConfigError
     from rl_hil.agents.options import load_train_config, load_yaml
+    from rl_hil.config.checks import ConfigError
     from rl_hil.training.deploy import export_checkpoint, save_agent
     from rl_hil.training.trainer import Trainer
 
@@ -148,8 +148,8 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def run_sim(args: argparse.Namespace) -> int:
-    from rl_hil.training.validation import format_rows, validate_policy
-    from rl_hil.validate import write_metrics_json
+    from rl_hil.evaluation.compare import format_rows, validate_policy
+    from rl_hil.evaluation.response import write_metrics_json
 
     path = Path(args.policy)
     try:
@@ -209,9 +209,9 @@ def run_bag(args: argparse.Namespace) -> int:
 
 def run_identify(args: argparse.Namespace) -> int:
     """``rl-hil identify``: fit the QUBE's parameters, friction, dead zone and delay to the bags' samples."""
-    from rl_hil._validation import ConfigError
+    from rl_hil.config.checks import ConfigError
     from rl_hil.data.dataset import DatasetError, build_dataset, write_json
-    from rl_hil.identification import (
+    from rl_hil.sim2real.identification import (
         IdentificationError,
         IdentificationOptions,
         format_identification,
@@ -249,7 +249,7 @@ def run_replay(args: argparse.Namespace) -> int:
         print("rl-hil replay: --policy EXPORT is required (the candidate to replay), unless --live", file=sys.stderr)
         return 2
     from rl_hil.data.dataset import DatasetError
-    from rl_hil.replay import ReplayError, format_replay_summary, replay
+    from rl_hil.sim2real.replay import ReplayError, format_replay_summary, replay
 
     try:
         report = replay(args.bags, args.policy, checkpoint=args.checkpoint)
@@ -295,10 +295,10 @@ def run_finetune(args: argparse.Namespace) -> int:
     import pickle
     import tempfile
 
-    from rl_hil._validation import ConfigError
+    from rl_hil.config.checks import ConfigError
     from rl_hil.data.dataset import DatasetError, build_dataset
-    from rl_hil.finetune import FinetuneError, FinetuneOptions, finetune
-    from rl_hil.sim_finetune import SimFinetuneOptions, finetune_in_simulation
+    from rl_hil.sim2real.identified_sim import SimFinetuneOptions, finetune_in_simulation
+    from rl_hil.sim2real.td3bc import FinetuneError, FinetuneOptions, finetune
     from rl_hil.training.deploy import export_checkpoint
 
     try:

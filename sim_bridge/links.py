@@ -6,8 +6,9 @@ from typing import Protocol
 
 import can
 
+from rl_hil.board.slcan_pty import SlcanPtyAdapter
 from rl_hil.hal.device import check_can_interface
-from rl_hil.hal.slcan import Frame, SlcanPtyAdapter
+from rl_hil.wire.slcan import Frame
 
 
 class FrameLink(Protocol):

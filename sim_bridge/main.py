@@ -6,7 +6,7 @@
 With ``--transport slcan`` it emulates a USB–CAN adapter on a new pseudo-terminal and writes the
 terminal's path to ``--port-file`` (and stdout) once it is ready; a host then opens it with
 ``can.Bus(interface="slcan", channel=PATH)``. ``--config`` is a YAML mapping of
-:class:`rl_hil.hal.virtual_qube.VirtualQubeConfig` fields (``real_style:``, ``faults:`` …);
+:class:`rl_hil.board.virtual_qube.VirtualQubeConfig` fields (``real_style:``, ``faults:`` …);
 ``--real-style`` starts from the real-style profile. SIGTERM/SIGINT stop it cleanly; ``--stats-json``
 then receives the run's counters, jitter, the board's own stalls (``board_stalls``: ticks served
 more than a period late, their lateness, the longest, the watchdog checks they excused) and (with
@@ -28,8 +28,8 @@ from typing import Any
 import can
 import yaml
 
-from rl_hil._validation import ConfigError, from_mapping
-from rl_hil.hal.virtual_qube import VirtualQube, VirtualQubeConfig, real_style
+from rl_hil.board.virtual_qube import VirtualQube, VirtualQubeConfig, real_style
+from rl_hil.config.checks import ConfigError, from_mapping
 from rl_hil_sim_bridge.links import PythonCanLink, SlcanLink
 from rl_hil_sim_bridge.runner import RealTimeRunner, board_stalls, prepare_process, request_realtime
 

@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rl_hil.hal.virtual_qube import VirtualQube
-from rl_hil.realtime import freeze_heap, prepare_process, request_realtime  # noqa: F401 - re-exported
+from rl_hil.board.virtual_qube import VirtualQube
+from rl_hil.loop.realtime import freeze_heap, prepare_process, request_realtime  # noqa: F401 - re-exported
 from rl_hil_sim_bridge.links import FrameLink
 
 

@@ -11,7 +11,6 @@ from typing import Any
 import pytest
 import yaml
 
-from rl_hil._validation import ConfigError
 from rl_hil.agents.options import (
     AGENT_OPTIONS,
     OPTION_CLASSES,
@@ -32,6 +31,7 @@ from rl_hil.agents.options import (
     to_mapping,
     train_config_from_mapping,
 )
+from rl_hil.config.checks import ConfigError
 
 # --------------------------------------------------------------------------------------------------
 # Every toolbox name maps onto its field

@@ -8,9 +8,9 @@ import pytest
 import torch
 from torch import nn
 
-from rl_hil._validation import ConfigError
 from rl_hil.agents.base import ApproximatorOptimizer, clip_gradients, gradient_step, make_optimizer, polyak_update
 from rl_hil.agents.options import OptimizerOptions
+from rl_hil.config.checks import ConfigError
 
 torch.set_num_threads(1)
 

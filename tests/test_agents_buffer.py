@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from rl_hil._validation import ConfigError
 from rl_hil.agents.buffer import ReplayBuffer
+from rl_hil.config.checks import ConfigError
 
 GAMMA = 0.9
 

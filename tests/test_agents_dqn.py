@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from rl_hil._validation import ConfigError
 from rl_hil.agents import make_agent
 from rl_hil.agents.buffer import Batch
 from rl_hil.agents.dqn import DQNAgent, EpsilonGreedy, dqn_target
 from rl_hil.agents.options import DQNAgentOptions, EpsilonGreedyOptions, load_options
+from rl_hil.config.checks import ConfigError
 
 torch.set_num_threads(1)
 

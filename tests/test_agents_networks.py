@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from rl_hil._validation import ConfigError
 from rl_hil.agents.networks import Actor, GaussianActor, QCritic, VectorQNetwork, build_mlp
+from rl_hil.config.checks import ConfigError
 
 torch.set_num_threads(1)
 

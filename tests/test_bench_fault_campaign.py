@@ -156,9 +156,9 @@ def test_the_seen_time_of_foreign_joint_states_is_the_first_answer_to_them(bench
 def test_pty_garbage_holds_no_frame_the_reader_would_take(bench):
     import random
 
-    from rl_hil.hal import protocol
     from rl_hil.hal.errors import ProtocolError
-    from rl_hil.hal.slcan import Frame, SlcanParser
+    from rl_hil.wire import protocol
+    from rl_hil.wire.slcan import Frame, SlcanParser
 
     for side in ("host", "board"):
         parser = SlcanParser()

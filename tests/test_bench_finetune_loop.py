@@ -53,7 +53,7 @@ def test_a_short_lockstep_loop_runs_end_to_end(bench, tmp_path):
 
 def test_the_ros_loop_cuts_episodes_at_the_gaps_between_answered_samples(bench, tmp_path):
     from rl_hil.data.loop_bag import read_loop_bag
-    from rl_hil.lockstep import LockstepConfig, run_episodes
+    from rl_hil.loop.lockstep import LockstepConfig, run_episodes
 
     sys.path.insert(0, str(REPO))
     from bench._finetune_ros import episodes_from_log

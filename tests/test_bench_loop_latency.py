@@ -190,7 +190,7 @@ def test_policy_for_rate_copies_with_the_sample_time(bench, tmp_path):
                 if name != "header":
                     np.testing.assert_array_equal(npz[name], original[name])
     assert header["sample_time_s"] == 0.001 and header["env_config_resolved"]["sample_time_s"] == 0.001
-    from rl_hil.policy_runtime import PolicyRuntime
+    from rl_hil.runtime.policy_runtime import PolicyRuntime
 
     PolicyRuntime.load(copy, control_rate_hz=1000.0, joint_names=("arm_joint", "pendulum_joint"))
 

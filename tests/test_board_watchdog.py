@@ -1,4 +1,4 @@
-"""rl_hil.hal.board_watchdog: the board's watchdog counts host silence on the board's running time,
+"""rl_hil.board.watchdog: the board's watchdog counts host silence on the board's running time,
 so its own stalls (a paused process) are not the host's, and a dead host is still cut off."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from rl_hil.hal.board_watchdog import BoardWatchdog, Verdict
+from rl_hil.board.watchdog import BoardWatchdog, Verdict
 
 TIMEOUT_S = 0.05
 

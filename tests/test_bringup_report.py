@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from rl_hil.loop_report import LATE_TICKS_LIMIT, machine_stalls
+from rl_hil.loop.report import LATE_TICKS_LIMIT, machine_stalls
 from rl_hil_nodes.bringup import EXIT_MACHINE_STALLED, Bringup, BringupConfig, judge, make_run_dir, print_summary
 
 
@@ -72,12 +72,12 @@ def _reported(tmp_path, failure=None) -> tuple[Bringup, dict]:
 
 
 def test_bringup_json_is_written_when_the_bag_cannot_be_read(tmp_path, monkeypatch):
-    import rl_hil.loop_report
+    import rl_hil.loop.report
 
     def broken(*_args, **_kwargs):
         raise IndexError("index 0 is out of bounds for axis 0 with size 0")
 
-    monkeypatch.setattr(rl_hil.loop_report, "read_run", broken)
+    monkeypatch.setattr(rl_hil.loop.report, "read_run", broken)
     bringup = Bringup(BringupConfig(output_dir=str(tmp_path)))
     bringup.bag_path.mkdir()
     (bringup.run_dir / "device.json").write_text(json.dumps({"board_stalls": board_stalls(0.41, 66.0)}))

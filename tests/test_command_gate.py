@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rl_hil._validation import ConfigError
+from rl_hil.config.checks import ConfigError
 from rl_hil.safety.command_gate import REJECT_REASONS, CommandGate, CommandGateConfig
 
 MS = 1_000_000  # ns

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from rl_hil._validation import ConfigError
+from rl_hil.config.checks import ConfigError
 from rl_hil.plants.dc_motor import DCMotorParameters, DCMotorPlant, continuous_model, discretize
 
 PARAMS = DCMotorParameters()

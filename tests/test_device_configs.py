@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 import yaml
 
+from rl_hil.board.virtual_qube import VirtualQube
 from rl_hil.hal.device import DeviceConfig, create_device
-from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
-from rl_hil.hal.virtual_qube import VirtualQube
+from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS
 from rl_hil_sim_bridge.main import load_config
 
 DEVICES = Path(__file__).resolve().parents[1] / "config" / "devices"

@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rl_hil._validation import ConfigError
+from rl_hil.config.checks import ConfigError
 from rl_hil.envs import ENV_IDS, DCMotorDQNEnv, DCMotorTrackingEnv, QubeSwingUpEnv, QubeSwingUpVectorEnv
 from rl_hil.envs.motor import (
     MotorObservationScales,
@@ -774,8 +774,8 @@ def _board_vs_env(board_effects: dict, env_effects: dict) -> float:
     the env, both fed the same random commands."""
     import dataclasses
 
+    from rl_hil.board.virtual_qube import RealStyleConfig, VirtualQubeConfig
     from rl_hil.hal.device import DeviceConfig, create_device
-    from rl_hil.hal.virtual_qube import RealStyleConfig, VirtualQubeConfig
 
     start = (0.01, math.pi - 0.1, 0.0, 0.0)
     board = VirtualQubeConfig(

@@ -1,4 +1,4 @@
-"""Exploration noise (rl_hil.exploration): bounded, the stationary statistics of its OU process,
+"""Exploration noise (rl_hil.runtime.exploration): bounded, the stationary statistics of its OU process,
 reproducible per seed, exactly zero when off, and bad arguments refused by name."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rl_hil._validation import ConfigError
-from rl_hil.exploration import ExplorationNoise
+from rl_hil.config.checks import ConfigError
+from rl_hil.runtime.exploration import ExplorationNoise
 
 
 @settings(max_examples=60, deadline=None)

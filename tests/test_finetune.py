@@ -1,4 +1,4 @@
-"""TD3+BC fine-tuning (rl_hil.finetune): normalization folding, the update's pieces, files, errors."""
+"""TD3+BC fine-tuning (rl_hil.sim2real.td3bc): normalization folding, the update's pieces, files, errors."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from rl_hil.agents.export import load_policy
-from rl_hil.finetune import (
+from rl_hil.sim2real.td3bc import (
     TD3BC,
     FinetuneError,
     FinetuneOptions,
@@ -189,7 +189,7 @@ def test_sim_replay_is_mixed_into_each_batch(tmp_path):
     "field", [{"alpha": -1.0}, {"updates": 0}, {"sim_replay_fraction": 1.0}, {"target_smooth_factor": 2.0}]
 )
 def test_options_are_validated(field):
-    from rl_hil._validation import ConfigError
+    from rl_hil.config.checks import ConfigError
 
     with pytest.raises(ConfigError):
         FinetuneOptions(**field)

@@ -12,17 +12,17 @@ from typing import Any
 import can
 import pytest
 
-from rl_hil._validation import ConfigError
+from rl_hil.board.virtual_qube import VirtualQube
+from rl_hil.config.checks import ConfigError
 from rl_hil.hal import device as device_module
-from rl_hil.hal import protocol
 from rl_hil.hal.can_backend import CanDevice
 from rl_hil.hal.device import BACKENDS, CanConfig, DeviceConfig, create_device, register_backend
 from rl_hil.hal.errors import DeviceFaultError, DeviceTimeoutError, HalError, NotOpenError, ProtocolError
 from rl_hil.hal.host_protocol import LinkCounters, SampleAssembler
-from rl_hil.hal.protocol import Command, EncoderState, Heartbeat, StatusState
 from rl_hil.hal.sample import DeviceSample
 from rl_hil.hal.sim_backend import SimDevice
-from rl_hil.hal.virtual_qube import VirtualQube
+from rl_hil.wire import protocol
+from rl_hil.wire.protocol import Command, EncoderState, Heartbeat, StatusState
 
 RAD_PER_COUNT = 2.0 * math.pi / protocol.COUNTS_PER_REV
 SWINGING = (0.0, math.pi + 0.6, 2.0, 0.0)

@@ -6,12 +6,12 @@ import math
 
 import pytest
 
-from rl_hil.hal import protocol
+from rl_hil.board.virtual_qube import VirtualQube, real_style
 from rl_hil.hal.device import create_device
 from rl_hil.hal.errors import DeviceFaultError, DeviceTimeoutError
 from rl_hil.hal.host_protocol import CommandSequencer, SampleAssembler
-from rl_hil.hal.protocol import EncoderState, StatusState
-from rl_hil.hal.virtual_qube import VirtualQube, real_style
+from rl_hil.wire import protocol
+from rl_hil.wire.protocol import EncoderState, StatusState
 
 
 def frames(sequence: int, timestamp_us: int, arm: int = 0) -> list[tuple[int, bytes]]:
@@ -152,7 +152,7 @@ def test_enable_after_seconds_of_unread_samples_over_slcan(tmp_path):
 
     import yaml
 
-    from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
+    from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS
 
     config, port_file = tmp_path / "device.yaml", tmp_path / "qube.port"
     config.write_text(yaml.safe_dump({"state_rate_hz": 1000.0}))

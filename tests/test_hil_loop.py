@@ -24,11 +24,11 @@ from pathlib import Path
 import pytest
 import yaml
 
+from rl_hil.board.virtual_qube import VirtualQube
 from rl_hil.control.qube_baselines import QubeLQR
 from rl_hil.hal.device import create_device
 from rl_hil.hal.errors import DeviceTimeoutError, HalError
-from rl_hil.hal.slcan import SLCAN_BUS_KWARGS
-from rl_hil.hal.virtual_qube import VirtualQube
+from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS
 from rl_hil.plants.qube import TUTORIAL, wrap_angle
 from rl_hil_sim_bridge.links import PythonCanLink
 from rl_hil_sim_bridge.runner import RealTimeRunner, prepare_process

@@ -1,4 +1,4 @@
-"""rl_hil.identification: the plant, arm friction, dead zone and delay fitted to logged runs come back
+"""rl_hil.sim2real.identification: the plant, arm friction, dead zone and delay fitted to logged runs come back
 as the board that produced them (real-style and plain); the board and the fit share one actuator
 model; bad logs and options are refused with a message."""
 
@@ -15,12 +15,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_loop_bag import POLICY, lockstep_bag
 
-from rl_hil._validation import ConfigError
+from rl_hil.board.virtual_qube import RealStyleConfig, VirtualQubeConfig
 from rl_hil.cli import main
+from rl_hil.config.checks import ConfigError
 from rl_hil.data.dataset import build_dataset
 from rl_hil.envs.qube import QubeSwingUpEnv
-from rl_hil.hal.virtual_qube import RealStyleConfig, VirtualQubeConfig
-from rl_hil.identification import (
+from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone
+from rl_hil.plants.qube import COURSEWARE, TUTORIAL, QubeParameters
+from rl_hil.sim2real.identification import (
     FITTED_PARAMETERS,
     Identification,
     IdentificationError,
@@ -29,8 +31,6 @@ from rl_hil.identification import (
     identify,
     identify_dataset,
 )
-from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone
-from rl_hil.plants.qube import COURSEWARE, TUTORIAL, QubeParameters
 
 REAL_STYLE = RealStyleConfig(enabled=True)  # courseware plant, 2 mN·m friction, 0.3 V dead zone, 0.5-count noise, 20 ms
 FAST = IdentificationOptions(
@@ -214,7 +214,7 @@ def test_the_boards_scalar_actuator_path_and_the_fits_array_path_agree(volts: fl
 
 
 def test_no_delay_a_fit_can_try_reaches_a_command_of_another_episode() -> None:
-    from rl_hil.identification import _Model, _windows
+    from rl_hil.sim2real.identification import _Model, _windows
 
     states, volts, _ = _synthetic(samples=300)
     episodes = np.repeat([0, 1, 2], 100)

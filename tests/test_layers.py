@@ -57,7 +57,7 @@ def test_importing_the_library_does_not_load_rclpy(tmp_path: Path) -> None:
     (tmp_path / "rclpy").mkdir()
     (tmp_path / "rclpy" / "__init__.py").write_text("")
     code = (
-        "import sys, rl_hil, rl_hil.envs, rl_hil.plants.qube, rl_hil.plants.dc_motor, rl_hil.signals\n"
+        "import sys, rl_hil, rl_hil.envs, rl_hil.plants.qube, rl_hil.plants.dc_motor, rl_hil.envs.signals\n"
         "import rl_hil.hal.device, rl_hil.hal.can_backend, rl_hil.hal.sim_backend, rl_hil_sim_bridge.main\n"
         "import importlib.util\n"
         "assert importlib.util.find_spec('rclpy') is not None\n"

@@ -1,4 +1,4 @@
-"""The lockstep loop (rl_hil.lockstep): the shipped policy swings up on the board it trained against
+"""The lockstep loop (rl_hil.loop.lockstep): the shipped policy swings up on the board it trained against
 and not on the real-style one, the bag holds every sample, command and detail in order, exploration
 moves the requested voltage but never the logged actor output, cutoffs and device faults end at 0 V,
 and the metrics from arrays mean what their docstring says. Each test runs in about a second."""
@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import rl_hil.lockstep as lockstep
-from rl_hil._validation import ConfigError, from_mapping
+import rl_hil.loop.lockstep as lockstep
+from rl_hil.config.checks import ConfigError, from_mapping
 from rl_hil.envs.qube import QubeRewardWeights, qube_reward
-from rl_hil.lockstep import CUTOFF_TAIL_S, EPISODE_GAP_S, LockstepConfig, episode_metrics, run_episodes
-from rl_hil.policy_runtime import PolicyRuntime
+from rl_hil.loop.lockstep import CUTOFF_TAIL_S, EPISODE_GAP_S, LockstepConfig, episode_metrics, run_episodes
+from rl_hil.runtime.policy_runtime import PolicyRuntime
 from rl_hil.safety.cutoffs import SafetyLimits, cutoff_code
 
 REPO = Path(__file__).resolve().parents[1]
@@ -91,7 +91,7 @@ def test_same_seed_same_run_and_other_seeds_other_starts():
 def test_bag_holds_every_sample_command_and_detail_in_order(tmp_path, runtime):
     from rl_hil.bag.reader import message_counts
     from rl_hil.data.loop_bag import read_loop_bag
-    from rl_hil.loop_report import count_checks, record_from_bag
+    from rl_hil.loop.report import count_checks, record_from_bag
 
     bag = tmp_path / "bag"
     results = run_episodes(config(), episodes=3, episode_s=1.0, seed=2, bag_path=bag)

@@ -43,8 +43,8 @@ TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
 def lockstep_bag(path: Path, *, episodes: int = 1, episode_s: float = 1.5, seed: int = 0, **config: Any) -> list:
-    """A lockstep run (rl_hil.lockstep: sim device, PolicyRuntime, SafetyMonitor) recorded into ``path``."""
-    from rl_hil.lockstep import LockstepConfig, run_episodes
+    """A lockstep run (rl_hil.loop.lockstep: sim device, PolicyRuntime, SafetyMonitor) recorded into ``path``."""
+    from rl_hil.loop.lockstep import LockstepConfig, run_episodes
 
     return run_episodes(LockstepConfig(policy_file=str(POLICY), **config), episodes, episode_s, seed, path)
 

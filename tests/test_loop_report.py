@@ -1,4 +1,4 @@
-"""rl_hil.loop_report: a run's metrics from its logged samples and commands (what bringup reports)."""
+"""rl_hil.loop.report: a run's metrics from its logged samples and commands (what bringup reports)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rl_hil.loop_report import LoopRecord, count_checks, loop_metrics, plot_loop
+from rl_hil.loop.report import LoopRecord, count_checks, loop_metrics, plot_loop
 
 
 def swing_record(upright_at_s: float = 1.5, rate_hz: float = 100.0, seconds: float = 5.0) -> LoopRecord:
@@ -110,7 +110,7 @@ def _loop_bag_with_malformed_messages(path):
 
 
 def test_malformed_messages_in_the_bag_are_counted_and_left_out(tmp_path):
-    from rl_hil.loop_report import read_run
+    from rl_hil.loop.report import read_run
 
     bag = _loop_bag_with_malformed_messages(tmp_path / "bag")
     report = read_run(bag, tmp_path / "run.png")

@@ -1,4 +1,4 @@
-"""The plant's device loop without ROS (rl_hil.plant_loop): a publish that blocks delays only the
+"""The plant's device loop without ROS (rl_hil.loop.plant_loop): a publish that blocks delays only the
 publisher thread, so the board keeps being written and its watchdog stays fed; commands reach the
 device; a failing publish is a fault that ends at 0 V. Boards: the in-process sim (simulated clock,
 the loop paces itself) and the virtual QUBE on python-can's virtual bus in real time (its watchdog
@@ -12,9 +12,9 @@ import uuid
 
 import pytest
 
+from rl_hil.board.virtual_qube import VirtualQube
 from rl_hil.hal.device import CanConfig, DeviceConfig, create_device
-from rl_hil.hal.virtual_qube import VirtualQube
-from rl_hil.plant_loop import LatestMailbox, PlantLoop
+from rl_hil.loop.plant_loop import LatestMailbox, PlantLoop
 from rl_hil.safety.command_gate import CommandGate, CommandGateConfig
 from rl_hil_sim_bridge.links import PythonCanLink
 from rl_hil_sim_bridge.runner import RealTimeRunner

@@ -28,7 +28,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from rl_hil.hal.virtual_qube import VirtualQube
+from rl_hil.board.virtual_qube import VirtualQube
 from rl_hil.safety.command_auth import FLAG_CUTOFF, CommandSigner, read_key_file, write_key_file
 from rl_hil_nodes.messages import (
     DIAGNOSTICS_TOPIC,

@@ -25,7 +25,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from rl_hil.policy_runtime import PolicyRuntime  # noqa: E402
+from rl_hil.runtime.policy_runtime import PolicyRuntime  # noqa: E402
 from rl_hil.safety import cutoff_code  # noqa: E402
 from rl_hil_nodes.messages import (  # noqa: E402
     DIAGNOSTICS_TOPIC,
@@ -403,7 +403,7 @@ def fifo_permitted() -> bool:
     import subprocess
     import sys
 
-    probe = f"import sys; from rl_hil.realtime import request_realtime; sys.exit(not request_realtime({EXECUTOR_PRIORITY}))"
+    probe = f"import sys; from rl_hil.loop.realtime import request_realtime; sys.exit(not request_realtime({EXECUTOR_PRIORITY}))"
     return subprocess.run([sys.executable, "-c", probe], capture_output=True, timeout=30).returncode == 0
 
 

@@ -39,7 +39,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 from test_policy_node import Probe  # noqa: E402 - the policy node tests' in-thread probe
 
-from rl_hil.policy_runtime import PolicyRuntime  # noqa: E402
+from rl_hil.runtime.policy_runtime import PolicyRuntime  # noqa: E402
 from rl_hil.safety import cutoff_code  # noqa: E402
 from rl_hil_nodes.bringup import Bringup, BringupConfig, RunFailed  # noqa: E402
 from rl_hil_nodes.messages import (  # noqa: E402

@@ -1,4 +1,4 @@
-"""rl_hil.policy_runtime: the shipped swing-up actor gives the env's voltages, and a file that does
+"""rl_hil.runtime.policy_runtime: the shipped swing-up actor gives the env's voltages, and a file that does
 not fit the loop (rate, layout, env, corruption) is refused with a message saying why."""
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rl_hil._validation import ConfigError
 from rl_hil.agents.export import load_policy
+from rl_hil.config.checks import ConfigError
 from rl_hil.envs.qube import QubeSwingUpEnv
-from rl_hil.policy_runtime import PolicyRuntime, resolve_function
+from rl_hil.runtime.policy_runtime import PolicyRuntime, resolve_function
 
 REPO = Path(__file__).resolve().parents[1]
 QUBE_POLICY = REPO / "models" / "ddpg_qube" / "policy.npz"
@@ -64,7 +64,7 @@ def test_runtime_metadata_and_no_torch():
     assert runtime.joint_names == ("arm", "pendulum")
     assert "100 Hz" in runtime.describe()
     code = (
-        "import sys\nfrom rl_hil.policy_runtime import PolicyRuntime\n"
+        "import sys\nfrom rl_hil.runtime.policy_runtime import PolicyRuntime\n"
         f"r = PolicyRuntime.load({str(QUBE_POLICY)!r}, control_rate_hz=100)\nr.act(0.0, 3.0, 0.0, 0.0)\n"
         "sys.exit('torch' in sys.modules)\n"
     )

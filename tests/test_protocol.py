@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rl_hil.hal import protocol
 from rl_hil.hal.errors import EncodeError, ProtocolError
-from rl_hil.hal.protocol import (
+from rl_hil.wire import protocol
+from rl_hil.wire.protocol import (
     COMMAND_ID,
     DBC_PATH,
     HEARTBEAT_ID,

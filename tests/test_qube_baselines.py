@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from rl_hil._validation import ConfigError
+from rl_hil.config.checks import ConfigError
 from rl_hil.control.adapters import QubePolicy
 from rl_hil.control.qube_baselines import (
     COURSEWARE_SWINGUP,
@@ -19,8 +19,8 @@ from rl_hil.control.qube_baselines import (
     default_swingup_config,
 )
 from rl_hil.envs.qube import QubeSwingUpEnv
+from rl_hil.evaluation.response import pendulum_metrics, simulate
 from rl_hil.plants.qube import COURSEWARE, TUTORIAL, profile
-from rl_hil.validate import pendulum_metrics, simulate
 
 PROFILES = ["tutorial", "courseware"]
 # Swing-up time budget per profile [s] (measured: tutorial 1.34–1.36 s, courseware 3.01–3.05 s on seeds 0..4).

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from rl_hil._validation import ConfigError
+from rl_hil.config.checks import ConfigError
 from rl_hil.plants.qube import (
     COURSEWARE,
     PROFILES,

@@ -1,4 +1,4 @@
-"""rl_hil.replay: the export that produced a bag reproduces its actions and cutoffs exactly, another
+"""rl_hil.sim2real.replay: the export that produced a bag reproduces its actions and cutoffs exactly, another
 one shows where and how much it differs, a critic scores both, re-arms and stale gaps replay as
 they happened, and the command line writes its report (or hands over to the live replay node)."""
 
@@ -18,8 +18,8 @@ from test_loop_bag import POLICY, REPO, lockstep_bag, message_stamp_ns, policy_c
 from rl_hil.cli import main
 from rl_hil.data.dataset import DatasetError
 from rl_hil.data.loop_bag import read_loop_bag
-from rl_hil.replay import REPORT_JSON, REPORT_PNG, ReplayError, replay
 from rl_hil.safety.cutoffs import SafetyLimits, cutoff_code
+from rl_hil.sim2real.replay import REPORT_JSON, REPORT_PNG, ReplayError, replay
 
 ARM_LIMITS = SafetyLimits(arm_limit_rad=0.5)
 CHECKPOINT = REPO / "models" / "ddpg_qube" / "agent.pt"

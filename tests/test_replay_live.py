@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rl_hil._validation import from_mapping
-from rl_hil.lockstep import LockstepConfig, run_episodes
+from rl_hil.config.checks import from_mapping
+from rl_hil.loop.lockstep import LockstepConfig, run_episodes
 from rl_hil_nodes import replay_live
 
 REPO = Path(__file__).resolve().parents[1]

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rl_hil._validation import ConfigError
+from rl_hil.config.checks import ConfigError
 from rl_hil.safety import CUTOFF_REASONS, SafetyLimits, SafetyMonitor, cutoff_code
 
 MS = 1_000_000  # ns

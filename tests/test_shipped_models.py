@@ -20,10 +20,10 @@ import pytest
 import torch
 
 from rl_hil.agents.export import load_policy
+from rl_hil.evaluation.compare import is_success, scenarios
+from rl_hil.evaluation.response import pendulum_metrics, simulate, tracking_metrics
 from rl_hil.training.deploy import agent_from_checkpoint
 from rl_hil.training.trainer import cpu_model
-from rl_hil.training.validation import is_success, scenarios
-from rl_hil.validate import pendulum_metrics, simulate, tracking_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ("ddpg_motor", "ddpg_qube", "ddpg_qube_exploring", "dqn_motor")

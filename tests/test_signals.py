@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rl_hil._validation import ConfigError
-from rl_hil.signals import (
+from rl_hil.config.checks import ConfigError
+from rl_hil.envs.signals import (
     REFERENCE_KINDS,
     PiecewiseConstant,
     Ramp,

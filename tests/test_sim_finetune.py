@@ -1,4 +1,4 @@
-"""Fine-tuning in a simulation of the identified rig (rl_hil.sim_finetune): outputs, the kept agent,
+"""Fine-tuning in a simulation of the identified rig (rl_hil.sim2real.identified_sim): outputs, the kept agent,
 the replay memory, errors. Short runs (a few 50-step episodes); the full loop is bench/finetune_loop.py."""
 
 from __future__ import annotations
@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from test_loop_bag import lockstep_bag
 
-from rl_hil._validation import ConfigError
 from rl_hil.agents.export import load_policy
 from rl_hil.cli import main
+from rl_hil.config.checks import ConfigError
 from rl_hil.envs.qube import OBSERVATION_NAMES
-from rl_hil.finetune import FinetuneError
-from rl_hil.sim_finetune import SimFinetuneOptions, finetune_in_simulation
+from rl_hil.sim2real.identified_sim import SimFinetuneOptions, finetune_in_simulation
+from rl_hil.sim2real.td3bc import FinetuneError
 from rl_hil.training.deploy import agent_from_checkpoint
 from rl_hil.training.trainer import Trainer
 
@@ -144,7 +144,7 @@ def test_options_are_validated(field, value):
 def test_rl_hil_finetune_runs_either_method_on_a_bag(tmp_path, monkeypatch, capsys):
     """The command's plumbing, both methods, on a real loop bag (the fit and the evaluator stubbed:
     their own tests are in test_identification.py and above)."""
-    import rl_hil.identification
+    import rl_hil.sim2real.identification
 
     bag = tmp_path / "bag"
     lockstep_bag(bag, episodes=1, episode_s=2.0, seed=0, exploration_std_v=1.0)
@@ -158,7 +158,7 @@ def test_rl_hil_finetune_runs_either_method_on_a_bag(tmp_path, monkeypatch, caps
         def as_dict(self):
             return {"transport_delay_s": RIG["transport_delay_s"], "candidates": []}
 
-    monkeypatch.setattr(rl_hil.identification, "identify_dataset", lambda dataset, options=None: Fit())
+    monkeypatch.setattr(rl_hil.sim2real.identification, "identify_dataset", lambda dataset, options=None: Fit())
     _scripted_evaluations(monkeypatch, [1.0, 2.0])
     out = tmp_path / "sim"
     argv = ["finetune", str(SAVED_AGENT), str(bag), "--method", "identified-sim", "--sim-episodes", "1"]

@@ -13,17 +13,16 @@ from conftest import wait_until
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rl_hil.hal.slcan import (
+from rl_hil.board.slcan_pty import SlcanPtyAdapter
+from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS, measure_round_trip
+from rl_hil.wire.slcan import (
     EXTENDED_ID_MAX,
-    SLCAN_BUS_KWARGS,
     STANDARD_ID_MAX,
     AdapterCommand,
     Frame,
     SlcanParser,
-    SlcanPtyAdapter,
     encode,
     encode_frame,
-    measure_round_trip,
 )
 
 

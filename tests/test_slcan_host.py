@@ -16,12 +16,12 @@ import can
 import pytest
 from conftest import wait_until
 
-from rl_hil.hal import protocol
 from rl_hil.hal.can_backend import CanDevice
 from rl_hil.hal.device import create_device
-from rl_hil.hal.protocol import EncoderState, Heartbeat, StatusState
-from rl_hil.hal.slcan import SLCAN_BUS_KWARGS, encode_frame
-from rl_hil.hal.slcan_host import MAX_PENDING_BYTES, ChunkedSlcanBus
+from rl_hil.hal.slcan_host import MAX_PENDING_BYTES, SLCAN_BUS_KWARGS, ChunkedSlcanBus
+from rl_hil.wire import protocol
+from rl_hil.wire.protocol import EncoderState, Heartbeat, StatusState
+from rl_hil.wire.slcan import encode_frame
 
 
 def _read_until(fd: int, expected: bytes, timeout_s: float = 1.0) -> bytes:

@@ -1,4 +1,4 @@
-"""rl_hil.timing_floor: the statistics of (deadline, wake) pairs on synthetic data, and one short
+"""rl_hil.loop.timing_floor: the statistics of (deadline, wake) pairs on synthetic data, and one short
 live run that checks only the bookkeeping (never how fast this machine is)."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from rl_hil.timing_floor import TimingFloor, deadline_lateness_ns, stall_intervals, summarize
+from rl_hil.loop.timing_floor import TimingFloor, deadline_lateness_ns, stall_intervals, summarize
 
 MS = 1_000_000  # ns
 

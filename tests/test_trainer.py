@@ -193,7 +193,7 @@ def test_resume_cuts_a_log_that_ran_ahead_of_its_checkpoint(tmp_path):
 
 
 def test_agent_sample_time_must_match_the_env(tmp_path):
-    from rl_hil._validation import ConfigError
+    from rl_hil.config.checks import ConfigError
 
     raw = tiny(tmp_path)
     raw["agent_options"]["SampleTime"] = 1.0
@@ -277,7 +277,7 @@ def test_evaluation_statistics(kind, expected):
     ],
 )
 def test_evaluator_config_errors_name_the_field(tmp_path, change, message):
-    from rl_hil._validation import ConfigError
+    from rl_hil.config.checks import ConfigError
 
     raw = tiny(tmp_path)
     if "training_options" in change:
@@ -300,7 +300,7 @@ def test_training_flushes_subnormals_and_clears_the_flag_after(tmp_path):
 
 
 def test_validation_starts_hanging_even_when_training_used_exploring_starts():
-    from rl_hil.training.validation import scenarios
+    from rl_hil.evaluation.compare import scenarios
 
     for scenario in scenarios("rl_hil/QubeSwingUp-v0", {"plant": "tutorial", "exploring_starts": True}):
         assert scenario.env_config["exploring_starts"] is False, scenario.name

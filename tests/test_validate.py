@@ -12,7 +12,7 @@ from rl_hil.cli import main
 from rl_hil.control.adapters import MotorPolicy
 from rl_hil.control.motor_lqt import MotorLQT
 from rl_hil.envs.motor import DCMotorDQNEnv, DCMotorTrackingEnv
-from rl_hil.validate import Trajectory, pendulum_metrics, simulate, tracking_metrics
+from rl_hil.evaluation.response import Trajectory, pendulum_metrics, simulate, tracking_metrics
 
 
 def _motor_traj(speed: np.ndarray, reference: float, dt: float = 0.01) -> Trajectory:

@@ -7,12 +7,12 @@ import math
 
 import pytest
 
-from rl_hil._validation import ConfigError
-from rl_hil.hal import protocol
-from rl_hil.hal.protocol import Command, EncoderState, Heartbeat, StatusState
-from rl_hil.hal.virtual_qube import VirtualQube, VirtualQubeConfig, real_style
+from rl_hil.board.virtual_qube import VirtualQube, VirtualQubeConfig, real_style
+from rl_hil.config.checks import ConfigError
 from rl_hil.plants.dc_motor import DCMotorParameters
 from rl_hil.plants.qube import COURSEWARE
+from rl_hil.wire import protocol
+from rl_hil.wire.protocol import Command, EncoderState, Heartbeat, StatusState
 
 RAD_PER_COUNT = 2.0 * math.pi / protocol.COUNTS_PER_REV
 DT = 1e-3  # default physics period [s]

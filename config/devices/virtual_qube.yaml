@@ -1,5 +1,5 @@
 # The virtual QUBE board as the tutorial's plant: `rl-hil-virtual-qube --config config/devices/virtual_qube.yaml`.
-# Fields of rl_hil.hal.virtual_qube.VirtualQubeConfig; anything left out keeps its default.
+# Fields of rl_hil.board.virtual_qube.VirtualQubeConfig; anything left out keeps its default.
 plant: pendulum            # or: motor (the DC-motor speed loop; the arm encoder is the shaft)
 profile: tutorial
 physics_rate_hz: 1000.0

@@ -19,7 +19,7 @@ import importlib
 from collections.abc import Mapping
 from typing import Any
 
-from rl_hil._validation import ConfigError
+from rl_hil.config.checks import ConfigError
 
 # Imported on first use, not here: the policy node loads exported actors through
 # rl_hil.agents.export, which must not pull in torch (≈2 s and hundreds of MB).

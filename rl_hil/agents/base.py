@@ -34,9 +34,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from rl_hil._validation import ConfigError
 from rl_hil.agents.buffer import Batch, ReplayBuffer
 from rl_hil.agents.options import OPTIMIZER_ALGORITHMS
+from rl_hil.config.checks import ConfigError
 
 GRADIENT_THRESHOLD_METHODS = ("l2norm", "global-l2norm", "absolute-value")
 

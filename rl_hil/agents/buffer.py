@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from rl_hil._validation import ConfigError
+from rl_hil.config.checks import ConfigError
 
 
 class Batch(NamedTuple):

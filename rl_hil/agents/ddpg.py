@@ -27,11 +27,11 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from rl_hil._validation import ConfigError
 from rl_hil.agents.base import ApproximatorOptimizer, OffPolicyAgent, gradient_step
 from rl_hil.agents.buffer import Batch
 from rl_hil.agents.networks import Actor, QCritic
 from rl_hil.agents.noise import GaussianNoise, OUNoise
+from rl_hil.config.checks import ConfigError
 
 
 def make_noise(

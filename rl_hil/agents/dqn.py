@@ -28,10 +28,10 @@ import gymnasium as gym
 import torch
 from torch.nn import functional as F
 
-from rl_hil._validation import ConfigError
 from rl_hil.agents.base import ApproximatorOptimizer, OffPolicyAgent, gradient_step
 from rl_hil.agents.buffer import Batch
 from rl_hil.agents.networks import VectorQNetwork
+from rl_hil.config.checks import ConfigError
 
 
 class EpsilonGreedy:

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from rl_hil._validation import ConfigError
+from rl_hil.config.checks import ConfigError
 
 LayerSpec = Mapping[str, Any]
 

@@ -62,7 +62,7 @@ from typing import Any, ClassVar, TypeVar, Union
 
 import yaml
 
-from rl_hil._validation import (
+from rl_hil.config.checks import (
     ConfigError,
     require_in_range,
     require_int,

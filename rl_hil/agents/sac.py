@@ -28,12 +28,12 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from rl_hil._validation import ConfigError
 from rl_hil.agents.base import ApproximatorOptimizer, OffPolicyAgent, gradient_step
 from rl_hil.agents.buffer import Batch
 from rl_hil.agents.ddpg import build_critic
 from rl_hil.agents.networks import GaussianActor
 from rl_hil.agents.options import OptimizerOptions
+from rl_hil.config.checks import ConfigError
 
 
 class SACAgent(OffPolicyAgent):

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rl_hil._validation import require_non_negative, require_positive
+from rl_hil.config.checks import require_non_negative, require_positive
 from rl_hil.control.lqr import dlqr, kalman_gain
 from rl_hil.plants.dc_motor import DCMotorParameters, continuous_model, discretize
 

@@ -50,7 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rl_hil._validation import ConfigError, require_non_negative, require_positive
+from rl_hil.config.checks import ConfigError, require_non_negative, require_positive
 from rl_hil.control.lqr import dlqr, zoh
 from rl_hil.plants.qube import TUTORIAL, QubeParameters, linearize_upright, pendulum_energy, wrap_angle
 

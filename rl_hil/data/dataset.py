@@ -4,7 +4,7 @@
 :class:`rl_hil.data.loop_bag.LoopBagWriter`; split or not) and an exported policy file. The policy
 file says how its observations were built and what the reward was: its ``env_config_resolved``
 (observation scales, reward weights, plant profile, ``terminate_on_safety_limits``) and
-``observation_function`` are loaded by :class:`rl_hil.policy_runtime.PolicyRuntime`, exactly as the
+``observation_function`` are loaded by :class:`rl_hil.runtime.policy_runtime.PolicyRuntime`, exactly as the
 policy node loads them, so an observation here is the one the node fed the actor, bit for bit. The
 reward is :func:`rl_hil.envs.qube.qube_reward` with the file's weights, as
 :meth:`rl_hil.envs.qube.QubeSwingUpEnv.step` computes it. Nothing is retyped.
@@ -66,7 +66,7 @@ from rl_hil.data.loop_bag import LoopBagError, LoopLog, read_loop_bag
 from rl_hil.data.loop_topics import POLICY_DETAIL_TOPIC, VOLTAGE_COMMAND_TOPIC
 from rl_hil.envs.qube import qube_reward
 from rl_hil.plants.qube import wrap_angle
-from rl_hil.policy_runtime import PolicyRuntime
+from rl_hil.runtime.policy_runtime import PolicyRuntime
 from rl_hil.safety.cutoffs import CUTOFF_REASONS
 
 SAMPLE_STEP_RTOL = 0.25

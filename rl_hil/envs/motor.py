@@ -1,7 +1,7 @@
 """DC motor speed-loop tasks: the tutorial's DQN step task and DDPG tracking task.
 
 Both envs step :class:`rl_hil.plants.dc_motor.DCMotorPlant` at Ts = 0.01 s with the voltage held
-over the sample (ZOH) and follow a reference from :mod:`rl_hil.signals`.
+over the sample (ZOH) and follow a reference from :mod:`rl_hil.envs.signals`.
 
 ``rl_hil/DCMotorDQN-v0`` (tutorial §4)
 | obs | signal             | unit  | range          |
@@ -50,10 +50,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from rl_hil._validation import ConfigError, from_mapping, require_int, require_non_negative, require_positive
+from rl_hil.config.checks import ConfigError, from_mapping, require_int, require_non_negative, require_positive
 from rl_hil.envs.normalization import MinMax
+from rl_hil.envs.signals import ReferenceConfig, build_reference
 from rl_hil.plants.dc_motor import DCMotorParameters, DCMotorPlant
-from rl_hil.signals import ReferenceConfig, build_reference
 
 DQN_VOLTAGE_STEP_V = 0.01
 """Spacing of the DQN action set 0:0.01:12 V."""
@@ -196,7 +196,7 @@ class _MotorEnv(gym.Env):
 
     def __init__(self, config: MotorEnvConfig | dict[str, Any] | None = None, render_mode: str | None = None):
         if render_mode is not None:
-            raise ValueError("motor envs do not render; plot with rl_hil.validate instead")
+            raise ValueError("motor envs do not render; plot with rl_hil.evaluation.response instead")
         self.config = from_mapping(MotorEnvConfig, config, self.default_config())
         self.plant = DCMotorPlant(self.config.motor, self.config.sample_time_s)
         self._weights = self.config.reward

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rl_hil._validation import ConfigError
+from rl_hil.config.checks import ConfigError
 
 
 @dataclass(frozen=True)

@@ -72,7 +72,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from rl_hil._validation import (
+from rl_hil.config.checks import (
     ConfigError,
     from_mapping,
     require_finite,
@@ -222,7 +222,7 @@ class QubeEnvConfig:
     transport_delay_s: float = 0.0
     """Delay from a command to its effect on the plant [s], a whole number of sub-steps
     (``sample_time_s / substeps``); the plant sees 0 V until the first command arrives. 0 = the
-    tutorial's plant. With the two below, the real-style board's effects (:mod:`rl_hil.hal.virtual_qube`),
+    tutorial's plant. With the two below, the real-style board's effects (:mod:`rl_hil.board.virtual_qube`),
     so a simulation of an identified rig (``rl-hil identify``) trains against what the rig does."""
     dead_zone_v: float = 0.0
     """|V| below this does nothing, above it V is reduced by it [V] (:func:`rl_hil.plants.actuator.dead_zone`)."""
@@ -346,7 +346,7 @@ class QubeSwingUpEnv(gym.Env):
 
     def __init__(self, config: QubeEnvConfig | dict[str, Any] | None = None, render_mode: str | None = None):
         if render_mode is not None:
-            raise ValueError("QubeSwingUpEnv does not render; plot with rl_hil.validate instead")
+            raise ValueError("QubeSwingUpEnv does not render; plot with rl_hil.evaluation.response instead")
         self.config = from_mapping(QubeEnvConfig, config)
         self.params = self.config.parameters
         self.action_space, self.observation_space = _action_spaces()

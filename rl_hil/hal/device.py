@@ -26,11 +26,11 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
-from rl_hil._validation import ConfigError, from_mapping, require_positive
-from rl_hil.hal import protocol
+from rl_hil.config.checks import ConfigError, from_mapping, require_positive
 from rl_hil.hal.errors import DeviceFaultError, DeviceTimeoutError, NotOpenError, ProtocolError
 from rl_hil.hal.host_protocol import CommandSequencer, LinkCounters, SampleAssembler
 from rl_hil.hal.sample import DeviceSample
+from rl_hil.wire import protocol
 
 MAX_VOLTAGE_V = protocol.VOLTAGE_LIMIT_V
 """The QUBE amplifier's limit (the wire's range); no configuration may exceed it."""

@@ -10,9 +10,9 @@ HalError
 
 from __future__ import annotations
 
-
-class HalError(Exception):
-    """Base of every error the HAL raises."""
+# The base and the protocol's errors are the wire codec's (the board raises them too); re-exported
+# so that the HAL's whole tree is importable from here.
+from rl_hil.wire.errors import EncodeError, HalError, ProtocolError  # noqa: F401
 
 
 class NotOpenError(HalError):
@@ -29,11 +29,3 @@ class DeviceFaultError(HalError):
     def __init__(self, message: str, flags: tuple[str, ...] = ()):
         super().__init__(message)
         self.flags = flags
-
-
-class ProtocolError(HalError):
-    """A frame is malformed, corrupted or unexpected."""
-
-
-class EncodeError(ProtocolError, ValueError):
-    """A value cannot be encoded (out of range or not finite)."""

@@ -15,10 +15,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from rl_hil.hal import protocol
 from rl_hil.hal.errors import ProtocolError
 from rl_hil.hal.sample import DeviceSample, StatusFlags
 from rl_hil.hal.velocity import WindowedVelocity
+from rl_hil.wire import protocol
 
 
 @dataclass

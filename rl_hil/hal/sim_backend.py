@@ -8,10 +8,10 @@ sample; a test of an hour of control runs in seconds.
 
 from __future__ import annotations
 
-from rl_hil._validation import ConfigError, from_mapping
+from rl_hil.board.virtual_qube import VirtualQube, VirtualQubeConfig
+from rl_hil.config.checks import ConfigError, from_mapping
 from rl_hil.hal.device import Device, DeviceConfig
 from rl_hil.hal.sample import DeviceSample
-from rl_hil.hal.virtual_qube import VirtualQube, VirtualQubeConfig
 
 
 class SimDevice(Device):

@@ -1,7 +1,7 @@
 """Actuator effects a real rig has and the plant models leave out: a voltage dead zone and arm Coulomb friction.
 
-The virtual board's real-style profile (:mod:`rl_hil.hal.virtual_qube`) applies them, and plant
-identification (:mod:`rl_hil.identification`) fits them with the same two functions, so the model
+The virtual board's real-style profile (:mod:`rl_hil.board.virtual_qube`) applies them, and plant
+identification (:mod:`rl_hil.sim2real.identification`) fits them with the same two functions, so the model
 fitted to a rig's logs is the model the board simulates.
 
 Both take a Python float (the board's scalar fast path; it returns a float) or a numpy array (a

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-from rl_hil._validation import ConfigError, require_finite, require_non_negative, require_positive
+from rl_hil.config.checks import ConfigError, require_finite, require_non_negative, require_positive
 
 
 @dataclass(frozen=True)

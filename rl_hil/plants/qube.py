@@ -49,7 +49,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from rl_hil._validation import (
+from rl_hil.config.checks import (
     ConfigError,
     require_int,
     require_non_negative,

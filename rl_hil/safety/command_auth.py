@@ -37,7 +37,7 @@ from hashlib import sha256
 from pathlib import Path
 from typing import NamedTuple
 
-from rl_hil._validation import ConfigError
+from rl_hil.config.checks import ConfigError
 
 TAG_PREFIX = "rlhil1"
 """Version of the wire form; a tag with another prefix is refused."""

@@ -68,7 +68,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from rl_hil._validation import ConfigError, require_in_range, require_int
+from rl_hil.config.checks import ConfigError, require_in_range, require_int
 
 REJECT_REASONS = (
     "malformed", "non_finite", "over_limit", "disarmed", "late", "unknown_stamp", "duplicate", "out_of_order",

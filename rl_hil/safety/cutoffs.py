@@ -59,7 +59,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-from rl_hil._validation import ConfigError, require_int, require_positive
+from rl_hil.config.checks import ConfigError, require_int, require_positive
 
 CUTOFF_REASONS = (
     "arm_limit",

@@ -34,8 +34,8 @@ import numpy as np
 
 import rl_hil
 import rl_hil.envs  # noqa: F401  (registers the env ids)
-from rl_hil._validation import ConfigError
 from rl_hil.agents.options import STOP_TRAINING_CRITERIA
+from rl_hil.config.checks import ConfigError
 from rl_hil.training.episode_manager import EpisodeManager, EpisodeRecord
 
 CHECKPOINT_FORMAT = 1

@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from rl_hil._validation import ConfigError, from_mapping, require_int, require_non_negative, require_positive
+from rl_hil.config.checks import ConfigError, from_mapping, require_int, require_non_negative, require_positive
 
 
 class FinetuneError(ValueError):

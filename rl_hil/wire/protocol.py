@@ -59,7 +59,7 @@ from typing import Any
 import cantools
 import numpy as np
 
-from rl_hil.hal.errors import EncodeError, ProtocolError
+from rl_hil.wire.errors import EncodeError, ProtocolError
 
 __all__ = [
     "COMMAND_ID",

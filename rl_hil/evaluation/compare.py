@@ -30,7 +30,7 @@ from rl_hil.control.adapters import MotorPolicy, QubePolicy
 from rl_hil.control.motor_lqt import MotorLQT
 from rl_hil.control.qube_baselines import EnergySwingUp
 from rl_hil.envs.qube import QubeSwingUpEnv
-from rl_hil.validate import pendulum_metrics, plot_motor, plot_qube, simulate, tracking_metrics
+from rl_hil.evaluation.response import pendulum_metrics, plot_motor, plot_qube, simulate, tracking_metrics
 
 UPRIGHT_WITHIN_S = 5.0
 

@@ -12,7 +12,7 @@ Per control period (:func:`run_episodes`):
     device.write_voltage(decision.command_v)                 # HAL (plant node, behind its gate)
     record sample, command, detail                           # what the recorder would bag
 
-The middle four lines are :func:`rl_hil.policy_step.policy_step`, which the policy node
+The middle four lines are :func:`rl_hil.runtime.policy_step.policy_step`, which the policy node
 (``rl_hil_nodes.policy_node``) calls on every ``joint_states`` message and offline replay on every
 logged sample too, so the loops cannot drift apart.
 
@@ -32,7 +32,7 @@ episodes) and the exploration noise reset to 0 (its random stream continues). It
 ``episode_s`` of samples, or ends :data:`CUTOFF_TAIL_S` after a cutoff latches (samples still read
 and answered with 0 V, as the real loop keeps doing, then the episode ends even if that passes
 ``episode_s``). The device then closes (0 V, amplifier off). A HAL error (a fault the sim's
-:class:`~rl_hil.hal.virtual_qube.FaultConfig` injected) ends the episode the same way, 0 V, with
+:class:`~rl_hil.board.virtual_qube.FaultConfig` injected) ends the episode the same way, 0 V, with
 the error in :attr:`EpisodeResult.device_fault`.
 
 The bag (``bag_path``: a :class:`rl_hil.data.loop_bag.LoopBagWriter`; or any ``recorder`` with its
@@ -51,7 +51,7 @@ methods) holds one device session as the recorder would have bagged it:
 - ``diagnostics``: ``lockstep/policy_node`` at each episode's start and end and at once on a cutoff
   (``latched_reason``, the monitor's counters, ``commands_published`` and ``details_published`` over
   the run), and ``lockstep/plant_node`` at each episode's end (``samples_published`` over the run),
-  so :func:`rl_hil.loop_report.count_checks` applies to a lockstep bag as to a bringup bag.
+  so :func:`rl_hil.loop.report.count_checks` applies to a lockstep bag as to a bringup bag.
 
 Metrics (:func:`episode_metrics`, from arrays; the lead's bench reuses it):
 
@@ -81,17 +81,17 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from rl_hil._validation import ConfigError, require_non_negative, require_positive
+from rl_hil.board.virtual_qube import VirtualQubeConfig
+from rl_hil.config.checks import ConfigError, require_non_negative, require_positive
 from rl_hil.data.loop_topics import JOINT_NAMES, stamp_ns_from_seconds
 from rl_hil.envs.qube import QubeRewardWeights, qube_reward
-from rl_hil.exploration import ExplorationNoise
 from rl_hil.hal.device import DeviceConfig, create_device
 from rl_hil.hal.errors import HalError
 from rl_hil.hal.sample import DeviceSample
-from rl_hil.hal.virtual_qube import VirtualQubeConfig
 from rl_hil.plants.qube import wrap_angle
-from rl_hil.policy_runtime import PolicyRuntime
-from rl_hil.policy_step import StepOutcome, policy_step
+from rl_hil.runtime.exploration import ExplorationNoise
+from rl_hil.runtime.policy_runtime import PolicyRuntime
+from rl_hil.runtime.policy_step import StepOutcome, policy_step
 from rl_hil.safety.cutoffs import SafetyLimits, SafetyMonitor, cutoff_code
 
 EPISODE_GAP_S = 1.0
@@ -99,9 +99,9 @@ EPISODE_GAP_S = 1.0
 CUTOFF_TAIL_S = 0.2
 """How long an episode goes on after a cutoff latched, answering every sample with 0 V [s]."""
 UPRIGHT_ANGLE_RAD = math.radians(10.0)
-"""\\|wrap(α)\\| below this counts as upright (the env's flag band, rl_hil.validate's metric)."""
+"""\\|wrap(α)\\| below this counts as upright (the env's flag band, rl_hil.evaluation.response's metric)."""
 HOLD_S = 1.0
-"""The final stretch that must stay upright for ``held_to_end`` [s] (rl_hil.validate's ``hold_s``)."""
+"""The final stretch that must stay upright for ``held_to_end`` [s] (rl_hil.evaluation.response's ``hold_s``)."""
 DIAGNOSTIC_OK, DIAGNOSTIC_WARN, DIAGNOSTIC_ERROR = 0, 1, 2
 """``diagnostic_msgs/DiagnosticStatus`` levels."""
 

@@ -2,7 +2,7 @@
 built by the very function training used, and its action mapped to volts as the env maps it.
 
 Pure numpy (no torch, no ROS). :meth:`PolicyRuntime.load` refuses, with ``ValueError`` (or
-:class:`~rl_hil._validation.ConfigError`, a subclass) naming the problem, a file that:
+:class:`~rl_hil.config.checks.ConfigError`, a subclass) naming the problem, a file that:
 
 - is not a valid policy file (:func:`rl_hil.agents.export.load_policy` says why);
 - was trained for an env this runtime cannot drive: only ``rl_hil/QubeSwingUp-v0`` (the DC-motor
@@ -31,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from rl_hil._validation import ConfigError, from_mapping
 from rl_hil.agents.export import ACTOR_KINDS, NumpyPolicy, load_policy
+from rl_hil.config.checks import ConfigError, from_mapping
 from rl_hil.envs.normalization import MinMax
 
 SAMPLE_TIME_RTOL = 1e-6

@@ -2,7 +2,7 @@
 
 :func:`replay` feeds every logged sample of one or more loop bags, in the order the recorder took
 them, through a candidate export, exactly as the policy node would have: the observation from the
-candidate file's own observation function and scales (:class:`rl_hil.policy_runtime.PolicyRuntime`,
+candidate file's own observation function and scales (:class:`rl_hil.runtime.policy_runtime.PolicyRuntime`,
 numpy float64), the actor, the action → volts map, and :class:`rl_hil.safety.cutoffs.SafetyMonitor`
 with the candidate's actions. It reports, next to what the logged run did (``policy/detail``):
 
@@ -58,10 +58,10 @@ import numpy as np
 from rl_hil.atomic_file import write_atomically
 from rl_hil.data.dataset import DatasetError, cutoff_reason, load_runtime, read_bag, write_json
 from rl_hil.data.loop_bag import LoopLog
-from rl_hil.exploration import ExplorationNoise
 from rl_hil.plants.qube import wrap_angle
-from rl_hil.policy_runtime import PolicyRuntime
-from rl_hil.policy_step import policy_step
+from rl_hil.runtime.exploration import ExplorationNoise
+from rl_hil.runtime.policy_runtime import PolicyRuntime
+from rl_hil.runtime.policy_step import policy_step
 from rl_hil.safety.cutoffs import SafetyLimits, SafetyMonitor, cutoff_code
 
 REPORT_JSON = "replay.json"

@@ -48,7 +48,7 @@ from rl_hil.data.loop_topics import stamp_ns_from_seconds
 from rl_hil.hal.device import Device
 from rl_hil.hal.errors import DeviceTimeoutError, HalError, ProtocolError
 from rl_hil.hal.sample import DeviceSample, StatusFlags
-from rl_hil.realtime import request_realtime
+from rl_hil.loop.realtime import request_realtime
 from rl_hil.safety.command_gate import CommandGate
 
 DEVICE_THREAD_PRIORITY = 20

@@ -33,7 +33,7 @@ import numbers
 
 import numpy as np
 
-from rl_hil._validation import ConfigError, require_non_negative, require_positive
+from rl_hil.config.checks import ConfigError, require_non_negative, require_positive
 
 
 class ExplorationNoise:
@@ -42,7 +42,7 @@ class ExplorationNoise:
     ``std_v`` σ ≥ 0 [V] stationary standard deviation; ``max_v`` ≥ 0 [V] hard bound on |sample|;
     ``correlation_time_s`` τ ≥ 0 [s] (0: white); ``sample_time_s`` Ts > 0 [s] the control period;
     ``seed`` an int ≥ 0 or a ``numpy.random.Generator``. Bad values raise
-    :class:`~rl_hil._validation.ConfigError` naming the argument.
+    :class:`~rl_hil.config.checks.ConfigError` naming the argument.
     """
 
     def __init__(

@@ -1,8 +1,8 @@
 """Fine-tuning in a simulation of the identified rig: the model-based half of sim-to-real.
 
-Offline TD3+BC (:mod:`rl_hil.finetune`) can only move a policy toward what the logged runs show. When
+Offline TD3+BC (:mod:`rl_hil.sim2real.td3bc`) can only move a policy toward what the logged runs show. When
 the logs show *why* the policy fails — a delay, a dead zone, friction, other plant coefficients —
-the stronger move is to fit that rig (:mod:`rl_hil.identification`, from the same logged samples),
+the stronger move is to fit that rig (:mod:`rl_hil.sim2real.identification`, from the same logged samples),
 and continue the agent's own training online in a simulation of it: no hour on the motor, and the
 agent meets every state of the task, not only those the logged runs visited.
 
@@ -10,7 +10,7 @@ agent meets every state of the task, not only those the logged runs visited.
 
 1. **Identify** the rig from the dataset (unless an env config is passed): plant parameters,
    Coulomb friction, dead zone and transport delay; the env config of that simulation
-   (:meth:`rl_hil.identification.Identification.env_config`) goes over the checkpoint's own
+   (:meth:`rl_hil.sim2real.identification.Identification.env_config`) goes over the checkpoint's own
    env config (reward, observation scales and the rest stay the training's).
 2. **Replay memory**: cleared of the checkpoint's simulated experience (another plant's dynamics),
    then filled with the logged transitions, rebuilt with the training's observation and reward
@@ -23,7 +23,7 @@ agent meets every state of the task, not only those the logged runs visited.
    last — greedy quality swings between episodes. The start agent is evaluated first, and kept if
    nothing trained beats it.
 5. **Write** ``checkpoint.pt``, ``policy.npz``, ``finetune_report.json`` and ``finetune.png`` into
-   ``out_dir`` all or nothing (:func:`rl_hil.finetune.write_outputs`), and the training log
+   ``out_dir`` all or nothing (:func:`rl_hil.sim2real.td3bc.write_outputs`), and the training log
    (episodes, figure) under ``out_dir/sim_training``.
 
 The rig's data enters twice — through the identified model and in the replay memory — and nowhere
@@ -42,8 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from rl_hil._validation import ConfigError, from_mapping, require_int, require_non_negative
-from rl_hil.finetune import FinetuneError, FinetuneResult, check_dataset_fits, write_outputs
+from rl_hil.config.checks import ConfigError, from_mapping, require_int, require_non_negative
+from rl_hil.sim2real.td3bc import FinetuneError, FinetuneResult, check_dataset_fits, write_outputs
 
 
 @dataclass(frozen=True)
@@ -130,9 +130,9 @@ def finetune_in_simulation(
 ) -> FinetuneResult:
     """Continue the agent of ``checkpoint`` in a simulation of the rig ``dataset`` was logged on
     (module docstring); ``env_config`` (an env config to merge instead of identifying) or
-    ``identification`` (an :class:`rl_hil.identification.Identification` already made) skip step 1."""
+    ``identification`` (an :class:`rl_hil.sim2real.identification.Identification` already made) skip step 1."""
     from rl_hil.agents.options import train_config_from_mapping
-    from rl_hil.identification import IdentificationError, identify_dataset
+    from rl_hil.sim2real.identification import IdentificationError, identify_dataset
     from rl_hil.training.deploy import agent_from_checkpoint
     from rl_hil.training.trainer import Trainer, resolved_env_config
 

@@ -55,7 +55,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix, csr_matrix
 
-from rl_hil._validation import ConfigError, require_int
+from rl_hil.config.checks import ConfigError, require_int
 from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone
 from rl_hil.plants.qube import PROFILES, QubeParameters, profile, rk4_step
 

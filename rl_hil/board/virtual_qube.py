@@ -18,7 +18,7 @@ What it models
 Own stalls: the board runs on the host's machine, which can stop it (a busy core, a paused VM).
 The real-time runner measures its own wake-up lateness and reports every wake-up more than one
 physics period late with :meth:`VirtualQube.board_stalled`; the watchdog
-(:class:`rl_hil.hal.board_watchdog.BoardWatchdog`) then does not count that time against the host,
+(:class:`rl_hil.board.watchdog.BoardWatchdog`) then does not count that time against the host,
 whose commands meanwhile wait in the transport. It trips only when the host was silent for the
 timeout while the board was running; a stall extends the deadline by exactly its length. Checks the
 plain rule would have failed but a stall excused are counted (``watchdog_checks_excused``). A dead
@@ -47,7 +47,8 @@ from typing import Any
 
 import numpy as np
 
-from rl_hil._validation import (
+from rl_hil.board.watchdog import BoardWatchdog, Verdict
+from rl_hil.config.checks import (
     ConfigError,
     from_mapping,
     require_choice,
@@ -56,13 +57,12 @@ from rl_hil._validation import (
     require_non_negative,
     require_positive,
 )
-from rl_hil.hal import protocol
-from rl_hil.hal.board_watchdog import BoardWatchdog, Verdict
-from rl_hil.hal.errors import ProtocolError
 from rl_hil.plants.actuator import FRICTION_SMOOTHING_RAD_S, coulomb_friction_volts, dead_zone
 from rl_hil.plants.dc_motor import DCMotorParameters
 from rl_hil.plants.dc_motor import continuous_model as motor_model
 from rl_hil.plants.qube import integrate, motor_current, profile
+from rl_hil.wire import protocol
+from rl_hil.wire.errors import ProtocolError
 
 PLANTS = ("pendulum", "motor")
 

@@ -1,7 +1,7 @@
 """The machine's own timing floor: how late a real-time Python thread wakes here, measured in-run.
 
 A cyclictest-style probe. :class:`TimingFloor` runs one thread at a SCHED_FIFO priority (through
-:func:`rl_hil.realtime.request_realtime`, where permitted) that sleeps to absolute deadlines on a
+:func:`rl_hil.loop.realtime.request_realtime`, where permitted) that sleeps to absolute deadlines on a
 fixed grid, ``start + k · period``, and records when it woke. On this VM an idle machine already
 wakes such a thread p50 0.1 ms, p99 3–3.5 ms, max 9–12 ms late at 1 ms: a loop's real-time figures
 mean something only next to the floor measured in the same run, at the loop's priority.
@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from rl_hil.realtime import request_realtime
+from rl_hil.loop.realtime import request_realtime
 
 LATE_LIMIT_S = 1e-3
 """A period whose wake is later than this is counted in ``late_fraction`` [s]."""

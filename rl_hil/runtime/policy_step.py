@@ -1,6 +1,6 @@
 """One control period of the policy, the one implementation the policy node
-(``rl_hil_nodes.policy_node``), the in-process lockstep loop (:mod:`rl_hil.lockstep`) and offline
-replay (:mod:`rl_hil.replay`) all call: order checks, state checks, actor, exploration noise, the
+(``rl_hil_nodes.policy_node``), the in-process lockstep loop (:mod:`rl_hil.loop.lockstep`) and offline
+replay (:mod:`rl_hil.sim2real.replay`) all call: order checks, state checks, actor, exploration noise, the
 safety decision. Pure (no ROS, no I/O).
 """
 
@@ -10,8 +10,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from rl_hil.exploration import ExplorationNoise
-from rl_hil.policy_runtime import PolicyRuntime
+from rl_hil.runtime.exploration import ExplorationNoise
+from rl_hil.runtime.policy_runtime import PolicyRuntime
 from rl_hil.safety.cutoffs import Decision, SafetyMonitor
 
 

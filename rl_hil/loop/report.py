@@ -11,7 +11,7 @@ Input is plain arrays (read from the rosbag2 bag by the caller), all on the devi
 | ``cutoff_time_s``  | (K,)    | sample stamps at which the policy reported a cutoff [s]             |
 | ``cutoff_reasons`` | (K,)    | the cutoff names (``rl_hil.safety.CUTOFF_REASONS``)                  |
 
-The metrics are :func:`rl_hil.validate.pendulum_metrics` (the ones simulation validation reports),
+The metrics are :func:`rl_hil.evaluation.response.pendulum_metrics` (the ones simulation validation reports),
 on the samples from the first one the policy answered, with time counted from it; each sample's
 voltage is the command that answered it (0 V for a sample no command answered).
 """
@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from rl_hil.validate import Trajectory, pendulum_metrics
+from rl_hil.evaluation.response import Trajectory, pendulum_metrics
 
 
 @dataclass
@@ -69,7 +69,7 @@ class LoopRecord:
 
 
 def loop_trajectory(record: LoopRecord, start_s: float | None = None) -> Trajectory:
-    """The run as a :class:`rl_hil.validate.Trajectory` from ``start_s`` (default: the first answered sample)."""
+    """The run as a :class:`rl_hil.evaluation.response.Trajectory` from ``start_s`` (default: the first answered sample)."""
     start = record.answered_from_s() if start_s is None else start_s
     keep = record.sample_time_s >= start - 1e-9
     t = record.sample_time_s[keep] - start

@@ -14,7 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
-from rl_hil._validation import (
+from rl_hil.config.checks import (
     ConfigError,
     require_choice,
     require_finite,

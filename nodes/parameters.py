@@ -1,0 +1,54 @@
+"""ROS 2 parameter declarations from rl_hil's one declaration of each parameter.
+
+A node passes the :class:`rl_hil.config.parameters.Parameter` tuples it takes (from the dataclasses
+that use them) to :func:`declare`; type, range and description of every ``ParameterDescriptor``
+follow from them, so the node never repeats a default or a range. rclpy then refuses an
+out-of-range ``--ros-args -p`` or ``ros2 param set`` at the edge, and the dataclass checks again.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterable
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.node import Node
+
+from rl_hil.config.parameters import Parameter
+
+_TYPES = {
+    bool: ParameterType.PARAMETER_BOOL,
+    int: ParameterType.PARAMETER_INTEGER,
+    float: ParameterType.PARAMETER_DOUBLE,
+    str: ParameterType.PARAMETER_STRING,
+}
+
+
+def descriptor(parameter: Parameter) -> ParameterDescriptor:
+    """The ``ParameterDescriptor`` of one parameter: type, description with unit, range."""
+    unit = f" [{parameter.unit}]" if parameter.unit else ""
+    kwargs: dict[str, Any] = {"type": _TYPES[parameter.type], "description": parameter.description + unit}
+    if parameter.low is not None or parameter.high is not None:
+        if parameter.type is float:
+            low = -sys.float_info.max if parameter.low is None else float(parameter.low)
+            high = sys.float_info.max if parameter.high is None else float(parameter.high)
+            kwargs["floating_point_range"] = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+        elif parameter.type is int:
+            low = -(2**63) if parameter.low is None else int(parameter.low)
+            high = 2**63 - 1 if parameter.high is None else int(parameter.high)
+            kwargs["integer_range"] = [IntegerRange(from_value=low, to_value=high, step=1)]
+    if parameter.choices:
+        kwargs["additional_constraints"] = "one of: " + ", ".join(parameter.choices)
+    return ParameterDescriptor(**kwargs)
+
+
+def declare(node: Node, parameters: Iterable[Parameter]) -> None:
+    """Declare every parameter on ``node`` with its default and descriptor."""
+    for p in parameters:
+        node.declare_parameter(p.name, p.default, descriptor(p))
+
+
+def values(node: Node, parameters: Iterable[Parameter]) -> dict[str, Any]:
+    """``{name: value}`` of the declared parameters, as the node holds them now."""
+    return {p.name: node.get_parameter(p.name).value for p in parameters}

@@ -1,0 +1,59 @@
+"""The one declaration of a parameter: checks, YAML values and the docs table follow from it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pytest
+
+from rl_hil.config.checks import ConfigError
+from rl_hil.config.parameters import check_range, check_values, declared, markdown_table, parameter
+
+
+@dataclass(frozen=True)
+class Limits:
+    gap_s: float = parameter(0.05, "longest gap", unit="s", low=0.001, high=10.0)
+    count: int = parameter(10, "late commands in a row", low=1, high=10_000)
+    name: str = parameter("", "a file")
+    mode: str = parameter("fast", "how", choices=("fast", "slow"))
+    untracked: float = 1.0  # not a parameter: not declared
+
+    def __post_init__(self) -> None:
+        check_range(self)
+
+
+def test_declared_lists_the_fields_with_metadata_in_order():
+    names = [p.name for p in declared(Limits)]
+    assert names == ["gap_s", "count", "name", "mode"]
+    gap = declared(Limits)[0]
+    assert (gap.default, gap.unit, gap.low, gap.high, gap.type) == (0.05, "s", 0.001, 10.0, float)
+
+
+def test_the_dataclass_checks_every_declared_range():
+    assert Limits(gap_s=1).gap_s == 1.0 and isinstance(Limits(gap_s=1).gap_s, float)
+    with pytest.raises(ConfigError, match=r"Limits.gap_s must lie in \[0.001, 10\]"):
+        Limits(gap_s=20.0)
+    with pytest.raises(ConfigError, match="Limits.count must be a int"):
+        Limits(count=2.5)
+    with pytest.raises(ConfigError, match="must be a int"):
+        Limits(count=True)
+    with pytest.raises(ConfigError, match="one of fast, slow"):
+        Limits(mode="medium")
+    with pytest.raises(ConfigError, match="finite"):
+        Limits(gap_s=float("nan"))
+
+
+def test_yaml_values_are_checked_and_unknown_names_refused():
+    params = declared(Limits)
+    assert check_values(params, {"gap_s": 2, "count": 3}) == {"gap_s": 2.0, "count": 3}
+    with pytest.raises(ConfigError, match="unknown parameter.*gap_ms"):
+        check_values(params, {"gap_ms": 2.0}, owner="policy_node")
+    with pytest.raises(ConfigError, match="count must lie in"):
+        check_values(params, {"count": 0})
+
+
+def test_the_docs_table_has_a_row_per_parameter():
+    table = markdown_table(declared(Limits)).splitlines()
+    assert len(table) == 2 + 4
+    assert table[2] == "| `gap_s` | float | 0.05 | [0.001, 10] | s | longest gap |"
+    assert table[5] == '| `mode` | str | "fast" | fast / slow |  | how |'
