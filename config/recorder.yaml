@@ -19,7 +19,7 @@ recorder:
     diagnostics_period_s: 1.0
     fsync: true
     # The open split is flushed to disk this often [0.01, 1] s: a crash (even SIGKILL) loses at most
-    # 1.25 x this; `rl-hil bag recover BAG` (or any rl_hil reader) makes the bag whole again.
+    # 1.25 x this; `rl-hil recover BAG` (or any rl_hil reader) makes the bag whole again.
     flush_interval_s: 0.5
     # Bounds (0 = no limit); what they drop is counted per topic and reason (docs/data.md).
     # The loop at 1 kHz: messages <= 1.4 kB, <= 0.13 MB/s per topic, 1.5 GB an hour.

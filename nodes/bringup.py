@@ -639,12 +639,15 @@ class Bringup:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="rl-hil bringup", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="rl-hil bringup",
+        description=__doc__,
+        epilog="example:\n  rl-hil bringup --duration 20 --out out/bringup --expect-upright",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--config", type=Path, help="YAML of BringupConfig fields (default: config/bringup.yaml)")
-    parser.add_argument("--duration", type=float, help="controlled run length [s] (default 20)")
-    parser.add_argument("--out", help="output directory (default out/bringup)")
-    parser.add_argument("--policy", help="exported actor (default: the shipped swing-up actor)")
+    parser.add_argument("--duration", type=float, metavar="S", help="controlled run length [s] (default 20)")
+    parser.add_argument("--out", metavar="DIR", help="directory of the run directories (default out/bringup)")
+    parser.add_argument("--policy", metavar="EXPORT.npz", help="exported actor (default: the shipped swing-up actor)")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a fresh one)")
     parser.add_argument(
         "--expect-upright",

@@ -1,6 +1,6 @@
 """The recorder node: writes the loop's topics to a rosbag2 bag (MCAP + metadata.yaml) with
 :class:`rl_hil.bag.SplitBagWriter`, split by duration and/or size and flushed to disk every
-``flush_interval_s``, so a crash (even SIGKILL) loses at most about that much; ``rl-hil bag recover``
+``flush_interval_s``, so a crash (even SIGKILL) loses at most about that much; ``rl-hil recover``
 (or any rl_hil reader) makes the bag whole again. What :class:`rl_hil.bag.RecordLimiter`'s bounds
 drop is counted per topic and reason.
 

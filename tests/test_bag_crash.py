@@ -1,5 +1,5 @@
 """A bag whose writer died: SIGKILL of a writing process at random moments loses at most the last
-second (flush_interval_s), ``rl_hil.bag.recover`` (``rl-hil bag recover``) and the readers make the
+second (flush_interval_s), ``rl_hil.bag.recover`` (``rl-hil recover``) and the readers make the
 bag whole (indexed splits rosbags opens, metadata.yaml counting what is there), recovery never
 touches a bag being written, and survives being stopped itself. No ROS: messages are serialized
 with rosbags' type store."""
@@ -302,7 +302,7 @@ def test_rl_hil_dataset_reads_a_loop_bag_whose_writer_died(tmp_path):
     assert not (crashed / STAGING_DIR).exists()
 
 
-def test_rl_hil_bag_recover_command(tmp_path):
+def test_rl_hil_recover_command(tmp_path):
     bag = tmp_path / "live"
     writer = SplitBagWriter(bag, TOPICS, flush_interval_s=None)
     writer.open()
@@ -312,7 +312,7 @@ def test_rl_hil_bag_recover_command(tmp_path):
     crashed = _crash_copy(writer, tmp_path / "crashed")
     writer.close()
     result = subprocess.run(
-        [sys.executable, "-m", "rl_hil.cli", "bag", "recover", str(crashed), str(tmp_path / "missing")],
+        [sys.executable, "-m", "rl_hil.cli", "recover", str(crashed), str(tmp_path / "missing")],
         capture_output=True,
         text=True,
         cwd=REPO,

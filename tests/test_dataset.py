@@ -303,14 +303,14 @@ def test_empty_dataset_says_why(bags: dict[str, Path], tmp_path: Path) -> None:
 
 
 def test_cli_prints_and_writes(bags: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    out_json, out_npz = tmp_path / "out" / "summary.json", tmp_path / "out" / "data.npz"
+    out_json, out_npz = tmp_path / "out" / "dataset.json", tmp_path / "out" / "transitions.npz"
     args = ["dataset", str(bags["plain"]), str(bags["arm"]), "--policy", str(POLICY)]
-    assert main([*args, "--json", str(out_json), "--save", str(out_npz)]) == 0
+    assert main([*args, "--out", str(tmp_path / "out")]) == 0
     printed = capsys.readouterr().out
     assert "transitions" in printed and "arm_limit" in printed
     assert json.loads(out_json.read_text())["counts"]["episodes"] == 2
     assert len(TransitionDataset.load(out_npz)) == json.loads(out_json.read_text())["counts"]["transitions"]
-    assert sorted(p.name for p in out_json.parent.iterdir()) == ["data.npz", "summary.json"]
+    assert sorted(p.name for p in out_json.parent.iterdir()) == ["dataset.json", "transitions.npz"]
 
 
 def test_cli_error_writes_nothing(bags: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
@@ -321,10 +321,8 @@ def test_cli_error_writes_nothing(bags: dict[str, Path], tmp_path: Path, capsys:
             str(tmp_path / "nowhere"),
             "--policy",
             str(POLICY),
-            "--json",
-            str(out / "s.json"),
-            "--save",
-            str(out / "d.npz"),
+            "--out",
+            str(out),
         ]
     )
     assert code == 2 and "does not exist" in capsys.readouterr().err

@@ -129,9 +129,9 @@ def test_the_fit_of_a_plain_board_finds_the_tutorial_plant_and_no_actuator_effec
 
 
 def test_rl_hil_identify_prints_the_fit_and_writes_json(logged: dict[str, Path], tmp_path: Path, capsys) -> None:
-    out = tmp_path / "identified.json"
+    out = tmp_path / "identified" / "identification.json"
     quick = ["--horizon-steps", "10", "--max-windows", "60", "--delay-steps", "2"]
-    assert main(["identify", str(logged["real_style"]), "--policy", str(POLICY), "--json", str(out), *quick]) == 0
+    assert main(["identify", str(logged["real_style"]), "--policy", str(POLICY), "--out", str(out.parent), *quick]) == 0
     printed = capsys.readouterr().out
     assert "dead_zone_v" in printed and str(out) in printed
     payload = json.loads(out.read_text())

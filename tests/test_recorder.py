@@ -1,6 +1,6 @@
 """The recorder node as a process (``python -m rl_hil_nodes.recorder --ros-args ...``): it records
 every message the loop publishes at 1 kHz, exits 0 on SIGTERM with a closed bag and its counts
-file, loses at most the last second when killed with SIGKILL (after ``rl-hil bag recover``), drops
+file, loses at most the last second when killed with SIGKILL (after ``rl-hil recover``), drops
 and counts a flood of oversized messages, and refuses bad parameters.
 
 Each test runs the recorder in a ROS domain of its own (160-169 belong to these tests) with
@@ -210,7 +210,7 @@ def test_sigkill_loses_at_most_the_last_second_once_the_bag_is_recovered(tmp_pat
     closed_before = yaml.safe_load(metadata.read_text())["rosbag2_bagfile_information"]["message_count"]
     assert list((bag / STAGING_DIR).iterdir())  # the open split, to recover
     result = subprocess.run(
-        [sys.executable, "-m", "rl_hil.cli", "bag", "recover", str(bag)], capture_output=True, text=True, cwd=REPO
+        [sys.executable, "-m", "rl_hil.cli", "recover", str(bag)], capture_output=True, text=True, cwd=REPO
     )
     assert result.returncode == 0, result.stderr
     assert not (bag / STAGING_DIR).exists()

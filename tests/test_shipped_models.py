@@ -1,7 +1,7 @@
 """The trained agents that ship in ``models/``: what they are, that their exports are them, and that
 they do what issue 4 asks of them in simulation.
 
-Each ``models/<name>/`` is written by ``rl-hil train config/train/<name>.yaml --output-dir
+Each ``models/<name>/`` is written by ``rl-hil train config/train/<name>.yaml --out
 models/<name>`` (docs/guide.md, "Trained agents"): ``agent.pt`` (the saved agent, no replay memory), ``policy.npz`` (its numpy
 export), the Episode Manager log and figure. The slow test trains each config again and checks
 that the command regenerates the shipped agent bit for bit; that holds only on the kind of CPU the
@@ -132,7 +132,7 @@ def test_the_train_command_regenerates_the_shipped_agent(tmp_path, name):
     out = tmp_path / name
     subprocess.run(
         [sys.executable, "-m", "rl_hil.cli", "train", str(ROOT / "config" / "train" / f"{name}.yaml"),
-         "--output-dir", str(out), "--no-progress"],
+         "--out", str(out), "--no-progress"],
         check=True, timeout=3600,
     )  # fmt: skip
     fresh = torch.load(out / "agent.pt", weights_only=False)["agent_state"]["networks"]

@@ -110,17 +110,22 @@ def test_export_matches_the_trained_agent(tmp_path, agent):
 
 def test_cli_train_and_export(tmp_path, capsys):
     config = tmp_path / "run.yaml"
-    config.write_text(yaml.safe_dump(tiny(tmp_path / "out", episodes=2)))
-    assert main(["train", str(config), "--no-progress"]) == 0
+    config.write_text(yaml.safe_dump(tiny(tmp_path / "config_output_dir", episodes=2)))
+    assert main(["train", str(config), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "2 episodes" in out and (tmp_path / "out" / "policy.npz").exists()
+    assert not (tmp_path / "config_output_dir").exists()  # --out overrides the config's output_dir
     shipped = load_checkpoint(tmp_path / "out" / "agent.pt")  # the saved agent: no replay memory
     full = load_checkpoint(tmp_path / "out" / "checkpoint.pt")
     assert shipped["agent_state"]["buffer"] is None and full["agent_state"]["buffer"] is not None
     for name, state in full["agent_state"]["networks"].items():
         for key, tensor in state.items():
             assert torch.equal(shipped["agent_state"]["networks"][name][key], tensor)
-    assert main(["export", str(tmp_path / "out" / "checkpoint.pt"), "--out", str(tmp_path / "p2.npz")]) == 0
+    assert main(["export", str(tmp_path / "out" / "checkpoint.pt"), "--out", str(tmp_path / "p2")]) == 0
+    assert load_policy(tmp_path / "p2" / "policy.npz").env_id == "rl_hil/QubeSwingUp-v0"
+    (tmp_path / "out" / "policy.npz").unlink()
+    assert main(["export", str(tmp_path / "out" / "checkpoint.pt")]) == 0  # default: next to the checkpoint
+    assert (tmp_path / "out" / "policy.npz").exists()
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({**tiny(tmp_path), "training_options": {"MaxEpisodez": 3}}))
     assert main(["train", str(bad)]) == 2
@@ -163,12 +168,12 @@ def test_the_options_mapping_table_in_docs_is_current():
     assert options_table() in doc
 
 
-def test_cli_sim_validates_policy_and_baseline_on_every_scenario(tmp_path, capsys):
+def test_cli_validate_runs_a_policy_and_its_baseline_on_every_scenario(tmp_path, capsys):
     _, result = train(tiny(tmp_path, episodes=2), tmp_path)
     export_checkpoint(result.checkpoint, tmp_path / "policy.npz")
     for source in (tmp_path / "policy.npz", result.checkpoint):
         out = tmp_path / f"sim_{source.suffix[1:]}"
-        assert main(["sim", str(source), "--out", str(out)]) == 0
+        assert main(["validate", str(source), "--out", str(out)]) == 0
         rows = json.loads((out / "sim.json").read_text())["rows"]
         scenarios = {r["scenario"] for r in rows}
         assert scenarios == {"nominal", "randomized starts", "courseware profile", "actuator noise 0.2 V"}
@@ -176,7 +181,7 @@ def test_cli_sim_validates_policy_and_baseline_on_every_scenario(tmp_path, capsy
             (s, c) for s in scenarios for c in ("policy", "baseline")
         }
         assert all("successes" in r for r in rows) and (out / "sim_nominal.png").exists()
-    assert main(["sim", str(tmp_path / "missing.npz")]) == 2
+    assert main(["validate", str(tmp_path / "missing.npz")]) == 2
 
 
 def test_resume_cuts_a_log_that_ran_ahead_of_its_checkpoint(tmp_path):

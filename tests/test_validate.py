@@ -126,12 +126,13 @@ def test_cli_validate_motor_prints_rise_time_and_cost(tmp_path, capsys):
     assert (tmp_path / "motor_lqt.png").stat().st_size > 10_000
 
 
-def test_cli_swingup_writes_plot_and_metrics(tmp_path, capsys):
-    assert main(["swingup", "--out", str(tmp_path), "--profile", "tutorial"]) == 0
-    payload = json.loads((tmp_path / "swingup.json").read_text())
+def test_cli_validate_swingup_writes_plot_and_metrics(tmp_path, capsys):
+    assert main(["validate", "qube-swingup", "--out", str(tmp_path), "--profile", "tutorial"]) == 0
+    payload = json.loads((tmp_path / "qube_swingup.json").read_text())
+    assert list(payload["runs"]) == ["tutorial"]
     metrics = payload["runs"]["tutorial"]
     assert metrics["held_to_end"] and metrics["max_abs_theta_deg"] < 150
-    assert (tmp_path / "swingup.png").stat().st_size > 10_000
+    assert (tmp_path / "qube_swingup.png").stat().st_size > 10_000
     assert "time_to_upright_s" in capsys.readouterr().out
 
 
@@ -139,4 +140,4 @@ def test_cli_rejects_unknown_baseline(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["validate", "nope"])
     assert exc.value.code == 2
-    assert "invalid choice" in capsys.readouterr().err
+    assert "invalid target 'nope'" in capsys.readouterr().err

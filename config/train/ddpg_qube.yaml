@@ -51,6 +51,6 @@ evaluator:
   EvaluationFrequency: 5
   NumEpisodes: 10
   EvaluationStatisticType: MinEpisodeReward
-  RandomSeeds: 1000                  # validation (rl-hil sim) uses seeds 100-109: evaluation is not validation
+  RandomSeeds: 1000                  # validation (rl-hil validate) uses seeds 100-109: evaluation is not validation
   max_steps_per_episode: 2000        # the env's full 20 s episode
   env_config: {initial_noise: 0.3}   # the randomized starts of validation

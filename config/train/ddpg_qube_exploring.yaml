@@ -1,5 +1,5 @@
 # Tutorial §6: DDPG swing-up and balance of the QUBE-Servo 2, trained with exploring starts.
-#   rl-hil train config/train/ddpg_qube_exploring.yaml --output-dir models/ddpg_qube_exploring
+#   rl-hil train config/train/ddpg_qube_exploring.yaml --out models/ddpg_qube_exploring
 # ddpg_qube.yaml plus three changes (docs/training.md, "On another CPU"): exploring_starts (training
 # episodes start with the pendulum at any angle; the evaluator below and validation start hanging),
 # NumStepsToLookAhead 5, and MaxEpisodes 200 (it needs 130,000 steps). On the 2026-12-21 machine
@@ -56,6 +56,6 @@ evaluator:
   EvaluationFrequency: 5
   NumEpisodes: 10
   EvaluationStatisticType: MinEpisodeReward
-  RandomSeeds: 1000                  # validation (rl-hil sim) uses seeds 100-109: evaluation is not validation
+  RandomSeeds: 1000                  # validation (rl-hil validate) uses seeds 100-109: evaluation is not validation
   max_steps_per_episode: 2000        # the env's full 20 s episode
   env_config: {initial_noise: 0.3, exploring_starts: false}   # the randomized starts of validation, hanging

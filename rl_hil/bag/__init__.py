@@ -5,7 +5,7 @@ See docs/ros2.md.
 - :class:`SplitBagWriter` writes pre-serialized CDR messages in splits (by bag-time duration or size),
   one bag directory whose ``metadata.yaml`` lists every closed split, rewritten atomically each time
   one closes; the open split is flushed to disk at least every ``flush_interval_s`` (0.5 s).
-- :func:`recover` (``rl-hil bag recover``) makes a bag whose writer died whole again: what was
+- :func:`recover` (``rl-hil recover``) makes a bag whose writer died whole again: what was
   flushed of its open split becomes an indexed split listed in ``metadata.yaml``.
 - :class:`RecordLimiter` bounds message size, rate and bandwidth per topic and the bag's size, and
   counts what it drops.

@@ -1,4 +1,4 @@
-"""Recover a bag whose writer died (SIGKILL, OOM kill, power loss): ``rl-hil bag recover BAG``, the
+"""Recover a bag whose writer died (SIGKILL, OOM kill, power loss): ``rl-hil recover BAG``, the
 counterpart of ``ros2 bag reindex`` for :class:`~rl_hil.bag.writer.SplitBagWriter` bags.
 
 A dead writer leaves its open split in ``<bag>/.open_split/<stem>/<stem>.mcap``: an MCAP stream of

@@ -21,7 +21,7 @@ its messages, schemas and channels) and flushes it to the file once its oldest m
 ``flush_interval_s`` (default 0.5 s; checked every quarter interval, so nothing waits more than
 1.25 intervals), and fsyncs it when ``fsync``. A process killed with SIGKILL leaves the open split in
 the staging folder: a valid MCAP stream up to its last flushed chunk, then possibly a truncated
-record, no summary. :func:`rl_hil.bag.recover.recover` (``rl-hil bag recover``, and the readers on
+record, no summary. :func:`rl_hil.bag.recover.recover` (``rl-hil recover``, and the readers on
 their own) turns it into an indexed split listed in ``metadata.yaml``. The lock tells a bag whose
 writer died (lock free) from one still being written (lock held); the kernel releases it with the
 process, however the process ends.

@@ -55,7 +55,7 @@ where the same config without termination swings up by 60,000.
 Actuator effects, off by default: ``transport_delay_s`` (whole sub-steps; the plant sees 0 V until
 the first command arrives), ``dead_zone_v`` and ``coulomb_friction_nm``, applied per sub-step with the
 functions the virtual board's real-style profile runs (:mod:`rl_hil.plants.actuator`), so that the
-simulation of an identified rig (``rl-hil identify --json``: its ``env_config``) is that rig's. The
+simulation of an identified rig (``rl-hil identify --out DIR``: its ``env_config``) is that rig's. The
 reward charges the commanded voltage, as the logged-data reward does (:mod:`rl_hil.data.dataset`).
 
 Reset: hanging at rest plus uniform noise of ±``initial_noise`` on every state entry (rad, rad/s);
@@ -203,8 +203,8 @@ class QubeEnvConfig:
 
     plant: QubeParameters | str = "tutorial"
     """A profile name (``tutorial`` or ``courseware``) or a parameter set: a :class:`QubeParameters`, or
-    a mapping of its fields (what a config file, an export's resolved env config or ``rl-hil identify
-    --json`` holds), on top of the profile named by an optional ``profile`` key (else by ``name`` if
+    a mapping of its fields (what a config file, an export's resolved env config or ``rl-hil identify``'s
+    identification.json holds), on top of the profile named by an optional ``profile`` key (else by ``name`` if
     that is a profile's, else the tutorial's)."""
     sample_time_s: float = 0.01
     substeps: int = 10
@@ -216,7 +216,7 @@ class QubeEnvConfig:
     exploring_starts: bool = False
     """At reset draw α uniformly from [−π, π) instead of ``initial_alpha_rad`` ± noise (θ and the rates
     keep ±``initial_noise``): a training aid, as gymnasium's Pendulum-v1 resets, so the critic meets
-    the upright states from the first episode. ``rl-hil sim`` turns it off; the trainer's evaluator
+    the upright states from the first episode. ``rl-hil validate`` turns it off; the trainer's evaluator
     inherits the training env_config, so set ``exploring_starts: false`` in ``evaluator.env_config``."""
     actuator_noise_std_v: float = 0.0
     transport_delay_s: float = 0.0

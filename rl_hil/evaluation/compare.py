@@ -1,4 +1,4 @@
-"""``rl-hil sim``: validate a trained policy next to the classical baseline, as the tutorial asks —
+"""``rl-hil validate POLICY``: a trained policy next to the classical baseline, as the tutorial asks —
 on its training env, from changed initial conditions, and on mismatched dynamics.
 
 Scenarios per task (every one run for the policy and for the baseline, same seeds):
