@@ -94,18 +94,12 @@ import gymnasium as gym
 import numpy as np
 
 import rl_hil.envs  # noqa: F401  (registers rl_hil/QubeSwingUp-v0)
-from rl_hil.agents.options import (
-    DDPGAgentOptions,
-    TD3AgentOptions,
-    TrainConfig,
-    load_options,
-    load_train_config,
-    load_yaml,
-    to_mapping,
-)
+from rl_hil.agents.option_fields import load_options, to_mapping
+from rl_hil.agents.options import DDPGAgentOptions, TD3AgentOptions
 from rl_hil.config.checks import ConfigError
 from rl_hil.evaluation.compare import UPRIGHT_WITHIN_S, is_success, scenarios
 from rl_hil.evaluation.response import pendulum_metrics, simulate
+from rl_hil.training.config import TrainConfig, load_train_config, load_yaml
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = REPO / "config/train/ddpg_qube.yaml"

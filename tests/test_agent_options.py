@@ -11,27 +11,20 @@ from typing import Any
 import pytest
 import yaml
 
+from rl_hil.agents.network_options import CriticNetworkOptions, NetworkOptions
+from rl_hil.agents.option_fields import load_options, to_mapping
 from rl_hil.agents.options import (
     AGENT_OPTIONS,
-    OPTION_CLASSES,
-    CriticNetworkOptions,
     DDPGAgentOptions,
     DQNAgentOptions,
     GaussianNoiseOptions,
-    NetworkOptions,
     OUNoiseOptions,
-    SimulationOptions,
     TD3AgentOptions,
-    TrainConfig,
-    TrainingOptions,
-    load_options,
-    load_train_config,
-    load_yaml,
-    options_table,
-    to_mapping,
-    train_config_from_mapping,
 )
 from rl_hil.config.checks import ConfigError
+from rl_hil.training.config import TrainConfig, load_train_config, load_yaml, train_config_from_mapping
+from rl_hil.training.options import SimulationOptions, TrainingOptions
+from rl_hil.training.options_table import OPTION_CLASSES, options_table
 
 # --------------------------------------------------------------------------------------------------
 # Every toolbox name maps onto its field

@@ -10,7 +10,8 @@ import torch
 from rl_hil.agents import make_agent
 from rl_hil.agents.buffer import Batch
 from rl_hil.agents.dqn import DQNAgent, EpsilonGreedy, dqn_target
-from rl_hil.agents.options import DQNAgentOptions, EpsilonGreedyOptions, load_options
+from rl_hil.agents.option_fields import load_options
+from rl_hil.agents.options import DQNAgentOptions, EpsilonGreedyOptions
 from rl_hil.config.checks import ConfigError
 
 torch.set_num_threads(1)

@@ -14,7 +14,7 @@ import pytest
 import yaml
 from conftest import load_bench
 
-from rl_hil.agents.options import load_train_config, load_yaml
+from rl_hil.training.config import load_train_config, load_yaml
 
 REPO = Path(__file__).resolve().parent.parent
 QUBE_CONFIG = REPO / "config/train/ddpg_qube.yaml"

@@ -12,8 +12,8 @@ import torch
 import yaml
 
 from rl_hil.agents.export import load_policy
-from rl_hil.agents.options import train_config_from_mapping
 from rl_hil.cli import main
+from rl_hil.training.config import train_config_from_mapping
 from rl_hil.training.deploy import agent_from_checkpoint, export_checkpoint
 from rl_hil.training.trainer import Trainer, load_checkpoint
 
@@ -157,7 +157,7 @@ def test_ctrl_c_saves_and_stops(tmp_path):
 def test_the_options_mapping_table_in_docs_is_current():
     from pathlib import Path
 
-    from rl_hil.agents.options import options_table
+    from rl_hil.training.options_table import options_table
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "toolbox_options.md").read_text()
     assert options_table() in doc
@@ -261,7 +261,7 @@ def test_evaluation_statistic_stops_and_saves_only_when_an_evaluation_ran(tmp_pa
     [("MeanEpisodeReward", 2.0), ("MedianEpisodeReward", 1.0), ("MaxEpisodeReward", 6.0), ("MinEpisodeReward", -1.0)],
 )
 def test_evaluation_statistics(kind, expected):
-    from rl_hil.agents.options import EvaluatorOptions
+    from rl_hil.training.options import EvaluatorOptions
 
     assert EvaluatorOptions(evaluation_statistic_type=kind).statistic([1.0, -1.0, 6.0]) == expected
 

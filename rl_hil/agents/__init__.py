@@ -43,9 +43,10 @@ def make_agent(kind: str, options: Any, observation_space: Any, action_space: An
     """The agent of ``kind`` ("dqn" | "ddpg" | "td3" | "sac") for these spaces.
 
     ``options`` is the kind's options dataclass, or a mapping (toolbox or field names) / None loaded
-    with :func:`rl_hil.agents.options.load_options` onto the class defaults.
+    with :func:`rl_hil.agents.option_fields.load_options` onto the class defaults.
     """
-    from rl_hil.agents.options import AGENT_OPTIONS, load_options
+    from rl_hil.agents.option_fields import load_options
+    from rl_hil.agents.options import AGENT_OPTIONS
 
     cls = agent_class(kind)
     options_class = AGENT_OPTIONS[kind]

@@ -35,10 +35,8 @@ import torch
 from torch import nn
 
 from rl_hil.agents.buffer import Batch, ReplayBuffer
-from rl_hil.agents.options import OPTIMIZER_ALGORITHMS
+from rl_hil.agents.options import GRADIENT_THRESHOLD_METHODS, OPTIMIZER_ALGORITHMS
 from rl_hil.config.checks import ConfigError
-
-GRADIENT_THRESHOLD_METHODS = ("l2norm", "global-l2norm", "absolute-value")
 
 
 def polyak_update(params: Iterable[torch.Tensor], target_params: Iterable[torch.Tensor], tau: float) -> None:

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from rl_hil import __version__ as RL_HIL_VERSION
-from rl_hil.agents.options import normalize_layers
+from rl_hil.agents.network_options import normalize_layers
 from rl_hil.atomic_file import write_atomically
 
 FORMAT = "rl_hil.policy"

@@ -131,8 +131,8 @@ def finetune_in_simulation(
     """Continue the agent of ``checkpoint`` in a simulation of the rig ``dataset`` was logged on
     (module docstring); ``env_config`` (an env config to merge instead of identifying) or
     ``identification`` (an :class:`rl_hil.sim2real.identification.Identification` already made) skip step 1."""
-    from rl_hil.agents.options import train_config_from_mapping
     from rl_hil.sim2real.identification import IdentificationError, identify_dataset
+    from rl_hil.training.config import train_config_from_mapping
     from rl_hil.training.deploy import agent_from_checkpoint
     from rl_hil.training.trainer import Trainer, resolved_env_config
 

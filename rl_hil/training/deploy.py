@@ -35,7 +35,7 @@ ACTION_TO_VOLTAGE = {
 def agent_from_checkpoint(path: Path) -> tuple[Any, Any, gym.Env, dict]:
     """(agent with the checkpoint's state, its TrainConfig, a fresh env of the config, the payload)."""
     from rl_hil.agents import make_agent
-    from rl_hil.agents.options import train_config_from_mapping
+    from rl_hil.training.config import train_config_from_mapping
 
     payload = load_checkpoint(path)
     config = train_config_from_mapping(payload["config"])

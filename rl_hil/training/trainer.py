@@ -34,9 +34,9 @@ import numpy as np
 
 import rl_hil
 import rl_hil.envs  # noqa: F401  (registers the env ids)
-from rl_hil.agents.options import STOP_TRAINING_CRITERIA
 from rl_hil.config.checks import ConfigError
 from rl_hil.training.episode_manager import EpisodeManager, EpisodeRecord
+from rl_hil.training.options import STOP_TRAINING_CRITERIA
 
 CHECKPOINT_FORMAT = 1
 CRITERIA = STOP_TRAINING_CRITERIA
