@@ -121,6 +121,37 @@ def export_policy(
     pairs = [(np.asarray(w), np.asarray(b)) for w, b in weights]
     if not layer_list or ("fc" not in layer_list[-1] and kind == "dqn"):
         raise ValueError("a DQN policy's layers must end in the output fc (the Q vector)")
+    meta = _checked_metadata(metadata)
+    observation_dim = len(meta["observation_names"])
+    output_dim = _check_network(layer_list, pairs, observation_dim)
+    if kind in ACTOR_KINDS:
+        arrays = _actor_arrays(kind, layer_list, meta, output_dim, action_scale, action_bias)
+    else:
+        arrays = _dqn_arrays(meta, output_dim, action_scale, action_bias)
+    arrays.update(_observation_arrays(observation_offset, observation_scale, observation_dim))
+    header = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "kind": kind,
+        "layers": layer_list,
+        "observation_dim": observation_dim,
+        "output_dim": output_dim,
+        "arrays": sorted(arrays),
+        "rl_hil_version": RL_HIL_VERSION,
+        "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        **meta,
+    }
+    arrays["header"] = np.array(_header_text(header, meta))
+    fc_indices = [i for i, layer in enumerate(layer_list) if "fc" in layer]
+    for index, (weight, bias) in zip(fc_indices, pairs):
+        arrays[f"layer_{index}_weight"] = weight
+        arrays[f"layer_{index}_bias"] = bias
+
+    return write_atomically(path, lambda stream: np.savez(stream, **arrays))
+
+
+def _checked_metadata(metadata: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of the caller's metadata with the keys every policy needs checked and normalized."""
     meta = dict(metadata)
     for key in ("env_id", "sample_time_s", "observation_names"):
         if key not in meta:
@@ -135,68 +166,75 @@ def export_policy(
     if isinstance(names, str) or not all(isinstance(n, str) for n in names):
         raise ValueError(f"metadata observation_names must be a list of strings, got {names!r}")
     meta["observation_names"] = list(names)
-    observation_dim = len(names)
-    output_dim = _check_network(layer_list, pairs, observation_dim)
+    return meta
 
+
+def _actor_arrays(
+    kind: str,
+    layer_list: Sequence[Mapping[str, Any]],
+    meta: dict[str, Any],
+    output_dim: int,
+    action_scale: Any,
+    action_bias: Any,
+) -> dict[str, np.ndarray]:
+    """``action_scale``/``action_bias`` of an actor (default: [−1, 1] onto the action bounds); the
+    bounds in ``meta`` become lists."""
+    if list(layer_list[-1]) != ["tanh"]:
+        raise ValueError(f"a {kind} actor's layers must end in tanh (the action is scale·tanh(·) + bias)")
+    for key in ("action_low", "action_high"):
+        if key not in meta:
+            raise ValueError(f"metadata must include {key!r} for a {kind} policy")
+    low = _vector("action_low", meta["action_low"], output_dim)
+    high = _vector("action_high", meta["action_high"], output_dim)
+    if not np.all(low < high):
+        raise ValueError(f"action_low {low.tolist()} must be below action_high {high.tolist()}")
+    meta["action_low"], meta["action_high"] = low.tolist(), high.tolist()
+    scale = (high - low) / 2.0 if action_scale is None else action_scale
+    bias = (high + low) / 2.0 if action_bias is None else action_bias
+    return {
+        "action_scale": _vector("action_scale", scale, output_dim),
+        "action_bias": _vector("action_bias", bias, output_dim),
+    }
+
+
+def _dqn_arrays(meta: dict[str, Any], output_dim: int, action_scale: Any, action_bias: Any) -> dict[str, np.ndarray]:
+    """The ``action_set`` of a DQN policy when the metadata gives one (moved from ``meta`` to an array)."""
+    if action_scale is not None or action_bias is not None:
+        raise ValueError("a DQN policy outputs an action index; action_scale/action_bias do not apply")
     arrays: dict[str, np.ndarray] = {}
-    if kind in ACTOR_KINDS:
-        if list(layer_list[-1]) != ["tanh"]:
-            raise ValueError(f"a {kind} actor's layers must end in tanh (the action is scale·tanh(·) + bias)")
-        for key in ("action_low", "action_high"):
-            if key not in meta:
-                raise ValueError(f"metadata must include {key!r} for a {kind} policy")
-        low = _vector("action_low", meta["action_low"], output_dim)
-        high = _vector("action_high", meta["action_high"], output_dim)
-        if not np.all(low < high):
-            raise ValueError(f"action_low {low.tolist()} must be below action_high {high.tolist()}")
-        meta["action_low"], meta["action_high"] = low.tolist(), high.tolist()
-        scale = (high - low) / 2.0 if action_scale is None else action_scale
-        bias = (high + low) / 2.0 if action_bias is None else action_bias
-        arrays["action_scale"] = _vector("action_scale", scale, output_dim)
-        arrays["action_bias"] = _vector("action_bias", bias, output_dim)
-    else:
-        if action_scale is not None or action_bias is not None:
-            raise ValueError("a DQN policy outputs an action index; action_scale/action_bias do not apply")
-        if meta.get("action_set") is not None:
-            arrays["action_set"] = _vector("action_set", meta.pop("action_set"), output_dim)
-        meta.pop("action_set", None)
-    if (observation_offset is None) != (observation_scale is None):
-        raise ValueError("give observation_offset and observation_scale together")
-    if observation_offset is not None:
-        arrays["observation_offset"] = _vector("observation_offset", observation_offset, observation_dim)
-        arrays["observation_scale"] = _vector("observation_scale", observation_scale, observation_dim)
-        if np.any(arrays["observation_scale"] == 0):
-            raise ValueError("observation_scale must not contain zeros")
+    if meta.get("action_set") is not None:
+        arrays["action_set"] = _vector("action_set", meta.pop("action_set"), output_dim)
+    meta.pop("action_set", None)
+    return arrays
 
+
+def _observation_arrays(offset: Any, scale: Any, observation_dim: int) -> dict[str, np.ndarray]:
+    """The optional observation normalization (the network sees (obs − offset) / scale)."""
+    if (offset is None) != (scale is None):
+        raise ValueError("give observation_offset and observation_scale together")
+    if offset is None:
+        return {}
+    arrays = {
+        "observation_offset": _vector("observation_offset", offset, observation_dim),
+        "observation_scale": _vector("observation_scale", scale, observation_dim),
+    }
+    if np.any(arrays["observation_scale"] == 0):
+        raise ValueError("observation_scale must not contain zeros")
+    return arrays
+
+
+def _header_text(header: Mapping[str, Any], meta: Mapping[str, Any]) -> str:
+    """The header as JSON; metadata may not take a key of the format's own."""
     reserved = {"format", "format_version", "kind", "layers", "observation_dim", "output_dim", "arrays"}
     clash = sorted(reserved & set(meta))
     if clash:
         raise ValueError(f"metadata keys {clash} are reserved by the file format")
-    header = {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "kind": kind,
-        "layers": layer_list,
-        "observation_dim": observation_dim,
-        "output_dim": output_dim,
-        "arrays": sorted(arrays),
-        "rl_hil_version": RL_HIL_VERSION,
-        "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        **meta,
-    }
     try:
-        header_text = json.dumps(header, default=_json_default, allow_nan=False)
+        return json.dumps(header, default=_json_default, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise ValueError(
             f"metadata is not JSON-serializable (finite numbers, strings, lists, mappings): {exc}"
         ) from None
-    arrays["header"] = np.array(header_text)
-    fc_indices = [i for i, layer in enumerate(layer_list) if "fc" in layer]
-    for index, (weight, bias) in zip(fc_indices, pairs):
-        arrays[f"layer_{index}_weight"] = weight
-        arrays[f"layer_{index}_bias"] = bias
-
-    return write_atomically(path, lambda stream: np.savez(stream, **arrays))
 
 
 def weights_from_torch(module: Any) -> tuple[list[dict[str, Any]], list[tuple[np.ndarray, np.ndarray]]]:

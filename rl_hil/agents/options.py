@@ -404,9 +404,7 @@ class SACAgentOptions(ActorCriticOptions):
     )
     critic: CriticNetworkOptions = option(toolbox=None, doc=_TWIN_CRITIC_DOC, factory=CriticNetworkOptions)
     policy_update_frequency: int = option(1, toolbox="PolicyUpdateFrequency", doc="training steps between actor steps")
-    critic_update_frequency: int = option(
-        1, toolbox="CriticUpdateFrequency", doc="training steps between critic steps"
-    )
+    critic_update_frequency: int = option(1, toolbox="CriticUpdateFrequency", doc="training steps between critic steps")
     entropy_weight_options: EntropyWeightOptions = option(
         toolbox="EntropyWeightOptions", doc="entropy temperature α and its tuning", factory=EntropyWeightOptions
     )

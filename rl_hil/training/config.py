@@ -151,4 +151,5 @@ def load_train_config(path: str | Path) -> TrainConfig:
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
 
+
 __all__ = ["TrainConfig", "load_train_config", "load_yaml", "train_config_from_mapping"]

@@ -102,9 +102,7 @@ class EvaluatorOptions:
     evaluation episodes differ from training ones (longer, other starts), e.g. to match validation.
     """
 
-    evaluation_frequency: int = option(
-        100, toolbox="EvaluationFrequency", doc="training episodes between evaluations"
-    )
+    evaluation_frequency: int = option(100, toolbox="EvaluationFrequency", doc="training episodes between evaluations")
     num_episodes: int = option(10, toolbox="NumEpisodes", doc="greedy episodes per evaluation")
     evaluation_statistic_type: str = option(
         "MeanEpisodeReward",

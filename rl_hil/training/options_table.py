@@ -76,4 +76,5 @@ def options_table(cls: type | None = None) -> str:
         lines.append("| " + " | ".join(cell.replace("|", "\\|") for cell in row) + " |")
     return "\n".join(lines)
 
+
 __all__ = ["OPTION_CLASSES", "options_table"]

@@ -266,9 +266,8 @@ class Trainer:
             return self._run(on_episode)
 
     def _run(self, on_episode: Callable[[EpisodeRecord], None] | None) -> TrainResult:
-        cfg, opts, env, agent = self.config, self.config.training_options, self.env, self.agent
+        opts = self.config.training_options
         start = time.monotonic() - self.wall_offset_s
-        window = opts.score_averaging_window_length
         rewards = [r.EpisodeReward for r in self.manager.records]
         steps = [r.EpisodeSteps for r in self.manager.records]
         checkpoint = self.output_dir / "checkpoint.pt"
@@ -279,95 +278,134 @@ class Trainer:
         previous_handler = self._catch_ctrl_c()
         try:
             while self.episode < opts.max_episodes:
-                obs, _ = env.reset(seed=cfg.seed + self.episode)
-                agent.reset_episode()
-                q0 = float(agent.q0(obs))
-                episode_reward = 0.0
-                t = 0
-                for t in range(1, opts.max_steps_per_episode + 1):
-                    action = agent.act(obs, explore=True)
-                    next_obs, reward, terminated, truncated, _ = env.step(action)
-                    truncated = truncated or t == opts.max_steps_per_episode
-                    agent.observe(obs, action, reward, next_obs, terminated, truncated)
-                    diagnostics = agent.update()
-                    self.total_steps += 1
-                    episode_reward += float(reward)
-                    obs = next_obs
-                    if terminated or truncated or self._interrupt:
-                        break
+                episode_reward, episode_steps, q0, diagnostics = self._train_episode()
                 if self._interrupt:
                     status = "interrupted"  # the partial episode is not recorded; the agent state is
                     break
                 self.episode += 1
                 rewards.append(episode_reward)
-                steps.append(t)
+                steps.append(episode_steps)
                 evaluation = self.evaluate() if self._evaluation_due() else None
-                wall = time.monotonic() - start
-                record = EpisodeRecord(
-                    episode=self.episode,
-                    EpisodeReward=episode_reward,
-                    AverageReward=float(np.mean(rewards[-window:])),
-                    EpisodeQ0=q0,
-                    EpisodeSteps=t,
-                    AverageSteps=float(np.mean(steps[-window:])),
-                    TotalAgentSteps=self.total_steps,
-                    WallTime_s=wall,
-                    EvaluationStatistic=evaluation,
-                )
-                self.manager.add(record)
-                if writer is not None:
-                    for key in ("EpisodeReward", "AverageReward", "EpisodeQ0", "EpisodeSteps"):
-                        writer.add_scalar(key, getattr(record, key), self.episode)
-                    if evaluation is not None:
-                        writer.add_scalar("EvaluationStatistic", evaluation, self.episode)
-                    for key, value in diagnostics.items():
-                        writer.add_scalar(f"update/{key}", value, self.total_steps)
-                if bar is not None:
-                    bar.update(1)
-                    self._last_evaluation = evaluation if evaluation is not None else self._last_evaluation
-                    bar.set_postfix(
-                        reward=f"{episode_reward:.1f}", avg=f"{record.AverageReward:.1f}", Q0=f"{q0:.1f}",
-                        steps_per_s=f"{self.total_steps / max(wall, 1e-9):.0f}",
-                        **({} if self._last_evaluation is None else {"eval": f"{self._last_evaluation:.1f}"}),
-                    )  # fmt: skip
-                elif opts.verbose:
-                    shown = "" if evaluation is None else f" evaluation {evaluation:.2f}"
-                    print(f"episode {self.episode}: reward {episode_reward:.2f} average {record.AverageReward:.2f} "
-                          f"Q0 {q0:.2f} steps {t}{shown} ({self.total_steps / max(wall, 1e-9):.0f} steps/s)")  # fmt: skip
+                record = self._record(rewards, steps, q0, evaluation, time.monotonic() - start)
+                self._report(record, diagnostics, writer, bar)
                 if on_episode is not None:
                     on_episode(record)
-                save_value = criterion_value(
-                    opts.save_agent_criteria, rewards, steps, window, self.total_steps, evaluation
-                )
-                if criterion_met(opts.save_agent_criteria, save_value, opts.save_agent_value):
-                    best = save_checkpoint(
-                        self.output_dir / opts.save_agent_directory / f"agent_episode_{self.episode}.pt",
-                        agent, cfg, self.raw_config, self.episode, self.total_steps, wall, include_buffer=False,
-                    )  # fmt: skip
-                stop_value = criterion_value(
-                    opts.stop_training_criteria, rewards, steps, window, self.total_steps, evaluation
-                )
-                stopping = criterion_met(opts.stop_training_criteria, stop_value, opts.stop_training_value)
-                if stopping or self.episode >= opts.max_episodes or self.episode % self.checkpoint_every == 0:
-                    save_checkpoint(checkpoint, agent, cfg, self.raw_config, self.episode, self.total_steps, wall)
+                saved, stopping = self._apply_criteria(rewards, steps, evaluation, checkpoint, record.WallTime_s)
+                best = saved or best
                 if stopping:
                     status = "stopped"
                     break
         finally:
             if status == "interrupted":
-                wall = time.monotonic() - start
-                save_checkpoint(checkpoint, agent, cfg, self.raw_config, self.episode, self.total_steps, wall)
-            if previous_handler is not None:
-                signal.signal(signal.SIGINT, previous_handler)
-                signal.signal(signal.SIGTERM, signal.SIG_DFL)
-            if bar is not None:
-                bar.close()
-            if writer is not None:
-                writer.close()
-            self.manager.draw()
+                self._save(checkpoint, time.monotonic() - start)
+            self._close(previous_handler, bar, writer)
         return TrainResult(
             status, self.episode, self.total_steps, time.monotonic() - start, checkpoint, best, self.manager.records
         )
+
+    def _train_episode(self) -> tuple[float, int, float, dict[str, float]]:
+        """One episode with exploration and an update per step, cut at MaxStepsPerEpisode or by
+        Ctrl-C (``self._interrupt``): (reward, steps, Q0 at the start, the last update's diagnostics)."""
+        opts, env, agent = self.config.training_options, self.env, self.agent
+        obs, _ = env.reset(seed=self.config.seed + self.episode)
+        agent.reset_episode()
+        q0 = float(agent.q0(obs))
+        episode_reward = 0.0
+        diagnostics: dict[str, float] = {}
+        t = 0
+        for t in range(1, opts.max_steps_per_episode + 1):
+            action = agent.act(obs, explore=True)
+            next_obs, reward, terminated, truncated, _ = env.step(action)
+            truncated = truncated or t == opts.max_steps_per_episode
+            agent.observe(obs, action, reward, next_obs, terminated, truncated)
+            diagnostics = agent.update()
+            self.total_steps += 1
+            episode_reward += float(reward)
+            obs = next_obs
+            if terminated or truncated or self._interrupt:
+                break
+        return episode_reward, t, q0, diagnostics
+
+    def _record(
+        self, rewards: list[float], steps: list[int], q0: float, evaluation: float | None, wall: float
+    ) -> EpisodeRecord:
+        """The Episode Manager's record of the episode just ended (the last of ``rewards``/``steps``)."""
+        window = self.config.training_options.score_averaging_window_length
+        record = EpisodeRecord(
+            episode=self.episode,
+            EpisodeReward=rewards[-1],
+            AverageReward=float(np.mean(rewards[-window:])),
+            EpisodeQ0=q0,
+            EpisodeSteps=steps[-1],
+            AverageSteps=float(np.mean(steps[-window:])),
+            TotalAgentSteps=self.total_steps,
+            WallTime_s=wall,
+            EvaluationStatistic=evaluation,
+        )
+        self.manager.add(record)
+        return record
+
+    def _report(self, record: EpisodeRecord, diagnostics: dict[str, float], writer: Any, bar: Any) -> None:
+        """The episode on TensorBoard (when installed), the progress bar, or a printed line (Verbose)."""
+        evaluation, wall = record.EvaluationStatistic, record.WallTime_s
+        if writer is not None:
+            for key in ("EpisodeReward", "AverageReward", "EpisodeQ0", "EpisodeSteps"):
+                writer.add_scalar(key, getattr(record, key), self.episode)
+            if evaluation is not None:
+                writer.add_scalar("EvaluationStatistic", evaluation, self.episode)
+            for key, value in diagnostics.items():
+                writer.add_scalar(f"update/{key}", value, self.total_steps)
+        if bar is not None:
+            bar.update(1)
+            self._last_evaluation = evaluation if evaluation is not None else self._last_evaluation
+            bar.set_postfix(
+                reward=f"{record.EpisodeReward:.1f}", avg=f"{record.AverageReward:.1f}", Q0=f"{record.EpisodeQ0:.1f}",
+                steps_per_s=f"{self.total_steps / max(wall, 1e-9):.0f}",
+                **({} if self._last_evaluation is None else {"eval": f"{self._last_evaluation:.1f}"}),
+            )  # fmt: skip
+        elif self.config.training_options.verbose:
+            shown = "" if evaluation is None else f" evaluation {evaluation:.2f}"
+            print(f"episode {self.episode}: reward {record.EpisodeReward:.2f} average {record.AverageReward:.2f} "
+                  f"Q0 {record.EpisodeQ0:.2f} steps {record.EpisodeSteps}{shown} "
+                  f"({self.total_steps / max(wall, 1e-9):.0f} steps/s)")  # fmt: skip
+
+    def _apply_criteria(
+        self, rewards: list[float], steps: list[int], evaluation: float | None, checkpoint: Path, wall: float
+    ) -> tuple[Path | None, bool]:
+        """After an episode: save the agent when SaveAgentCriteria is met, write the checkpoint when
+        stopping, at MaxEpisodes or every ``checkpoint_every`` episodes; returns (the agent saved or
+        None, whether StopTrainingCriteria is met)."""
+        opts = self.config.training_options
+        window = opts.score_averaging_window_length
+        saved = None
+        save_value = criterion_value(opts.save_agent_criteria, rewards, steps, window, self.total_steps, evaluation)
+        if criterion_met(opts.save_agent_criteria, save_value, opts.save_agent_value):
+            saved = self._save(
+                self.output_dir / opts.save_agent_directory / f"agent_episode_{self.episode}.pt",
+                wall,
+                include_buffer=False,
+            )
+        stop_value = criterion_value(opts.stop_training_criteria, rewards, steps, window, self.total_steps, evaluation)
+        stopping = criterion_met(opts.stop_training_criteria, stop_value, opts.stop_training_value)
+        if stopping or self.episode >= opts.max_episodes or self.episode % self.checkpoint_every == 0:
+            self._save(checkpoint, wall)
+        return saved, stopping
+
+    def _save(self, path: Path, wall: float, include_buffer: bool = True) -> Path:
+        return save_checkpoint(
+            path, self.agent, self.config, self.raw_config, self.episode, self.total_steps, wall, include_buffer
+        )
+
+    def _close(self, previous_handler: Any, bar: Any, writer: Any) -> None:
+        """Give the signals back, close the bar and the TensorBoard writer, draw the figure."""
+        if previous_handler is not None:
+            signal.signal(signal.SIGINT, previous_handler)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        if bar is not None:
+            bar.close()
+        if writer is not None:
+            writer.close()
+        self.manager.draw()
 
     def _evaluation_due(self) -> bool:
         return self.evaluator is not None and self.episode % self.evaluator.evaluation_frequency == 0
