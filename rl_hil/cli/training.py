@@ -17,8 +17,8 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from rl_hil.agents.options import load_train_config, load_yaml
     from rl_hil.config.checks import ConfigError
+    from rl_hil.training.config import load_train_config, load_yaml
     from rl_hil.training.deploy import export_checkpoint, save_agent
     from rl_hil.training.trainer import Trainer
 
