@@ -23,18 +23,22 @@ _TYPES = {
     float: ParameterType.PARAMETER_DOUBLE,
     str: ParameterType.PARAMETER_STRING,
 }
+_ARRAY_TYPES = {float: ParameterType.PARAMETER_DOUBLE_ARRAY, str: ParameterType.PARAMETER_STRING_ARRAY}
 
 
 def descriptor(parameter: Parameter) -> ParameterDescriptor:
     """The ``ParameterDescriptor`` of one parameter: type, description with unit, range."""
     unit = f" [{parameter.unit}]" if parameter.unit else ""
-    kwargs: dict[str, Any] = {"type": _TYPES[parameter.type], "description": parameter.description + unit}
+    item = parameter.item_type
+    kind = _ARRAY_TYPES[item] if item is not None else _TYPES[parameter.type]
+    kwargs: dict[str, Any] = {"type": kind, "description": parameter.description + unit}
+    scalar = item or parameter.type
     if parameter.low is not None or parameter.high is not None:
-        if parameter.type is float:
+        if scalar is float:
             low = -sys.float_info.max if parameter.low is None else float(parameter.low)
             high = sys.float_info.max if parameter.high is None else float(parameter.high)
             kwargs["floating_point_range"] = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
-        elif parameter.type is int:
+        elif scalar is int:
             low = -(2**63) if parameter.low is None else int(parameter.low)
             high = 2**63 - 1 if parameter.high is None else int(parameter.high)
             kwargs["integer_range"] = [IntegerRange(from_value=low, to_value=high, step=1)]
@@ -44,11 +48,16 @@ def descriptor(parameter: Parameter) -> ParameterDescriptor:
 
 
 def declare(node: Node, parameters: Iterable[Parameter]) -> None:
-    """Declare every parameter on ``node`` with its default and descriptor."""
+    """Declare every parameter on ``node`` with its default and descriptor (an array as a list)."""
     for p in parameters:
-        node.declare_parameter(p.name, p.default, descriptor(p))
+        default = list(p.default) if isinstance(p.default, tuple) else p.default
+        node.declare_parameter(p.name, default, descriptor(p))
 
 
 def values(node: Node, parameters: Iterable[Parameter]) -> dict[str, Any]:
-    """``{name: value}`` of the declared parameters, as the node holds them now."""
-    return {p.name: node.get_parameter(p.name).value for p in parameters}
+    """``{name: value}`` of the declared parameters, as the node holds them now (arrays as tuples)."""
+    found = {}
+    for p in parameters:
+        value = node.get_parameter(p.name).value
+        found[p.name] = tuple(value) if p.item_type is not None and value is not None else value
+    return found

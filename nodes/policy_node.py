@@ -8,9 +8,10 @@ repetition, arm limit, finiteness, voltage band, deadline, staleness, latching, 
 a time through :func:`rl_hil.runtime.policy_step.policy_step` — the same function the in-process lockstep loop
 calls; it decides nothing itself.
 
-Per sample: raw a = actor output, V_actor = 12·a, n = exploration noise, command = the safety
-decision: the voltage band judges V_actor (noise on a saturated actor is not a faulty actor), the
-clamp bounds V_actor + n to ±min(saturation_v, voltage_band_v), a latched cutoff sends 0 V whatever the noise. ``policy/detail`` carries
+Per sample: raw a = actor output, V_actor = V_max·a (V_max the policy's plant limit, the wire
+protocol's VOLTAGE_LIMIT_V), n = exploration noise, command = the safety decision: the voltage band
+judges V_actor (noise on a saturated actor is not a faulty actor), the clamp bounds V_actor + n to
+±min(saturation_v, voltage_band_v), a latched cutoff sends 0 V whatever the noise. ``policy/detail`` carries
 [stamp, a, requested V = V_actor + n (before the clamp), command V, cutoff code]; a is the actor's
 own output, so offline replay through the same actor reproduces it whatever the noise was.
 
@@ -26,24 +27,10 @@ Lifecycle
   latched cutoff survives all of it — deactivate/activate, cleanup/configure, another policy file —
   and only ``~/rearm`` clears it: the new policy starts at 0 V if the old one was cut off.
 
-Parameters (read at configure; changes take effect at the next configure)
-| name                      | type   | default | meaning                                                            |
-| ------------------------- | ------ | ------- | ------------------------------------------------------------------ |
-| policy_file               | string | ""      | exported actor (``.npz``), relative paths from the working dir     |
-| control_rate_hz           | double | 100.0   | must equal 1 / the policy's sample time                            |
-| arm_limit_deg             | double | 150.0   | \\|θ\\| beyond it cuts off [deg]                                   |
-| voltage_band_v            | double | 12.0    | \\|actor's V\\| beyond it cuts off [V] (exploration noise excluded) |
-| saturation_v              | double | 12.0    | commands clamped to ±this [V]; at most the plant profile's limit   |
-| max_sample_gap_s          | double | 0.05    | gap (arrivals, stamps, the node's own checks) → ``stale_sample`` [s]|
-| deadline_s                | double | 0.01    | a command older than this is late: counted, not a fault [s]        |
-| hard_deadline_s           | double | 0.05    | one command older than this → ``missed_deadline`` [s]              |
-| late_commands_to_cutoff   | int    | 10      | late commands in a row → ``missed_deadline`` (1..10000)            |
-| command_key_file          | string | ""      | the run's command key (0600): commands are signed for the plant    |
-| diagnostics_period_s      | double | 1.0     | period of the diagnostics message [s]                              |
-| exploration_std_v         | double | 0.0     | stationary std of the exploration noise [V] (0..3); 0 = off        |
-| exploration_max_v         | double | 2.0     | hard bound on \\|noise\\| [V] (0..6)                               |
-| exploration_correlation_s | double | 0.05    | the noise's time constant τ [s] (0..10); 0 = white                 |
-| exploration_seed          | int    | 0       | seed of the noise (0..2³¹−1); the same noise after each configure  |
+Parameters: read at configure; changes take effect at the next configure. Their names, defaults,
+ranges and meanings are in docs/parameters.md ("policy_node"), generated from their one declaration
+(:data:`rl_hil.loop.node_parameters.POLICY_NODE_PARAMETERS`: the node's own options, the safety
+limits and the exploration options).
 """
 
 from __future__ import annotations
@@ -59,7 +46,6 @@ from pathlib import Path
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.signals import SignalHandlerOptions
@@ -67,12 +53,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from rl_hil.config.parameters import from_values
+from rl_hil.loop.node_parameters import POLICY_NODE_PARAMETERS, PolicyNodeOptions
 from rl_hil.loop.realtime import freeze_heap, request_realtime
-from rl_hil.runtime.exploration import ExplorationNoise
+from rl_hil.runtime.exploration import ExplorationNoise, ExplorationOptions
 from rl_hil.runtime.policy_runtime import PolicyRuntime
 from rl_hil.runtime.policy_step import policy_step
 from rl_hil.safety.command_auth import FLAG_CUTOFF, CommandSigner, read_key_file, unsigned_tag
-from rl_hil.safety.cutoffs import Decision, SafetyLimits, SafetyMonitor, cutoff_code
+from rl_hil.safety.cutoffs import Decision, SafetyLimits, SafetyMonitor, check_saturation, cutoff_code
 from rl_hil_nodes.messages import (
     DIAGNOSTICS_TOPIC,
     JOINT_NAMES,
@@ -87,30 +75,11 @@ from rl_hil_nodes.messages import (
     valid_stamp,
     voltage_command,
 )
+from rl_hil_nodes.parameters import declare
+from rl_hil_nodes.parameters import values as parameter_values
 from rl_hil_nodes.spinning import spin_until, wait_for_matches
 
 NODE_NAME = "policy_node"
-
-# (name, default, low, high, description) of the double parameters; ranges are enforced by rclpy
-# when a value is set, and again by SafetyLimits / PolicyRuntime at configure.
-_DOUBLE_PARAMETERS = (
-    ("control_rate_hz", 100.0, 1.0, 2000.0, "loop rate [Hz]; must equal 1 / the policy's sample time"),
-    ("arm_limit_deg", 150.0, 1.0, 180.0, "|arm angle| beyond this cuts off [deg]"),
-    ("voltage_band_v", 12.0, 0.1, 24.0, "|requested voltage| beyond this cuts off [V]"),
-    ("saturation_v", 12.0, 0.1, 24.0, "commands are clamped to +-this [V] (at most the policy's plant limit)"),
-    ("max_sample_gap_s", 0.05, 0.001, 10.0, "gap between samples (arrivals, stamps) or the node's own checks before a stale_sample cutoff [s]"),
-    ("deadline_s", 0.01, 0.0001, 1.0, "a command older than this (from the sample's publication) is late: counted [s]; one period at 100 Hz"),
-    ("hard_deadline_s", 0.05, 0.0001, 1.0, "a single command older than this cuts off as missed_deadline [s]"),
-    ("diagnostics_period_s", 1.0, 0.01, 60.0, "period of the diagnostics message [s]"),
-    ("exploration_std_v", 0.0, 0.0, 3.0, "stationary std of the exploration noise on the actor's volts [V]; 0 = off"),
-    ("exploration_max_v", 2.0, 0.0, 6.0, "hard bound on |exploration noise| [V]"),
-    ("exploration_correlation_s", 0.05, 0.0, 10.0, "time constant of the exploration noise [s]; 0 = white"),
-)
-LATE_COMMANDS_MAX = 10_000
-"""Largest ``late_commands_to_cutoff`` accepted."""
-SEED_MAX = 2**31 - 1
-"""Largest ``exploration_seed`` accepted."""
-
 
 def _stamp_from_nanoseconds(nanoseconds: int) -> Time:
     """A stamp from integer nanoseconds (exact, unlike going through float seconds)."""
@@ -130,57 +99,8 @@ class PolicyNode(LifecycleNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self.declare_parameter(
-            "policy_file",
-            "",
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_STRING, description="exported actor (.npz) to run"
-            ),
-        )
-        self.declare_parameter(
-            "recorded",
-            False,
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_BOOL,
-                description="a recorder takes voltage_command and policy/detail: activate waits (<= 5 s) until it matched",
-            ),
-        )
-        for name, default, low, high, description in _DOUBLE_PARAMETERS:
-            self.declare_parameter(
-                name,
-                default,
-                ParameterDescriptor(
-                    type=ParameterType.PARAMETER_DOUBLE,
-                    description=description,
-                    floating_point_range=[FloatingPointRange(from_value=low, to_value=high, step=0.0)],
-                ),
-            )
-        self.declare_parameter(
-            "late_commands_to_cutoff",
-            10,
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_INTEGER,
-                description="late commands in a row that cut off as missed_deadline",
-                integer_range=[IntegerRange(from_value=1, to_value=LATE_COMMANDS_MAX, step=1)],
-            ),
-        )
-        self.declare_parameter(
-            "command_key_file",
-            "",
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_STRING,
-                description="the run's command key file (mode 0600): commands are signed for the plant; empty: unsigned",
-            ),
-        )
-        self.declare_parameter(
-            "exploration_seed",
-            0,
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_INTEGER,
-                description="seed of the exploration noise (the same seed gives the same noise after each configure)",
-                integer_range=[IntegerRange(from_value=0, to_value=SEED_MAX, step=1)],
-            ),
-        )
+        # Ranges are enforced by rclpy when a value is set, and again by the dataclasses at configure.
+        declare(self, POLICY_NODE_PARAMETERS)
         self.runtime: PolicyRuntime | None = None
         self.signer: CommandSigner | None = None
         self.monitor: SafetyMonitor | None = None
@@ -215,38 +135,19 @@ class PolicyNode(LifecycleNode):
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
-            values = {name: self.get_parameter(name).value for name, *_ in _DOUBLE_PARAMETERS}
-            policy_file = self.get_parameter("policy_file").value
+            values = parameter_values(self, POLICY_NODE_PARAMETERS)
+            options = from_values(PolicyNodeOptions, values)
+            policy_file = options.policy_file
             if not policy_file:
                 raise ValueError("parameter policy_file is empty: give the exported policy (.npz) to run")
             if not Path(policy_file).is_file():  # checked here so that the message names the parameter
                 raise ValueError(f"parameter policy_file: {policy_file!r} does not exist or is not a file")
-            limits = SafetyLimits(
-                arm_limit_rad=math.radians(values["arm_limit_deg"]),
-                voltage_band_v=values["voltage_band_v"],
-                saturation_v=values["saturation_v"],
-                max_sample_gap_s=values["max_sample_gap_s"],
-                deadline_s=values["deadline_s"],
-                hard_deadline_s=values["hard_deadline_s"],
-                late_commands_to_cutoff=self.get_parameter("late_commands_to_cutoff").value,
-            )
-            key_file = self.get_parameter("command_key_file").value
+            limits = from_values(SafetyLimits, values)
+            key_file = options.command_key_file
             signer = CommandSigner(read_key_file(Path(key_file))) if key_file else None
-            runtime = PolicyRuntime.load(
-                Path(policy_file), control_rate_hz=values["control_rate_hz"], joint_names=JOINT_NAMES
-            )
-            if limits.saturation_v > runtime.voltage_limit_v:
-                raise ValueError(
-                    f"parameter saturation_v {limits.saturation_v} V exceeds the policy's plant limit "
-                    f"{runtime.voltage_limit_v} V"
-                )
-            exploration = ExplorationNoise(
-                std_v=values["exploration_std_v"],
-                max_v=values["exploration_max_v"],
-                correlation_time_s=values["exploration_correlation_s"],
-                sample_time_s=runtime.sample_time_s,
-                seed=self.get_parameter("exploration_seed").value,
-            )
+            runtime = PolicyRuntime.load(Path(policy_file), control_rate_hz=options.control_rate_hz, joint_names=JOINT_NAMES)
+            check_saturation(limits, runtime.voltage_limit_v, "parameter saturation_v")
+            exploration = from_values(ExplorationOptions, values).noise(runtime.sample_time_s)
         except (ValueError, TypeError) as error:  # ConfigError is a ValueError
             self.get_logger().error(f"configure failed: {error}")
             return TransitionCallbackReturn.FAILURE
@@ -260,7 +161,7 @@ class PolicyNode(LifecycleNode):
         self.commands_published = 0
         self.details_published = 0
         self.action_errors = 0
-        self._diagnostics_period_s = values["diagnostics_period_s"]
+        self._diagnostics_period_s = options.diagnostics_period_s
         self._command_pub = self.create_publisher(JointState, VOLTAGE_COMMAND_TOPIC, LOOP_QOS)
         self._detail_pub = self.create_publisher(Float64MultiArray, POLICY_DETAIL_TOPIC, RECORD_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, RECORD_QOS)

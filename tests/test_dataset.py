@@ -32,7 +32,7 @@ def bags(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("bags")
     plain = lockstep_bag(root / "plain", episode_s=2.5, seed=1)  # swings up after about 1.8 s
     assert plain[0].cutoff is None and plain[0].steps == 250 and plain[0].time_to_upright_s is not None
-    arm = lockstep_bag(root / "arm", episode_s=2.0, safety=SafetyLimits(arm_limit_rad=0.5))
+    arm = lockstep_bag(root / "arm", episode_s=2.0, safety=SafetyLimits(arm_limit_deg=math.degrees(0.5)))
     assert arm[0].cutoff == "arm_limit"
     noisy = lockstep_bag(root / "noisy", episode_s=0.5, exploration_std_v=0.5, safety=SafetyLimits(voltage_band_v=14.0))
     assert noisy[0].cutoff is None

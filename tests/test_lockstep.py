@@ -183,7 +183,7 @@ def devices(monkeypatch):
 
 def test_arm_limit_cutoff_latches_zeroes_and_ends_the_episode_after_the_tail(devices):
     recorder = Recorder()
-    cfg = config(safety={"arm_limit_rad": math.radians(20.0)})
+    cfg = config(safety={"arm_limit_deg": 20.0})
     (result,) = run_episodes(cfg, 1, 5.0, seed=0, recorder=recorder)
     assert result.cutoff == "arm_limit" and not result.held_to_end
     codes = [d[4] for d in recorder.details]

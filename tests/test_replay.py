@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import subprocess
 import sys
@@ -21,7 +22,7 @@ from rl_hil.data.loop_bag import read_loop_bag
 from rl_hil.safety.cutoffs import SafetyLimits, cutoff_code
 from rl_hil.sim2real.replay import REPORT_JSON, REPORT_PNG, ReplayError, replay
 
-ARM_LIMITS = SafetyLimits(arm_limit_rad=0.5)
+ARM_LIMITS = SafetyLimits(arm_limit_deg=math.degrees(0.5))
 CHECKPOINT = REPO / "models" / "ddpg_qube" / "agent.pt"
 
 

@@ -42,7 +42,7 @@ def test_limits_defaults_and_validation():
     limits = SafetyLimits()
     assert limits.arm_limit_rad == pytest.approx(math.radians(150.0))
     assert (limits.voltage_band_v, limits.saturation_v) == (12.0, 12.0)
-    bad = (("deadline_s", 0.0), ("saturation_v", -1.0), ("max_sample_gap_s", math.nan), ("arm_limit_rad", "2"))
+    bad = (("deadline_s", 0.0), ("saturation_v", -1.0), ("max_sample_gap_s", math.nan), ("arm_limit_deg", "2"))
     for field, value in bad:
         with pytest.raises(ConfigError, match=f"SafetyLimits.{field}"):
             SafetyLimits(**{field: value})

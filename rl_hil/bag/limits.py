@@ -27,6 +27,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
+from rl_hil.config.parameters import check_range, parameter
+
 from .topics import absolute_topic
 from .writer import MCAP_MESSAGE_RECORD_OVERHEAD_BYTES
 
@@ -64,6 +66,55 @@ class RecordLimits:
         _check_bound("max_rate_hz", self.max_rate_hz, integer=False)
         _check_bound("max_bandwidth_bytes_s", self.max_bandwidth_bytes_s, integer=False)
         _check_bound("max_bag_bytes", self.max_bag_bytes, integer=True)
+
+
+_DEFAULT_LIMITS = RecordLimits()
+
+
+@dataclass(frozen=True)
+class RecordLimitOptions:
+    """The recorder node's parameters for :class:`RecordLimits`, in kB/MB, 0 = no limit (docs/parameters.md).
+
+    The defaults are :class:`RecordLimits`'s, in these units; :meth:`limits` converts back.
+    """
+
+    max_message_size_kb: float = parameter(
+        _DEFAULT_LIMITS.max_message_bytes / 1e3,
+        "drop a message whose CDR payload is larger (kB = 10^3 B); 0 = no limit",
+        unit="kB",
+        low=0.0,
+        high=1e6,
+    )
+    max_topic_rate_hz: float = parameter(
+        _DEFAULT_LIMITS.max_rate_hz, "per topic, drop past this many messages/s (over 1 s); 0 = no limit", unit="Hz", low=0.0, high=1e6
+    )
+    max_topic_bandwidth_mb_s: float = parameter(
+        _DEFAULT_LIMITS.max_bandwidth_bytes_s / 1e6,
+        "per topic, drop past this many MB/s of payload (over 1 s); 0 = no limit",
+        unit="MB/s",
+        low=0.0,
+        high=1e4,
+    )
+    max_bag_size_mb: float = parameter(
+        _DEFAULT_LIMITS.max_bag_bytes / 1e6,
+        "drop every message once the bag's messages reach this many MB (10^6 B); 0 = no limit",
+        unit="MB",
+        low=0.0,
+        high=1e9,
+    )
+
+    def __post_init__(self) -> None:
+        check_range(self)
+
+    def limits(self) -> RecordLimits:
+        """The bounds in bytes (a 0 here is ``None``: no limit; a bound is never below 1 B)."""
+        message_kb, bag_mb = self.max_message_size_kb, self.max_bag_size_mb
+        return RecordLimits(
+            max_message_bytes=max(1, round(message_kb * 1e3)) if message_kb else None,
+            max_rate_hz=self.max_topic_rate_hz or None,
+            max_bandwidth_bytes_s=self.max_topic_bandwidth_mb_s * 1e6 or None,
+            max_bag_bytes=max(1, round(bag_mb * 1e6)) if bag_mb else None,
+        )
 
 
 class _Bucket:

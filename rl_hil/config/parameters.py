@@ -33,6 +33,8 @@ METADATA_KEY = "rl_hil.parameter"
 """Key of a field's metadata under which :func:`parameter` stores its :class:`Parameter`."""
 
 _TYPES = (bool, int, float, str)
+_ARRAY_ITEM_TYPES = (float, str)
+"""Item types of an array parameter (a tuple default): ROS 2 ``double[]`` and ``string[]``."""
 
 
 @dataclass(frozen=True)
@@ -49,12 +51,35 @@ class Parameter:
 
     @property
     def type(self) -> type:
-        """bool, int, float or str: the type of the default (an int default means an integer parameter)."""
+        """bool, int, float, str or tuple: the type of the default (an int default means an integer
+        parameter, a tuple an array of :attr:`item_type`)."""
         return type(self.default)
 
+    @property
+    def item_type(self) -> type | None:
+        """float or str for an array parameter (the type of its default's items), else None."""
+        if not isinstance(self.default, tuple):
+            return None
+        return type(self.default[0]) if self.default else str
+
+    @property
+    def type_name(self) -> str:
+        """``bool``, ``int``, ``float``, ``str``, ``float[]`` or ``str[]``."""
+        item = self.item_type
+        return f"{item.__name__}[]" if item is not None else self.type.__name__
+
     def check(self, value: Any, owner: str = "") -> Any:
-        """``value`` as this parameter's type, or :class:`ConfigError` naming ``owner.name``."""
+        """``value`` as this parameter's type, or :class:`ConfigError` naming ``owner.name``.
+
+        An array parameter takes a list or tuple and returns a tuple; each item is checked as a
+        scalar of the item type against the same range."""
         where = f"{owner}.{self.name}" if owner else self.name
+        item = self.item_type
+        if item is not None:
+            if not isinstance(value, (list, tuple)):
+                raise ConfigError(f"{where} must be a list of {item.__name__}, got {value!r}")
+            scalar = dataclasses.replace(self, default=item())
+            return tuple(scalar.check(entry, where) for entry in value)
         kind = self.type
         if kind is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
@@ -93,8 +118,12 @@ def parameter(
     choices: tuple[str, ...] = (),
 ) -> Any:
     """A dataclass field with ``default`` that declares a user-settable parameter (see the module)."""
-    if type(default) not in _TYPES:
-        raise TypeError(f"a parameter's default must be bool, int, float or str, got {default!r}")
+    if isinstance(default, tuple):
+        kinds = {type(item) for item in default}
+        if len(kinds) > 1 or not kinds <= set(_ARRAY_ITEM_TYPES):
+            raise TypeError(f"an array parameter's default must be a tuple of floats or of strs, got {default!r}")
+    elif type(default) not in _TYPES:
+        raise TypeError(f"a parameter's default must be bool, int, float, str or a tuple, got {default!r}")
     info = Parameter("", default, description, unit, low, high, tuple(choices))
     return dataclasses.field(default=default, metadata={METADATA_KEY: info})
 
@@ -116,6 +145,27 @@ def check_range(owner: Any) -> None:
         value = p.check(getattr(owner, p.name), name)
         if value is not getattr(owner, p.name):  # an int given for a float: store the float
             object.__setattr__(owner, p.name, value)
+
+
+def union(*groups: Iterable[Parameter]) -> tuple[Parameter, ...]:
+    """The parameters of several dataclasses as one set (a node's), in order.
+
+    A name may come twice only with the same declaration (two configs fed from one node parameter);
+    a name declared twice differently is a :class:`ConfigError`: one parameter, one declaration.
+    """
+    merged: dict[str, Parameter] = {}
+    for group in groups:
+        for p in group:
+            if p.name in merged and merged[p.name] != p:
+                raise ConfigError(f"parameter {p.name} is declared twice, differently: {merged[p.name]} and {p}")
+            merged.setdefault(p.name, p)
+    return tuple(merged.values())
+
+
+def from_values(cls: type, values: Mapping[str, Any]) -> Any:
+    """``cls(...)`` from the entries of ``values`` that are parameters ``cls`` declares (a node's
+    values hold several dataclasses' parameters; each takes its own, the others are ignored)."""
+    return cls(**{p.name: values[p.name] for p in declared(cls) if p.name in values})
 
 
 def defaults(parameters: Iterable[Parameter]) -> dict[str, Any]:
@@ -141,10 +191,17 @@ def markdown_table(parameters: Iterable[Parameter]) -> str:
     """The docs table of a set of parameters: name, type, default, range, unit, meaning."""
     rows = ["| name | type | default | range | unit | meaning |", "| --- | --- | --- | --- | --- | --- |"]
     for p in parameters:
-        default = f'"{p.default}"' if isinstance(p.default, str) else _number_text(p.default)
         meaning = p.description.replace("|", "\\|")
-        rows.append(f"| `{p.name}` | {p.type.__name__} | {default} | {p.range_text()} | {p.unit} | {meaning} |")
+        rows.append(f"| `{p.name}` | {p.type_name} | {_value_text(p.default)} | {p.range_text()} | {p.unit} | {meaning} |")
     return "\n".join(rows) + "\n"
+
+
+def _value_text(value: Any) -> str:
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_value_text(item) for item in value) + "]"
+    return _number_text(value)
 
 
 def _number_text(value: Any) -> str:

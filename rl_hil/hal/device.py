@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rl_hil.config.checks import ConfigError, from_mapping, require_positive
+from rl_hil.config.parameters import check_range, parameter
 from rl_hil.hal.errors import DeviceFaultError, DeviceTimeoutError, NotOpenError, ProtocolError
 from rl_hil.hal.host_protocol import CommandSequencer, LinkCounters, SampleAssembler
 from rl_hil.hal.sample import DeviceSample
@@ -74,9 +75,10 @@ class DeviceConfig:
     """Registered backend name: ``sim`` (in-process virtual QUBE, simulated clock) or ``can``."""
     voltage_limit_v: float = MAX_VOLTAGE_V
     """|V| is clamped to this before any backend sees it (≤ 12 V)."""
-    read_timeout_s: float = 0.05
-    max_sample_age_s: float = 0.05
-    """``read`` refuses a sample whose transport age (``DeviceSample.age_s``) exceeds this."""
+    read_timeout_s: float = parameter(0.05, "HAL read timeout: no sample for this long is a fault", unit="s", low=0.001, high=1.0)
+    max_sample_age_s: float = parameter(
+        0.05, "read refuses a sample whose transport age (DeviceSample.age_s) exceeds this", unit="s", low=0.001, high=1.0
+    )
     velocity_window_s: float = 0.01
     raise_on_fault: bool = True
     """``read`` raises DeviceFaultError (with the sample attached) when the board reports a fault."""
@@ -89,9 +91,8 @@ class DeviceConfig:
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ConfigError(f"DeviceConfig.backend {self.backend!r} is not registered; known: {sorted(BACKENDS)}")
-        require_positive(
-            self, "voltage_limit_v", "read_timeout_s", "max_sample_age_s", "velocity_window_s", "enable_timeout_s"
-        )
+        check_range(self)
+        require_positive(self, "voltage_limit_v", "velocity_window_s", "enable_timeout_s")
         if self.voltage_limit_v > MAX_VOLTAGE_V:
             raise ConfigError(f"DeviceConfig.voltage_limit_v must be <= {MAX_VOLTAGE_V}, got {self.voltage_limit_v}")
         if not isinstance(self.can, CanConfig):

@@ -92,7 +92,7 @@ from rl_hil.plants.qube import wrap_angle
 from rl_hil.runtime.exploration import ExplorationNoise
 from rl_hil.runtime.policy_runtime import PolicyRuntime
 from rl_hil.runtime.policy_step import StepOutcome, policy_step
-from rl_hil.safety.cutoffs import SafetyLimits, SafetyMonitor, cutoff_code
+from rl_hil.safety.cutoffs import SafetyLimits, SafetyMonitor, check_saturation, cutoff_code
 
 EPISODE_GAP_S = 1.0
 """Least device-time gap between the last sample of an episode and the first of the next [s]."""
@@ -320,11 +320,7 @@ def run_episodes(
     runtime = PolicyRuntime.load(
         Path(config.policy_file), control_rate_hz=config.control_rate_hz, joint_names=JOINT_NAMES
     )
-    if config.safety.saturation_v > runtime.voltage_limit_v:
-        raise ConfigError(
-            f"LockstepConfig.safety.saturation_v {config.safety.saturation_v} V exceeds the policy's plant limit "
-            f"{runtime.voltage_limit_v} V"
-        )
+    check_saturation(config.safety, runtime.voltage_limit_v, "LockstepConfig.safety.saturation_v")
     exploration = ExplorationNoise(
         config.exploration_std_v,
         config.exploration_max_v,

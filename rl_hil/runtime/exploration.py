@@ -30,10 +30,12 @@ from __future__ import annotations
 
 import math
 import numbers
+from dataclasses import dataclass
 
 import numpy as np
 
 from rl_hil.config.checks import ConfigError, require_non_negative, require_positive
+from rl_hil.config.parameters import check_range, parameter
 
 
 class ExplorationNoise:
@@ -96,4 +98,34 @@ class ExplorationNoise:
         )
 
 
-__all__ = ["ExplorationNoise"]
+@dataclass(frozen=True)
+class ExplorationOptions:
+    """The exploration noise of a deployment: the policy node's parameters of the same names
+    (docs/parameters.md); :meth:`noise` makes the :class:`ExplorationNoise` for one control period."""
+
+    exploration_std_v: float = parameter(
+        0.0, "stationary std σ of the exploration noise on the actor's volts; 0 = off", unit="V", low=0.0, high=3.0
+    )
+    exploration_max_v: float = parameter(2.0, "hard bound on |exploration noise|", unit="V", low=0.0, high=6.0)
+    exploration_correlation_s: float = parameter(
+        0.05, "time constant τ of the exploration noise; 0 = white", unit="s", low=0.0, high=10.0
+    )
+    exploration_seed: int = parameter(
+        0, "seed of the exploration noise: the same noise after each configure", low=0, high=2**31 - 1
+    )
+
+    def __post_init__(self) -> None:
+        check_range(self)
+
+    def noise(self, sample_time_s: float) -> ExplorationNoise:
+        """The noise these options describe, sampled every ``sample_time_s`` [s]."""
+        return ExplorationNoise(
+            std_v=self.exploration_std_v,
+            max_v=self.exploration_max_v,
+            correlation_time_s=self.exploration_correlation_s,
+            sample_time_s=sample_time_s,
+            seed=self.exploration_seed,
+        )
+
+
+__all__ = ["ExplorationNoise", "ExplorationOptions"]

@@ -68,7 +68,9 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from rl_hil.config.checks import ConfigError, require_in_range, require_int
+from rl_hil.config.checks import ConfigError
+from rl_hil.config.parameters import check_range, parameter
+from rl_hil.wire.protocol import VOLTAGE_LIMIT_V
 
 REJECT_REASONS = (
     "malformed", "non_finite", "over_limit", "disarmed", "late", "unknown_stamp", "duplicate", "out_of_order",
@@ -92,32 +94,39 @@ worth applying, and the bound keeps the set of tracked samples small (1000 at 1 
 
 @dataclass(frozen=True)
 class CommandGateConfig:
-    voltage_limit_v: float = 12.0
-    """Largest |V| a command may ask for [V]; (0, 12]."""
-    command_max_age_s: float = 0.02
-    """A command may answer a sample at most this much device time older than the newest
-    published sample [s]; [0, 1]. 0 accepts only commands answering the newest sample."""
-    missing_commands_to_zero: int = 1
-    """Consecutive samples without a command after which the node writes 0 V itself (>= 1)."""
-    require_arm: bool = True
-    """Commands pass only after :meth:`CommandGate.arm` (the supervisor's call), and the gate
-    disarms itself as "Arming" says; False: armed from the start and never disarmed (the freshness
-    rules alone, for a plant driven by hand)."""
-    max_command_gap_s: float = 0.05
-    """Longest device time without an accepted command before the gate disarms [s]; (0, 1]. The
-    default is the board's 50 ms watchdog."""
+    """The gate's rules; the plant node's parameters of the same names (docs/parameters.md)."""
+
+    voltage_limit_v: float = parameter(
+        VOLTAGE_LIMIT_V, "largest |V| a command may ask for (> 0), and the HAL clamp", unit="V", low=0.0, high=VOLTAGE_LIMIT_V
+    )
+    command_max_age_s: float = parameter(
+        0.02,
+        "a command may answer a sample at most this much device time older than the newest published sample; "
+        "0 accepts only commands answering the newest",
+        unit="s",
+        low=0.0,
+        high=MAX_COMMAND_AGE_S,
+    )
+    missing_commands_to_zero: int = parameter(
+        1, "consecutive samples without a command after which the node writes 0 V itself", low=1, high=1000
+    )
+    require_arm: bool = parameter(
+        True,
+        "commands pass only after ~/arm (CommandGate.arm, the supervisor's call), and the gate disarms itself "
+        "(see Arming); false: armed from the start and never disarmed (a plant driven by hand)",
+    )
+    max_command_gap_s: float = parameter(
+        0.05,
+        "longest device time without an accepted command before the gate disarms (the board's 50 ms watchdog)",
+        unit="s",
+        low=0.001,
+        high=MAX_COMMAND_AGE_S,
+    )
 
     def __post_init__(self) -> None:
-        require_in_range(self, "voltage_limit_v", 0.0, 12.0)
+        check_range(self)
         if self.voltage_limit_v <= 0.0:
             raise ConfigError(f"CommandGateConfig.voltage_limit_v must be > 0, got {self.voltage_limit_v!r}")
-        require_in_range(self, "command_max_age_s", 0.0, MAX_COMMAND_AGE_S)
-        require_int(self, "missing_commands_to_zero", minimum=1)
-        require_in_range(self, "max_command_gap_s", 0.0, MAX_COMMAND_AGE_S)
-        if self.max_command_gap_s <= 0.0:
-            raise ConfigError(f"CommandGateConfig.max_command_gap_s must be > 0, got {self.max_command_gap_s!r}")
-        if not isinstance(self.require_arm, bool):
-            raise ConfigError(f"CommandGateConfig.require_arm must be a bool, got {self.require_arm!r}")
 
 
 class GateDecision(NamedTuple):

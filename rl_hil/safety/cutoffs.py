@@ -5,7 +5,7 @@ Pure (no ROS): the policy node feeds it what it sees and publishes what it decid
 
 | reason                    | condition (checked on every sample unless noted)                          |
 | ------------------------- | ------------------------------------------------------------------------- |
-| ``arm_limit``             | \\|θ\\| > ``arm_limit_rad`` (θ as in :mod:`rl_hil.plants.qube`, 0 = centre)   |
+| ``arm_limit``             | \\|θ\\| > ``arm_limit_deg`` (θ as in :mod:`rl_hil.plants.qube`, 0 = centre)   |
 | ``voltage_band``          | \\|requested V\\| > ``voltage_band_v`` (the actor asked for more than the band) |
 | ``non_finite_observation``| θ, α, θ̇ or α̇ is NaN/inf (or the message could not be decoded)            |
 | ``non_finite_action``     | the actor output or the requested voltage is NaN/inf                      |
@@ -59,7 +59,9 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-from rl_hil.config.checks import ConfigError, require_int, require_positive
+from rl_hil.config.checks import ConfigError
+from rl_hil.config.parameters import check_range, parameter
+from rl_hil.wire.protocol import VOLTAGE_LIMIT_V
 
 CUTOFF_REASONS = (
     "arm_limit",
@@ -92,35 +94,53 @@ def cutoff_code(reason: str | None) -> int:
 
 @dataclass(frozen=True)
 class SafetyLimits:
-    """Thresholds of the cutoffs (defaults: the QUBE-Servo 2's arm travel and ±12 V amplifier)."""
+    """Thresholds of the cutoffs (defaults: the QUBE-Servo 2's arm travel and the wire protocol's
+    ±:data:`~rl_hil.wire.protocol.VOLTAGE_LIMIT_V` amplifier). The policy node's parameters of the
+    same names (docs/parameters.md)."""
 
-    arm_limit_rad: float = math.radians(150.0)
-    """|θ| beyond this cuts off [rad]."""
-    voltage_band_v: float = 12.0
-    """|requested V| beyond this cuts off [V]."""
-    saturation_v: float = 12.0
-    """Commands are clamped to ±this [V]."""
-    max_sample_gap_s: float = 0.05
-    """Longest gap before ``stale_sample`` [s]: between arrivals and between the periodic checks
-    (host time), between sample stamps (device time). The board's watchdog is 50 ms."""
-    deadline_s: float = 0.01
-    """A command older than this (its age: see "Deadlines") is late: counted, not a fault [s]. The
-    default is one period of the tutorial's 100 Hz: an older command misses its period."""
-    late_commands_to_cutoff: int = 10
-    """Late commands in a row that latch ``missed_deadline`` (a sustained overrun) (>= 1)."""
-    hard_deadline_s: float = 0.05
-    """A single command older than this latches ``missed_deadline`` [s] (>= ``deadline_s``; the
-    board's 50 ms watchdog: a sample that old is one the board has given up on)."""
+    arm_limit_deg: float = parameter(150.0, "|θ| beyond this cuts off (:attr:`arm_limit_rad`)", unit="deg", low=1.0, high=180.0)
+    voltage_band_v: float = parameter(
+        VOLTAGE_LIMIT_V, "|actor's requested V| beyond this cuts off (exploration noise excluded)", unit="V", low=0.1, high=24.0
+    )
+    saturation_v: float = parameter(
+        VOLTAGE_LIMIT_V, "commands are clamped to ±this; at most the policy's plant limit", unit="V", low=0.1, high=24.0
+    )
+    max_sample_gap_s: float = parameter(
+        0.05,
+        "longest gap before stale_sample: between arrivals and between the periodic checks (host time), "
+        "between sample stamps (device time); the board's watchdog is 50 ms",
+        unit="s",
+        low=0.001,
+        high=10.0,
+    )
+    deadline_s: float = parameter(
+        0.01,
+        "a command older than this (its age, from the sample's publication) is late: counted, not a fault; "
+        "one period at 100 Hz",
+        unit="s",
+        low=1e-4,
+        high=1.0,
+    )
+    late_commands_to_cutoff: int = parameter(10, "late commands in a row that latch missed_deadline", low=1, high=10_000)
+    hard_deadline_s: float = parameter(
+        0.05,
+        "a single command older than this latches missed_deadline (>= deadline_s; the board's 50 ms watchdog)",
+        unit="s",
+        low=1e-4,
+        high=1.0,
+    )
 
     def __post_init__(self) -> None:
-        require_positive(
-            self, "arm_limit_rad", "voltage_band_v", "saturation_v", "max_sample_gap_s", "deadline_s", "hard_deadline_s"
-        )
-        require_int(self, "late_commands_to_cutoff", minimum=1)
+        check_range(self)
         if self.hard_deadline_s < self.deadline_s:
             raise ConfigError(
                 f"SafetyLimits.hard_deadline_s ({self.hard_deadline_s} s) must be >= deadline_s ({self.deadline_s} s)"
             )
+
+    @property
+    def arm_limit_rad(self) -> float:
+        """|θ| beyond this cuts off [rad] (``arm_limit_deg`` in radians)."""
+        return math.radians(self.arm_limit_deg)
 
 
 @dataclass(frozen=True, slots=True)
@@ -449,7 +469,7 @@ class SafetyMonitor:
         if self._sample_faults:
             detail = ", ".join(dict.fromkeys(self._sample_faults))
             if "arm_limit" in self._sample_faults:
-                theta_deg, limit_deg = math.degrees(abs(self._last_theta)), math.degrees(self.limits.arm_limit_rad)
+                theta_deg, limit_deg = math.degrees(abs(self._last_theta)), self.limits.arm_limit_deg
                 detail += f" (|θ| = {theta_deg:.1f}° > {limit_deg:.1f}°)"
             return False, f"refused: latched on {self._latched}; the last sample still shows {detail}"
         if not self._arrived_since_start or self._last_stamp_ns is None or self.samples <= self._latched_at_sample:
@@ -476,4 +496,14 @@ def _finite(x: object) -> bool:
         return False
 
 
-__all__ = ["CUTOFF_REASONS", "Decision", "SafetyLimits", "SafetyMonitor", "cutoff_code"]
+def check_saturation(
+    limits: SafetyLimits, plant_limit_v: float, where: str = "saturation_v", error: type[ValueError] = ConfigError
+) -> None:
+    """Refuse a clamp wider than the policy's plant limit (``PolicyRuntime.voltage_limit_v``): the
+    policy node, the lockstep loop and replay all run a policy behind ``limits``. Raises ``error``
+    naming ``where`` (the parameter or field as the caller's user knows it)."""
+    if limits.saturation_v > plant_limit_v:
+        raise error(f"{where} {limits.saturation_v} V exceeds the policy's plant limit {plant_limit_v} V")
+
+
+__all__ = ["CUTOFF_REASONS", "Decision", "SafetyLimits", "SafetyMonitor", "check_saturation", "cutoff_code"]

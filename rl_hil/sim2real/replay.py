@@ -62,7 +62,7 @@ from rl_hil.plants.qube import wrap_angle
 from rl_hil.runtime.exploration import ExplorationNoise
 from rl_hil.runtime.policy_runtime import PolicyRuntime
 from rl_hil.runtime.policy_step import policy_step
-from rl_hil.safety.cutoffs import SafetyLimits, SafetyMonitor, cutoff_code
+from rl_hil.safety.cutoffs import SafetyLimits, SafetyMonitor, check_saturation, cutoff_code
 
 REPORT_JSON = "replay.json"
 REPORT_PNG = "replay.png"
@@ -335,10 +335,7 @@ def replay(
         raise DatasetError("no bags given")
     runtime = load_runtime(policy_file)
     limits = safety_limits if safety_limits is not None else SafetyLimits()
-    if limits.saturation_v > runtime.voltage_limit_v:
-        raise ReplayError(
-            f"safety_limits.saturation_v {limits.saturation_v} V exceeds the policy's plant limit {runtime.voltage_limit_v} V"
-        )
+    check_saturation(limits, runtime.voltage_limit_v, "safety_limits.saturation_v", ReplayError)
     logs = [read_bag(bag, runtime) for bag in bags]
     columns: dict[str, list] = defaultdict(list)
     rearms: list[dict[str, Any]] = []

@@ -1,0 +1,162 @@
+"""The parameters of the loop's three ROS 2 nodes, each declared once (:mod:`rl_hil.config.parameters`).
+
+A node's parameter set is the union of the dataclasses it configures and a small dataclass of its
+own (files, rates, periods: what only the node uses):
+
+| node | parameters |
+| --- | --- |
+| ``plant_node`` | :class:`PlantNodeOptions`, :class:`~rl_hil.safety.command_gate.CommandGateConfig`, the HAL's read limits (:class:`~rl_hil.hal.device.DeviceConfig`) |
+| ``policy_node`` | :class:`PolicyNodeOptions`, :class:`~rl_hil.safety.cutoffs.SafetyLimits`, :class:`~rl_hil.runtime.exploration.ExplorationOptions` |
+| ``recorder`` | :class:`RecorderOptions`, :class:`~rl_hil.bag.limits.RecordLimitOptions` |
+
+The nodes declare these (``rl_hil_nodes.parameters.declare``), the YAML files under ``config/`` are
+checked against them, and ``docs/parameters.md`` is what this module prints::
+
+    python -m rl_hil.loop.node_parameters > docs/parameters.md
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from rl_hil.bag.limits import RecordLimitOptions
+from rl_hil.config.parameters import Parameter, declared, markdown_table, parameter, union
+from rl_hil.data.loop_topics import JOINT_NAMES, LOOP_TOPIC_SPECS
+from rl_hil.hal.device import CanConfig, DeviceConfig
+from rl_hil.plants.qube import PROFILES
+from rl_hil.runtime.exploration import ExplorationOptions
+from rl_hil.safety.command_gate import CommandGateConfig
+from rl_hil.safety.cutoffs import SafetyLimits
+
+PLANT_BACKENDS = ("sim", "can", "slcan")
+"""The plant node's ``backend`` values: the in-process virtual QUBE, python-can, a USB–CAN adapter."""
+
+
+@dataclass(frozen=True)
+class PlantNodeOptions:
+    """What only the plant node uses: the backend and where it is, rates, files, the sim's start."""
+
+    backend: str = parameter(
+        "sim",
+        "sim (in-process virtual QUBE), can (python-can interface), slcan (USB–CAN adapter or the virtual QUBE's pty)",
+        choices=PLANT_BACKENDS,
+    )
+    recorded: bool = parameter(False, "a recorder takes joint_states: activate waits (<= 5 s) until it matched")
+    can_interface: str = parameter(CanConfig.interface, "python-can interface for backend can (not the IP multicast one)")
+    can_channel: str = parameter(CanConfig.channel, "python-can channel for backend can")
+    slcan_port: str = parameter("", "serial port of the slcan adapter (backend slcan; or slcan_port_file)")
+    slcan_port_file: str = parameter(
+        "", "file holding the slcan port path (rl-hil-virtual-qube --port-file); configure waits for it"
+    )
+    device_open_timeout_s: float = parameter(
+        10.0, "bound on waiting for the port file and the first sample", unit="s", low=0.1, high=120.0
+    )
+    control_rate_hz: float = parameter(
+        100.0, "the device's sample rate; checked at configure", unit="Hz", low=1.0, high=1000.0
+    )
+    command_key_file: str = parameter(
+        "", "the run's command key (mode 0600): only commands signed with it reach the gate; empty: unsigned taken"
+    )
+    diagnostics_period_s: float = parameter(
+        1.0, "period of the diagnostics message (also sent on every change)", unit="s", low=0.05, high=60.0
+    )
+    joint_names: tuple[str, ...] = parameter(JOINT_NAMES, "[arm, pendulum] joint names in joint_states")
+    sim_initial_state: tuple[float, ...] = parameter(
+        (0.0, math.pi, 0.0, 0.0), "backend sim: [θ, α, θ̇, α̇] at open; α = π hanging", unit="rad, rad/s"
+    )
+    sim_profile: str = parameter("tutorial", "backend sim: QUBE parameter profile", choices=tuple(PROFILES))
+    sim_real_style: bool = parameter(
+        False, "backend sim: the real-style mismatches (friction, dead zone, noise, delay) of RealStyleConfig"
+    )
+    command_log_file: str = parameter(
+        "", "JSON file of every voltage the device thread wrote, written at deactivate/cleanup; empty: none"
+    )
+
+
+@dataclass(frozen=True)
+class PolicyNodeOptions:
+    """What only the policy node uses: the policy file, the rate, the key, the diagnostics."""
+
+    policy_file: str = parameter("", "exported actor (.npz) to run; a relative path is taken from the working directory")
+    recorded: bool = parameter(
+        False, "a recorder takes voltage_command and policy/detail: activate waits (<= 5 s) until it matched"
+    )
+    control_rate_hz: float = parameter(
+        100.0, "loop rate; must equal 1 / the policy's sample time", unit="Hz", low=1.0, high=2000.0
+    )
+    command_key_file: str = parameter(
+        "", "the run's command key file (mode 0600): commands are signed for the plant; empty: unsigned"
+    )
+    diagnostics_period_s: float = parameter(1.0, "period of the diagnostics message", unit="s", low=0.01, high=60.0)
+
+
+@dataclass(frozen=True)
+class RecorderOptions:
+    """The recorder's bag, topics, splits and flushing (its limits: :class:`RecordLimitOptions`)."""
+
+    bag_path: str = parameter("", "bag directory to create (must not exist); empty: output_dir/rl_hil_<UTC time>")
+    output_dir: str = parameter("bags", "where a bag goes when bag_path is empty")
+    topics: tuple[str, ...] = parameter(
+        LOOP_TOPIC_SPECS, "name:package/msg/Type[:reliability[:depth]] (rl_hil.bag.topics); the loop's four topics"
+    )
+    max_split_duration_s: float = parameter(
+        60.0, "close a split after this much bag time; 0 = no limit", unit="s", low=0.0, high=86400.0
+    )
+    max_split_size_mb: float = parameter(
+        0.0, "close a split before it passes this many MB (10^6 B) of messages; 0 = no limit", unit="MB", low=0.0, high=1e6
+    )
+    queue_depth: int = parameter(
+        1000, "subscription history per topic (1 s of a 1 kHz topic while the recorder is held up)", low=1, high=1_000_000
+    )
+    diagnostics_period_s: float = parameter(
+        1.0, "period of the recorder's own diagnostics status; 0 = only at the end", unit="s", low=0.0, high=3600.0
+    )
+    fsync: bool = parameter(True, "fsync each flushed chunk, closed split and metadata.yaml (survives power loss too)")
+    flush_interval_s: float = parameter(
+        0.5, "the open split is flushed this often: a received message is on disk within 1.25 × this", unit="s", low=0.01, high=1.0
+    )
+
+
+PLANT_NODE_PARAMETERS: tuple[Parameter, ...] = union(
+    declared(PlantNodeOptions),
+    declared(CommandGateConfig),
+    declared(DeviceConfig),
+)
+POLICY_NODE_PARAMETERS: tuple[Parameter, ...] = union(
+    declared(PolicyNodeOptions), declared(SafetyLimits), declared(ExplorationOptions)
+)
+RECORDER_PARAMETERS: tuple[Parameter, ...] = union(declared(RecorderOptions), declared(RecordLimitOptions))
+
+NODE_PARAMETERS: dict[str, tuple[Parameter, ...]] = {
+    "plant_node": PLANT_NODE_PARAMETERS,
+    "policy_node": POLICY_NODE_PARAMETERS,
+    "recorder": RECORDER_PARAMETERS,
+}
+"""Every node's parameters by node name (the YAML files' top-level key)."""
+
+_SECTIONS = (
+    ("plant_node", "rl-hil-plant-node", "read at configure; refused while the node is configured"),
+    ("policy_node", "rl-hil-policy-node", "read at configure; a change takes effect at the next configure"),
+    ("recorder", "rl-hil-recorder", "read once at start; a bad value stops the node with a message naming it"),
+)
+
+
+def parameters_markdown() -> str:
+    """``docs/parameters.md``: one section per node, its table generated from the declarations."""
+    parts = [
+        "# Node parameters\n",
+        "Generated from the declarations (`python -m rl_hil.loop.node_parameters > docs/parameters.md`;",
+        "a test holds this file to them): do not edit by hand. Each parameter is a field of the dataclass",
+        "that uses it (`rl_hil.config.parameters.parameter`); ranges are closed and rclpy refuses a value",
+        "outside them. A YAML file under `config/` lists only what it changes from these defaults.\n",
+    ]
+    for node, command, when in _SECTIONS:
+        parts.append(f"## {node}\n")
+        parts.append(f"`{command}` (nodes/{node}.py), parameters file `config/{node}.yaml`; {when}.\n")
+        parts.append(markdown_table(NODE_PARAMETERS[node]))
+    return "\n".join(parts)
+
+
+if __name__ == "__main__":
+    print(parameters_markdown(), end="")
