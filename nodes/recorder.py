@@ -7,23 +7,10 @@ drop is counted per topic and reason.
 Run it like ``ros2 run``: ``rl-hil-recorder --ros-args --params-file config/recorder.yaml
 -p bag_path:=bags/run1``.
 
-Parameters (all read once at start; a bad value stops the node with a message naming it):
-
-| name | type | default | meaning |
-| --- | --- | --- | --- |
-| ``bag_path`` | string | ``""`` | bag directory to create (must not exist); empty = ``output_dir``/``rl_hil_<UTC time>`` |
-| ``output_dir`` | string | ``bags`` | where a bag goes when ``bag_path`` is empty |
-| ``topics`` | string[] | the loop's four topics | ``name:package/msg/Type[:reliability[:depth]]`` (:mod:`rl_hil.bag.topics`) |
-| ``max_split_duration_s`` | double | 60.0 | close a split after this much bag time; 0 = no limit |
-| ``max_split_size_mb`` | double | 0.0 | close a split before it passes this many MB (10^6 B) of messages; 0 = no limit |
-| ``queue_depth`` | int | 1000 | subscription history per topic (1 s of a 1 kHz topic while the recorder is held up) |
-| ``diagnostics_period_s`` | double | 1.0 | period of the recorder's own ``diagnostics`` status; 0 = only at the end |
-| ``fsync`` | bool | true | fsync each flushed chunk, closed split and metadata.yaml (survives power loss too) |
-| ``flush_interval_s`` | double | 0.5 | [0.01, 1] s: a received message is on disk within 1.25 × this |
-| ``max_message_size_kb`` | double | 64.0 | drop a message whose CDR payload is larger (kB = 10^3 B); 0 = no limit |
-| ``max_topic_rate_hz`` | double | 10000.0 | per topic, drop past this many messages/s (over 1 s); 0 = no limit |
-| ``max_topic_bandwidth_mb_s`` | double | 2.0 | per topic, drop past this many MB/s of payload (over 1 s); 0 = no limit |
-| ``max_bag_size_mb`` | double | 20000.0 | drop every message once the bag's messages reach this many MB; 0 = no limit |
+Parameters: read once at start; a bad value stops the node with a message naming it. Names,
+defaults, ranges and meanings: docs/parameters.md ("recorder"), generated from their one declaration
+(:data:`rl_hil.loop.node_parameters.RECORDER_PARAMETERS`: :class:`~rl_hil.loop.node_parameters.RecorderOptions`
+and the limits' :class:`~rl_hil.bag.limits.RecordLimitOptions`).
 
 Dropped messages are counted per topic and reason (``bag_size``, ``message_size``, ``rate``,
 ``bandwidth``: :mod:`rl_hil.bag.limits`), in the diagnostics (level WARN once anything was dropped)
@@ -45,7 +32,6 @@ from __future__ import annotations
 
 import importlib
 import json
-import math
 import signal
 import sys
 import threading
@@ -55,12 +41,15 @@ from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from rl_hil.bag import RecordLimiter, RecordLimits, SplitBagWriter, TopicSpec, TopicSpecError, parse_topic_spec
+from rl_hil.bag import RecordLimiter, SplitBagWriter, TopicSpec, TopicSpecError, parse_topic_spec
+from rl_hil.bag.limits import RecordLimitOptions
+from rl_hil.config.parameters import from_values
+from rl_hil.loop.node_parameters import RECORDER_PARAMETERS, RecorderOptions
 from rl_hil_nodes.messages import (
     DIAGNOSTICS_TOPIC,
     JOINT_STATES_TOPIC,
@@ -69,6 +58,8 @@ from rl_hil_nodes.messages import (
     RECORD_QOS,
     VOLTAGE_COMMAND_TOPIC,
 )
+from rl_hil_nodes.parameters import declare
+from rl_hil_nodes.parameters import values as parameter_values
 
 NODE_NAME = "recorder"
 COUNTS_FILE = "recorder_counts.json"
@@ -89,7 +80,9 @@ DEFAULT_TOPICS = (
     _spec_text(POLICY_DETAIL_TOPIC, "std_msgs/msg/Float64MultiArray", RECORD_QOS),
     _spec_text(DIAGNOSTICS_TOPIC, "diagnostic_msgs/msg/DiagnosticArray", RECORD_QOS),
 )
-"""The loop's topics (docs/ros2.md), with the QoS their publishers use (nodes/messages.py)."""
+"""The loop's topics (docs/ros2.md), with the QoS their publishers use (nodes/messages.py): the
+recorder's default ``topics`` (``rl_hil.data.loop_topics.LOOP_TOPIC_SPECS``) must equal these
+(tests/test_loop_bag.py)."""
 
 
 class RecorderParameterError(ValueError):
@@ -116,31 +109,21 @@ class RecorderNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
-        self._declare_parameters()
-        self.bag_path = self._bag_path()
-        specs = self._topic_specs()
-        split_duration_s = self._non_negative("max_split_duration_s")
-        split_size_mb = self._non_negative("max_split_size_mb")
-        flush_interval_s = self._non_negative("flush_interval_s")
-        message_kb = self._non_negative("max_message_size_kb")
-        rate_hz = self._non_negative("max_topic_rate_hz")
-        bandwidth_mb_s = self._non_negative("max_topic_bandwidth_mb_s")
-        bag_mb = self._non_negative("max_bag_size_mb")
-        self.limiter = RecordLimiter(
-            [spec.name for spec in specs],
-            RecordLimits(
-                max_message_bytes=max(1, round(message_kb * 1e3)) if message_kb else None,
-                max_rate_hz=rate_hz or None,
-                max_bandwidth_bytes_s=bandwidth_mb_s * 1e6 or None,
-                max_bag_bytes=max(1, round(bag_mb * 1e6)) if bag_mb else None,
-            ),
-        )
+        declare(self, RECORDER_PARAMETERS)
+        values = parameter_values(self, RECORDER_PARAMETERS)
+        options = from_values(RecorderOptions, values)  # ConfigError (a ValueError) names the parameter
+        limits = from_values(RecordLimitOptions, values).limits()
+        self.bag_path = self._bag_path(options)
+        specs = self._topic_specs(options.topics)
+        split_duration_s, split_size_mb = options.max_split_duration_s, options.max_split_size_mb
+        flush_interval_s = options.flush_interval_s
+        self.limiter = RecordLimiter([spec.name for spec in specs], limits)
         self.writer = SplitBagWriter(
             self.bag_path,
             specs,
             max_split_duration_s=split_duration_s or None,
             max_split_size_bytes=max(1, round(split_size_mb * 1e6)) if split_size_mb else None,
-            fsync=bool(self.get_parameter("fsync").value),
+            fsync=options.fsync,
             flush_interval_s=flush_interval_s,
             custom_data={"recorder_node": self.get_fully_qualified_name()},
         )
@@ -154,7 +137,7 @@ class RecorderNode(Node):
             lambda _: SetParametersResult(successful=False, reason="recorder parameters are read only at start")
         )
 
-        depth = self.get_parameter("queue_depth").value
+        depth = options.queue_depth
         self._subscriptions_by_topic = {}
         for spec in specs:
             qos = QoSProfile(
@@ -173,7 +156,7 @@ class RecorderNode(Node):
                 raw=True,
             )
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, RECORD_QOS)
-        period_s = self._non_negative("diagnostics_period_s")
+        period_s = options.diagnostics_period_s
         if period_s > 0.0:
             self.create_timer(period_s, self.publish_diagnostics)
         self.get_logger().info(
@@ -184,51 +167,12 @@ class RecorderNode(Node):
 
     # -- parameters ------------------------------------------------------------------------------
 
-    def _declare_parameters(self) -> None:
-        def number(description: str, upper: float, lower: float = 0.0) -> ParameterDescriptor:
-            return ParameterDescriptor(
-                description=description, floating_point_range=[FloatingPointRange(from_value=lower, to_value=upper)]
-            )
-
-        self.declare_parameter("bag_path", "", ParameterDescriptor(description="bag directory to create"))
-        self.declare_parameter(
-            "output_dir", "bags", ParameterDescriptor(description="bag parent when bag_path is empty")
-        )
-        self.declare_parameter(
-            "topics",
-            list(DEFAULT_TOPICS),
-            ParameterDescriptor(description="name:package/msg/Type[:reliability[:depth]]"),
-        )
-        self.declare_parameter("max_split_duration_s", 60.0, number("split duration s, 0 = no limit", 86400.0))
-        self.declare_parameter("max_split_size_mb", 0.0, number("split size MB, 0 = no limit", 1.0e6))
-        self.declare_parameter(
-            "queue_depth",
-            1000,
-            ParameterDescriptor(
-                description="subscription depth", integer_range=[IntegerRange(from_value=1, to_value=1_000_000)]
-            ),
-        )
-        self.declare_parameter("diagnostics_period_s", 1.0, number("recorder status period s, 0 = off", 3600.0))
-        self.declare_parameter("fsync", True, ParameterDescriptor(description="fsync flushed chunks and closed splits"))
-        self.declare_parameter("flush_interval_s", 0.5, number("open split flushed to disk every s", 1.0, 0.01))
-        self.declare_parameter("max_message_size_kb", 64.0, number("per message kB (10^3 B), 0 = no limit", 1.0e6))
-        self.declare_parameter("max_topic_rate_hz", 10000.0, number("per topic messages/s, 0 = no limit", 1.0e6))
-        self.declare_parameter("max_topic_bandwidth_mb_s", 2.0, number("per topic MB/s, 0 = no limit", 1.0e4))
-        self.declare_parameter("max_bag_size_mb", 20000.0, number("bag MB (10^6 B), 0 = no limit", 1.0e9))
-
-    def _non_negative(self, name: str) -> float:
-        # Range descriptors already reject negatives from --params-file; NaN slips through them.
-        value = float(self.get_parameter(name).value)
-        if not math.isfinite(value) or value < 0.0:
-            raise RecorderParameterError(f"parameter '{name}' must be a finite number >= 0, got {value!r}")
-        return value
-
-    def _bag_path(self) -> Path:
-        bag_path = str(self.get_parameter("bag_path").value).strip()
+    def _bag_path(self, options: RecorderOptions) -> Path:
+        bag_path = options.bag_path.strip()
         if bag_path:
             path = Path(bag_path)
         else:
-            output_dir = str(self.get_parameter("output_dir").value).strip()
+            output_dir = options.output_dir.strip()
             if not output_dir:
                 raise RecorderParameterError("parameter 'output_dir' is empty and so is 'bag_path'")
             path = Path(output_dir) / datetime.now(UTC).strftime("rl_hil_%Y%m%d_%H%M%S")
@@ -236,8 +180,7 @@ class RecorderNode(Node):
             raise RecorderParameterError(f"parameter 'bag_path': {path} exists already; a bag is never overwritten")
         return path
 
-    def _topic_specs(self) -> list[TopicSpec]:
-        texts = list(self.get_parameter("topics").value or [])
+    def _topic_specs(self, texts: tuple[str, ...]) -> list[TopicSpec]:
         if not texts:
             raise RecorderParameterError("parameter 'topics' is empty: nothing to record")
         specs = []
