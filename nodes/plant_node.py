@@ -39,46 +39,10 @@ node's CPU at 1 kHz). The executor thread asks for SCHED_FIFO (``EXECUTOR_PRIORI
 ``rclpy.init``, so the DDS threads made from it inherit it; the command thread asks for the same;
 the device thread asks for 20, the publisher thread for 19 (:mod:`rl_hil.loop.plant_loop`).
 
-Parameters (all read at configure; changes are refused while the node is configured):
-
-========================  ========  ==================================================================
-name                      type      meaning
-========================  ========  ==================================================================
-backend                   string    ``sim`` (in-process virtual QUBE), ``can`` (python-can
-                                    interface), ``slcan`` (USB–CAN adapter or the virtual QUBE's pty)
-can_interface             string    python-can interface for ``can`` (not the IP multicast one)
-can_channel               string    python-can channel for ``can``
-slcan_port                string    serial port for ``slcan`` (or use ``slcan_port_file``)
-slcan_port_file           string    file holding the port path (``rl-hil-virtual-qube --port-file``);
-                                    configure waits up to ``device_open_timeout_s`` for it
-device_open_timeout_s     double    bound on waiting for the port file and the first sample [s]
-control_rate_hz           double    the device's sample rate [Hz] (1..1000); checked at configure
-voltage_limit_v           double    largest |V| a command may ask for, and the HAL clamp [V] (0..12]
-command_max_age_s         double    a command may answer a sample this much device time older than
-                                    the newest one [s] (0..1)
-missing_commands_to_zero  integer   consecutive unanswered samples after which the node writes 0 V
-                                    on every sample (1..1000)
-require_arm               bool      commands move the motor only after ``~/arm`` (std_srvs/Trigger),
-                                    the supervisor's call; the gate disarms itself on a stopped
-                                    command stream or a policy cutoff (default true)
-max_command_gap_s         double    device time without an accepted command after which the gate
-                                    disarms (0..1] [s]
-command_key_file          string    the run's command key (mode 0600): only commands signed with it
-                                    are given to the gate, all others are counted and ignored
-                                    (:mod:`rl_hil.safety.command_auth`); empty: unsigned commands
-                                    are taken (a warning at configure)
-read_timeout_s            double    HAL read timeout [s]; no sample for this long is a fault
-max_sample_age_s          double    HAL limit on a sample's transport age [s]
-diagnostics_period_s      double    period of the ``diagnostics`` message [s] (also sent on change)
-joint_names               string[]  ``[arm, pendulum]`` joint names in ``joint_states``
-sim_initial_state         double[]  ``sim``: [θ, α, θ̇, α̇] at open (rad, rad/s); α = π hanging
-sim_profile               string    ``sim``: QUBE parameter profile (``tutorial``, ``courseware``)
-sim_real_style            bool      ``sim``: the real-style mismatches (friction, dead zone, noise,
-                                    delay) of ``rl_hil.board.virtual_qube.RealStyleConfig``
-command_log_file          string    optional: JSON file of every voltage the device thread wrote
-                                    (:class:`CommandLog`), written at deactivate, cleanup and shutdown;
-                                    empty (default) records nothing
-========================  ========  ==================================================================
+Parameters: all read at configure; changes are refused while the node is configured. Names,
+defaults, ranges and meanings: docs/parameters.md ("plant_node"), generated from their one
+declaration (:data:`rl_hil.loop.node_parameters.PLANT_NODE_PARAMETERS`: the node's own options, the
+command gate's and the HAL's).
 """
 
 from __future__ import annotations
@@ -94,7 +58,7 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -104,20 +68,22 @@ from std_srvs.srv import Trigger
 
 from rl_hil import __version__
 from rl_hil.config.checks import ConfigError
+from rl_hil.config.parameters import from_values
 from rl_hil.hal.device import CanConfig, Device, DeviceConfig, create_device
 from rl_hil.hal.errors import HalError
 from rl_hil.hal.sample import DeviceSample, StatusFlags
 from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS
+from rl_hil.loop.node_parameters import PLANT_BACKENDS, PLANT_NODE_PARAMETERS, PlantNodeOptions
 from rl_hil.loop.plant_loop import CommandLog, PlantLoop, catch_up
 from rl_hil.loop.realtime import freeze_heap, request_realtime
 from rl_hil.safety.command_auth import FLAG_CUTOFF, CommandVerifier, parse_tag, read_key_file
 from rl_hil.safety.command_gate import CommandGate, CommandGateConfig
+from rl_hil.wire.protocol import VOLTAGE_LIMIT_V
 from rl_hil_nodes import nogil_publish
 from rl_hil_nodes.direct_subscription import DirectSubscription
 from rl_hil_nodes.messages import (
     ARM_JOINT,
     DIAGNOSTICS_TOPIC,
-    JOINT_NAMES,
     JOINT_STATES_TOPIC,
     LOOP_QOS,
     RECORD_QOS,
@@ -126,50 +92,18 @@ from rl_hil_nodes.messages import (
     joint_state_from_sample,
     stamp_nanoseconds,
 )
+from rl_hil_nodes.parameters import declare
+from rl_hil_nodes.parameters import values as parameter_values
 from rl_hil_nodes.spinning import spin_until, wait_for_matches
 
 NODE_NAME = "plant_node"
-BACKENDS = ("sim", "can", "slcan")
+BACKENDS = PLANT_BACKENDS
 SUPERVISE_PERIOD_S = 0.05
 """How often the executor looks for a fault to act on and for a status change to report [s]."""
 RATE_CHECK_SAMPLES = 5
 """Samples read at configure; the smallest gap between them must be one control period."""
 RATE_TOLERANCE = 0.25
 """Relative mismatch between that gap and 1 / control_rate_hz that fails configure."""
-
-
-def _float_range(low: float, high: float) -> list[FloatingPointRange]:
-    return [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
-
-
-def _descriptor(description: str, **kwargs: Any) -> ParameterDescriptor:
-    return ParameterDescriptor(description=description, **kwargs)
-
-
-PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
-    "backend": ("sim", _descriptor("HAL backend: sim | can | slcan")),
-    "recorded": (False, _descriptor("a recorder takes joint_states: activate waits (<= 5 s) until it matched")),
-    "can_interface": ("virtual", _descriptor("python-can interface (backend can)")),
-    "can_channel": ("rl_hil", _descriptor("python-can channel (backend can)")),
-    "slcan_port": ("", _descriptor("serial port of the slcan adapter (backend slcan)")),
-    "slcan_port_file": ("", _descriptor("file holding the slcan port path; configure waits for it")),
-    "device_open_timeout_s": (10.0, _descriptor("wait for the port file and first sample [s]", floating_point_range=_float_range(0.1, 120.0))),
-    "control_rate_hz": (100.0, _descriptor("device sample rate [Hz]", floating_point_range=_float_range(1.0, 1000.0))),
-    "voltage_limit_v": (12.0, _descriptor("largest |command| [V]", floating_point_range=_float_range(0.0, 12.0))),
-    "command_max_age_s": (0.02, _descriptor("max device-time age of the answered sample [s]", floating_point_range=_float_range(0.0, 1.0))),
-    "missing_commands_to_zero": (1, _descriptor("unanswered samples before the node writes 0 V", integer_range=[IntegerRange(from_value=1, to_value=1000, step=1)])),
-    "require_arm": (True, _descriptor("commands move the motor only after ~/arm (the supervisor's call)")),
-    "max_command_gap_s": (0.05, _descriptor("device time without an accepted command before the gate disarms [s]", floating_point_range=_float_range(0.001, 1.0))),
-    "command_key_file": ("", _descriptor("the run's command key file (0600): only commands signed with it are taken")),
-    "read_timeout_s": (0.05, _descriptor("HAL read timeout [s]", floating_point_range=_float_range(0.001, 1.0))),
-    "max_sample_age_s": (0.05, _descriptor("HAL transport-age limit of a sample [s]", floating_point_range=_float_range(0.001, 1.0))),
-    "diagnostics_period_s": (1.0, _descriptor("diagnostics period [s]", floating_point_range=_float_range(0.05, 60.0))),
-    "joint_names": (list(JOINT_NAMES), _descriptor("[arm, pendulum] joint names")),
-    "sim_initial_state": ([0.0, math.pi, 0.0, 0.0], _descriptor("sim: [theta, alpha, theta_dot, alpha_dot] (rad, rad/s)")),
-    "sim_profile": ("tutorial", _descriptor("sim: QUBE parameter profile")),
-    "sim_real_style": (False, _descriptor("sim: real-style plant mismatches")),
-    "command_log_file": ("", _descriptor("JSON log of every written command (empty: none)")),
-}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -220,7 +154,7 @@ def settings_from_parameters(values: dict[str, Any], slcan_port: str = "") -> Pl
                 "state_rate_hz": rate,
                 "initial_state": tuple(state),
                 "profile": values["sim_profile"],
-                "voltage_limit_v": 12.0,
+                "voltage_limit_v": VOLTAGE_LIMIT_V,
                 "real_style": {"enabled": bool(values["sim_real_style"])},
             }
             device = DeviceConfig(backend="sim", sim=sim, **common)
@@ -241,13 +175,7 @@ def settings_from_parameters(values: dict[str, Any], slcan_port: str = "") -> Pl
         # The sim backend checks its plant options when made, not when opened.
         if backend == "sim":
             create_device(device)
-        gate = CommandGateConfig(
-            voltage_limit_v=float(values["voltage_limit_v"]),
-            command_max_age_s=float(values["command_max_age_s"]),
-            missing_commands_to_zero=int(values["missing_commands_to_zero"]),
-            require_arm=bool(values["require_arm"]),
-            max_command_gap_s=float(values["max_command_gap_s"]),
-        )
+        gate = from_values(CommandGateConfig, values)
     except ConfigError as error:
         raise ConfigError(f"bad parameters for backend {backend}: {error}") from None
     return PlantSettings(
@@ -298,8 +226,7 @@ class PlantNode(LifecycleNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        for name, (default, descriptor) in PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor)
+        declare(self, PLANT_NODE_PARAMETERS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.settings: PlantSettings | None = None
         self.device: Device | None = None
@@ -345,7 +272,7 @@ class PlantNode(LifecycleNode):
         return SetParametersResult(successful=True)
 
     def _parameter_values(self) -> dict[str, Any]:
-        return {name: self.get_parameter(name).value for name in PARAMETERS}
+        return parameter_values(self, PLANT_NODE_PARAMETERS)
 
     # -- lifecycle -------------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -686,7 +613,7 @@ class PlantNode(LifecycleNode):
     def _report_now(self) -> None:
         """Publish one DiagnosticArray now (any thread)."""
         self._last_reported = self._status_key()
-        period = self.settings.diagnostics_period_s if self.settings is not None else PARAMETERS["diagnostics_period_s"][0]
+        period = self.settings.diagnostics_period_s if self.settings is not None else PlantNodeOptions.diagnostics_period_s
         self._next_periodic_s = time.monotonic() + period
         nogil_publish.publish(self._diagnostics_pub, self.diagnostics())
 
