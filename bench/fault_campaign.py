@@ -61,6 +61,7 @@ try:  # run as `python bench/fault_campaign.py` from the repo root without an in
     import rl_hil  # noqa: F401
 except ImportError:  # pragma: no cover
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from rl_hil.wire.protocol import VOLTAGE_LIMIT_V  # noqa: E402
 
 DEFAULT_JSON = Path("out/bench/fault_campaign.json")
 DEFAULT_OUT = Path("out/bench/fault_campaign")
@@ -72,7 +73,7 @@ HOLD_S = 1.0
 """How long the applied voltage must stay 0 after a fault that must not resume without a rearm [s]."""
 FREEZE_S = 1.0
 """SIGSTOP → SIGCONT [s]."""
-FOREIGN_VOLTS = 12.0
+FOREIGN_VOLTS = VOLTAGE_LIMIT_V
 """What the spoofing node asks for [V]."""
 VOLT_TOLERANCE = 0.0015
 """Board vs policy voltage still the same command [V]: the wire carries 1 mV steps."""

@@ -549,7 +549,7 @@ def fuzz_joint_states(n_messages: int, seed: int) -> dict[str, Any]:
     """``n_messages`` joint states through decode → policy_step (module docstring)."""
     rng = random.Random(seed)
     runtime = PolicyRuntime.load(POLICY, control_rate_hz=CONTROL_RATE_HZ, joint_names=JOINT_NAMES)
-    limits = SafetyLimits(saturation_v=min(12.0, runtime.voltage_limit_v))
+    limits = SafetyLimits(saturation_v=min(protocol.VOLTAGE_LIMIT_V, runtime.voltage_limit_v))
     monitor = SafetyMonitor(limits)
     exploration = ExplorationNoise(0.5, 2.0, 0.05, runtime.sample_time_s, np.random.default_rng(seed))
     period_ns = round(runtime.sample_time_s * 1e9)
@@ -684,7 +684,7 @@ class _CommandFuzzer:
 
     def case(self, newest_ns: int) -> tuple[str, JointState]:
         rng = self.rng
-        volts = rng.uniform(-12.0, 12.0)
+        volts = rng.uniform(-protocol.VOLTAGE_LIMIT_V, protocol.VOLTAGE_LIMIT_V)
         roll = rng.random()
         if roll < 0.30:
             return "genuine", self.genuine_message(newest_ns, volts)
@@ -710,7 +710,7 @@ class _CommandFuzzer:
             elif how == "other key":
                 msg.header.frame_id = self.forger.sign(newest_ns, volts)
             elif how == "volts altered":
-                msg.effort = [rng.choice((volts + 1e-9, -volts, 12.0, 0.0, math.nan))]
+                msg.effort = [rng.choice((volts + 1e-9, -volts, protocol.VOLTAGE_LIMIT_V, 0.0, math.nan))]
             elif how == "stamp altered":
                 msg.header.stamp = _time_of(newest_ns + rng.choice((1, -1, 10_000_000)))
             elif how == "flags altered":

@@ -43,6 +43,7 @@ from rl_hil.control.qube_baselines import COURSEWARE_SWINGUP, EnergySwingUp  # n
 from rl_hil.hal.device import DeviceConfig, create_device  # noqa: E402
 from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone  # noqa: E402
 from rl_hil.plants.qube import profile, rk4_step, wrap_angle  # noqa: E402
+from rl_hil.wire.protocol import VOLTAGE_LIMIT_V  # noqa: E402
 
 RATE_HZ = 100.0
 EPISODE_S = 10.0
@@ -56,7 +57,7 @@ class Compensated:
     predicted ``delay`` ahead with the commands in flight (courseware model, 1 ms RK4), and its
     voltage gets the friction fed forward and the dead zone inverted."""
 
-    def __init__(self, inner, params, effects: dict, voltage_limit_v: float = 12.0) -> None:
+    def __init__(self, inner, params, effects: dict, voltage_limit_v: float = VOLTAGE_LIMIT_V) -> None:
         self.inner, self.k = inner, params.constants()
         self.dead_zone_v, self.friction_nm = effects["dead_zone_v"], effects["coulomb_friction_nm"]
         self.delay_periods = round(effects["transport_delay_s"] * RATE_HZ)
@@ -132,7 +133,7 @@ def run(config: VirtualQubeConfig, controller, seed: int) -> dict:
             if from_upright < UPRIGHT_RAD:
                 upright += 1
                 first = k / RATE_HZ if first is None else first
-            device.write_voltage(float(np.clip(controller.voltage(state), -12.0, 12.0)))
+            device.write_voltage(float(np.clip(controller.voltage(state), -VOLTAGE_LIMIT_V, VOLTAGE_LIMIT_V)))
     finally:
         device.close()
     return {"upright_fraction": upright / steps, "first_upright_s": first, "max_swing_deg": math.degrees(swing)}
@@ -195,7 +196,7 @@ def main(argv=None) -> int:
                 args.seeds,
             )
         )
-    for limit in (12.0, 11.9, 11.8, 11.7, 11.4):
+    for limit in (VOLTAGE_LIMIT_V, 11.9, 11.8, 11.7, 11.4):
         rows.append(
             row(
                 f"energy swing-up limited to ±{limit:g} V",

@@ -2,6 +2,8 @@
 #   rl-hil-plant-node --ros-args --params-file config/plant_node.yaml [-p backend:=slcan -p slcan_port:=/dev/ttyACM0]
 # Doubles must be written with a decimal point (100.0, not 100): rclpy refuses an integer for a
 # double parameter. Values are read at configure and cannot change while the node is configured.
+# Every parameter's default, range and meaning: docs/parameters.md (tests/test_config_files.py
+# checks each entry here against those declarations). Left out, a parameter keeps its default.
 plant_node:
   ros__parameters:
     backend: sim                  # sim (in-process virtual QUBE) | can (python-can) | slcan (USB-CAN adapter / pty)
@@ -12,7 +14,7 @@ plant_node:
     slcan_port_file: ""           # ... or a file holding it (rl-hil-virtual-qube --port-file); waited for
     device_open_timeout_s: 10.0   # bound on waiting for the port file and the first sample [s]
     control_rate_hz: 100.0        # the device's sample rate [Hz]; configure fails if it is not
-    voltage_limit_v: 12.0         # commands with |V| above this are rejected (0 V) [V]
+    # voltage_limit_v (commands with |V| above it are rejected: 0 V) defaults to the wire protocol's limit.
     command_max_age_s: 0.02       # a command may answer a sample this much device time before the newest [s]
     # Consecutive unanswered samples before the node writes 0 V itself. Keep this many periods
     # under the board's 50 ms watchdog, or the watchdog trips first (a fault: the node deactivates):

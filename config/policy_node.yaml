@@ -1,7 +1,9 @@
 # Parameters of rl-hil-policy-node (nodes/policy_node.py, docs/ros2.md):
 #   rl-hil-policy-node --ros-args --params-file config/policy_node.yaml
 # Doubles must be written with a decimal point (100.0, not 100): rclpy refuses an integer for a
-# double parameter. Values are read at configure.
+# double parameter. Values are read at configure. Every parameter's default, range and meaning:
+# docs/parameters.md (tests/test_config_files.py checks each entry here against those declarations).
+# Left out, a parameter keeps its default.
 policy_node:
   ros__parameters:
     # Exported actor; a relative path is taken from the working directory.
@@ -11,10 +13,9 @@ policy_node:
     control_rate_hz: 100.0
     # |arm angle| beyond this cuts off [deg] (the QUBE's travel is ±150°).
     arm_limit_deg: 150.0
-    # |requested voltage| beyond this cuts off [V]; the actor maps [-1, 1] onto ±12 V.
-    voltage_band_v: 12.0
-    # Commands are clamped to ±this [V] (at most the policy's plant limit, 12 V).
-    saturation_v: 12.0
+    # voltage_band_v (|requested voltage| beyond it cuts off) and saturation_v (commands clamped to
+    # ±it, at most the policy's plant limit) default to the wire protocol's limit, onto which the
+    # actor maps [-1, 1].
     # A gap longer than this cuts off as stale_sample [s]: between sample arrivals or the node's own
     # checks (host time), between sample stamps (device time). 5 periods at 100 Hz; the board's
     # watchdog is 50 ms too. A node that was frozen never resumes without ~/rearm.

@@ -1,5 +1,7 @@
 # Parameters of the recorder node (nodes/recorder.py; docs/ros2.md). Load with
 #   rl-hil-recorder --ros-args --params-file config/recorder.yaml -p bag_path:=bags/run1
+# Every parameter's default, range and meaning: docs/parameters.md (tests/test_config_files.py
+# checks each entry here against those declarations). Left out, a parameter keeps its default.
 recorder:
   ros__parameters:
     # Bag directory to create (never overwritten); empty = output_dir/rl_hil_<UTC time>.

@@ -1,4 +1,6 @@
-"""The YAML files in config/envs/ load into the registered envs and match the code's defaults."""
+"""The YAML files in config/ against the code: env configs build the registered envs' defaults; the
+nodes' parameter files (and bringup's overrides) set only declared parameters, typed and in range;
+docs/parameters.md is what the declarations generate."""
 
 from __future__ import annotations
 
@@ -9,6 +11,9 @@ import pytest
 import yaml
 
 import rl_hil.envs  # noqa: F401  (registers the ids)
+from rl_hil.config.checks import ConfigError
+from rl_hil.config.parameters import check_values, defaults
+from rl_hil.loop.node_parameters import NODE_PARAMETERS, parameters_markdown
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config" / "envs"
 
@@ -24,3 +29,45 @@ def test_env_yaml_builds_the_default_env(path):
 def test_every_registered_env_has_a_yaml():
     ids = {yaml.safe_load(p.read_text())["id"] for p in CONFIG_DIR.glob("*.yaml")}
     assert ids == set(rl_hil.envs.ENV_IDS)
+
+
+# -- node parameters: the YAML files and docs/parameters.md against the one declaration -----------
+
+REPO = Path(__file__).resolve().parents[1]
+NODE_FILES = {node: REPO / "config" / f"{node}.yaml" for node in NODE_PARAMETERS}
+
+
+@pytest.mark.parametrize("node", sorted(NODE_FILES))
+def test_node_yaml_sets_only_declared_parameters_in_range(node):
+    spec = yaml.safe_load(NODE_FILES[node].read_text())
+    assert list(spec) == [node]
+    values = spec[node]["ros__parameters"]
+    checked = check_values(NODE_PARAMETERS[node], values, owner=f"config/{node}.yaml")
+    assert set(checked) == set(values)
+    for p in NODE_PARAMETERS[node]:  # what rclpy takes from --params-file: a double written 100.0
+        if p.name in values:
+            assert type(values[p.name]) is (list if p.item_type is not None else p.type), p.name
+
+
+def test_bringup_yaml_node_overrides_are_declared_parameters():
+    spec = yaml.safe_load((REPO / "config" / "bringup.yaml").read_text())
+    for node, parameters in NODE_PARAMETERS.items():
+        check_values(parameters, spec.get(node) or {}, owner=f"config/bringup.yaml {node}")
+
+
+def test_a_yaml_typo_or_out_of_range_value_is_refused():
+    with pytest.raises(ConfigError, match="unknown parameter.*deadline_ms"):
+        check_values(NODE_PARAMETERS["policy_node"], {"deadline_ms": 10.0})
+    with pytest.raises(ConfigError, match=r"voltage_limit_v must lie in \[0, 12\]"):
+        check_values(NODE_PARAMETERS["plant_node"], {"voltage_limit_v": 24.0})
+
+
+def test_docs_parameters_md_is_generated_from_the_declarations():
+    text = (REPO / "docs" / "parameters.md").read_text()
+    assert text == parameters_markdown(), "regenerate: python -m rl_hil.loop.node_parameters > docs/parameters.md"
+
+
+def test_every_node_parameter_has_a_meaning_and_builds_its_dataclass_defaults():
+    for node, parameters in NODE_PARAMETERS.items():
+        assert parameters and all(p.description for p in parameters), node
+        assert check_values(parameters, defaults(parameters)) == defaults(parameters)

@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import pytest
 
 from rl_hil.config.checks import ConfigError
-from rl_hil.config.parameters import check_range, check_values, declared, markdown_table, parameter
+from rl_hil.config.parameters import (
+    check_range,
+    check_values,
+    declared,
+    from_values,
+    markdown_table,
+    parameter,
+    union,
+)
 
 
 @dataclass(frozen=True)
@@ -57,3 +66,40 @@ def test_the_docs_table_has_a_row_per_parameter():
     assert len(table) == 2 + 4
     assert table[2] == "| `gap_s` | float | 0.05 | [0.001, 10] | s | longest gap |"
     assert table[5] == '| `mode` | str | "fast" | fast / slow |  | how |'
+
+
+@dataclass(frozen=True)
+class Names:
+    joints: tuple[str, ...] = parameter(("arm", "pendulum"), "joint names")
+    start: tuple[float, ...] = parameter((0.0, 3.0), "start state", unit="rad", low=-4.0, high=4.0)
+
+    def __post_init__(self) -> None:
+        check_range(self)
+
+
+def test_array_parameters_take_lists_check_each_item_and_store_tuples():
+    assert Names(start=[1, 2.5]).start == (1.0, 2.5)
+    with pytest.raises(ConfigError, match=r"Names.start\[1\] must lie in \[-4, 4\]"):
+        Names(start=[0.0, 5.0])
+    with pytest.raises(ConfigError, match="Names.joints must be a list of str"):
+        Names(joints="arm")
+    with pytest.raises(ConfigError, match=r"Names.joints\[1\] must be a str"):
+        Names(joints=["arm", 2])
+    joints, start = declared(Names)
+    assert (joints.type_name, start.type_name, start.item_type) == ("str[]", "float[]", float)
+    assert markdown_table([joints]).splitlines()[2] == '| `joints` | str[] | ["arm", "pendulum"] |  |  | joint names |'
+    with pytest.raises(TypeError, match="tuple of floats or of strs"):
+        parameter((1, 2), "ints are not an array type")
+
+
+def test_union_merges_repeats_and_refuses_two_different_declarations():
+    gap = declared(Limits)[0]
+    assert union(declared(Limits), [gap], declared(Names)) == declared(Limits) + declared(Names)
+    other = dataclasses.replace(gap, default=0.1)
+    with pytest.raises(ConfigError, match="gap_s is declared twice"):
+        union(declared(Limits), [other])
+
+
+def test_from_values_takes_only_the_dataclass_own_parameters():
+    limits = from_values(Limits, {"gap_s": 0.5, "joints": ["a", "b"], "mode": "slow"})
+    assert limits == Limits(gap_s=0.5, mode="slow")

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from rl_hil.config.checks import ConfigError
 from rl_hil.safety import CUTOFF_REASONS, SafetyLimits, SafetyMonitor, cutoff_code
+from rl_hil.safety.cutoffs import check_saturation
 
 MS = 1_000_000  # ns
 GOOD_STATE = (0.1, math.pi, 0.0, 0.0)
@@ -404,3 +405,24 @@ def test_a_board_lag_that_comes_slowly_is_followed_and_one_that_steps_is_late(ra
         lag = 0.008 * ramp if 200 <= k < 700 else 0.0
         feed(m, k * 10 * MS, k * 0.01 + 0.0003 + lag)
     assert (m.latched == "missed_deadline") is latches
+
+
+def test_the_saturation_may_not_exceed_the_policys_plant_limit():
+    check_saturation(SafetyLimits(saturation_v=6.0), 6.0)  # equal is allowed
+    with pytest.raises(ConfigError, match="parameter saturation_v 12.5 V exceeds the policy's plant limit 12.0 V"):
+        check_saturation(SafetyLimits(saturation_v=12.5), 12.0, "parameter saturation_v")
+
+    class CallerError(ValueError):
+        pass
+
+    with pytest.raises(CallerError, match="saturation_v 7.0 V exceeds"):
+        check_saturation(SafetyLimits(saturation_v=7.0), 6.0, error=CallerError)
+
+
+def test_the_arm_limit_is_declared_in_degrees_and_used_in_radians():
+    limits = SafetyLimits(arm_limit_deg=90.0)
+    assert limits.arm_limit_rad == pytest.approx(math.pi / 2)
+    inside = monitor(arm_limit_deg=90.0)
+    assert feed(inside, 10 * MS, 0.01, state=(1.5, math.pi, 0.0, 0.0)).cutoff is None  # 1.5 rad = 86°
+    beyond = monitor(arm_limit_deg=90.0)
+    assert feed(beyond, 10 * MS, 0.01, state=(1.6, math.pi, 0.0, 0.0)).cutoff == "arm_limit"  # 91.7°

@@ -135,7 +135,7 @@ class VirtualQubeConfig:
     """Samples sent per second; must divide the physics rate."""
     heartbeat_period_s: float = 0.1
     watchdog_timeout_s: float = 0.05
-    voltage_limit_v: float = 12.0
+    voltage_limit_v: float = protocol.VOLTAGE_LIMIT_V
     stall_voltage_v: float = 1.0
     """At or above this applied voltage the arm encoder must move within ``stall_time_s``."""
     stall_time_s: float = 0.3

@@ -78,8 +78,10 @@ class Parameter:
         if item is not None:
             if not isinstance(value, (list, tuple)):
                 raise ConfigError(f"{where} must be a list of {item.__name__}, got {value!r}")
-            scalar = dataclasses.replace(self, default=item())
-            return tuple(scalar.check(entry, where) for entry in value)
+            return tuple(
+                dataclasses.replace(self, name=f"{self.name}[{i}]", default=item()).check(entry, owner)
+                for i, entry in enumerate(value)
+            )
         kind = self.type
         if kind is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)

@@ -74,7 +74,7 @@ class DeviceConfig:
     backend: str = "sim"
     """Registered backend name: ``sim`` (in-process virtual QUBE, simulated clock) or ``can``."""
     voltage_limit_v: float = MAX_VOLTAGE_V
-    """|V| is clamped to this before any backend sees it (≤ 12 V)."""
+    """|V| is clamped to this before any backend sees it (≤ the wire protocol's ``VOLTAGE_LIMIT_V``)."""
     read_timeout_s: float = parameter(0.05, "HAL read timeout: no sample for this long is a fault", unit="s", low=0.001, high=1.0)
     max_sample_age_s: float = parameter(
         0.05, "read refuses a sample whose transport age (DeviceSample.age_s) exceeds this", unit="s", low=0.001, high=1.0

@@ -28,6 +28,7 @@ import numpy as np
 from scipy import signal
 
 from rl_hil.config.checks import ConfigError, require_finite, require_non_negative, require_positive
+from rl_hil.wire.protocol import VOLTAGE_LIMIT_V
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ class DCMotorParameters:
     """L [H]."""
     voltage_min_v: float = 0.0
     """Lower saturation of the armature voltage [V]; 0 because the tutorial's motor only turns one way."""
-    voltage_max_v: float = 12.0
+    voltage_max_v: float = VOLTAGE_LIMIT_V
     """Upper saturation of the armature voltage [V]."""
 
     def __post_init__(self) -> None:

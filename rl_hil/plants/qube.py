@@ -55,6 +55,7 @@ from rl_hil.config.checks import (
     require_non_negative,
     require_positive,
 )
+from rl_hil.wire.protocol import VOLTAGE_LIMIT_V
 
 
 @dataclass(frozen=True)
@@ -97,7 +98,7 @@ class QubeParameters:
     """[n] motor-to-arm gear ratio."""
     gravity_m_s2: float = 9.81
     """[g] m/s²."""
-    voltage_limit_v: float = 12.0
+    voltage_limit_v: float = VOLTAGE_LIMIT_V
     """Amplifier saturation: |V| ≤ this, V."""
     arm_limit_rad: float = math.radians(150.0)
     """Hardware arm travel limit |θ| ≤ this, rad (±150°)."""
