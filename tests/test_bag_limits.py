@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from rosbags.typesys import Stores, get_typestore
 
 from rl_hil.bag import REASONS, RecordLimiter, RecordLimits
-from rl_hil.bag.limits import RATE_WINDOW_S
+from rl_hil.bag.limits import RATE_WINDOW_S, RecordLimitOptions
 from rl_hil.bag.writer import MCAP_MESSAGE_RECORD_OVERHEAD_BYTES
 
 TOPICS = ("joint_states", "voltage_command", "policy/detail", "diagnostics")
@@ -157,3 +157,11 @@ def test_bad_bounds_are_refused_naming_the_bound(field, value):
 def test_an_unknown_topic_is_an_error():
     with pytest.raises(KeyError, match="cmd_vel"):
         RecordLimiter(TOPICS).admit("cmd_vel", 1, 0.0)
+
+
+def test_the_recorder_options_are_the_limits_in_kb_and_mb_with_0_for_none():
+    assert RecordLimitOptions().limits() == RecordLimits()  # the same defaults, in the node's units
+    limits = RecordLimitOptions(
+        max_message_size_kb=0.0004, max_topic_rate_hz=0.0, max_topic_bandwidth_mb_s=0.5, max_bag_size_mb=0.0
+    ).limits()
+    assert limits == RecordLimits(max_message_bytes=1, max_rate_hz=None, max_bandwidth_bytes_s=500_000.0, max_bag_bytes=None)

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rl_hil.config.checks import ConfigError
-from rl_hil.runtime.exploration import ExplorationNoise
+from rl_hil.runtime.exploration import ExplorationNoise, ExplorationOptions
 
 
 @settings(max_examples=60, deadline=None)
@@ -96,3 +96,13 @@ def test_bad_arguments_are_refused_by_name(kwargs, message):
     args = {"std_v": 0.5, "max_v": 2.0, "correlation_time_s": 0.05, "sample_time_s": 0.01, "seed": 0, **kwargs}
     with pytest.raises(ConfigError, match=message):
         ExplorationNoise(**args)
+
+
+def test_options_make_the_same_noise_as_the_arguments_and_check_their_ranges():
+    options = ExplorationOptions(exploration_std_v=0.5, exploration_max_v=1.0, exploration_correlation_s=0.02, exploration_seed=7)
+    made = options.noise(0.01)
+    direct = ExplorationNoise(std_v=0.5, max_v=1.0, correlation_time_s=0.02, sample_time_s=0.01, seed=7)
+    assert [made.sample() for _ in range(50)] == [direct.sample() for _ in range(50)]
+    assert not ExplorationOptions().noise(0.01).enabled  # off by default
+    with pytest.raises(ConfigError, match=r"ExplorationOptions.exploration_std_v must lie in \[0, 3\]"):
+        ExplorationOptions(exploration_std_v=4.0)

@@ -89,7 +89,7 @@ from rl_hil.hal.device import DeviceConfig, create_device
 from rl_hil.hal.errors import HalError
 from rl_hil.hal.sample import DeviceSample
 from rl_hil.plants.qube import wrap_angle
-from rl_hil.runtime.exploration import ExplorationNoise
+from rl_hil.runtime.exploration import ExplorationNoise, ExplorationOptions
 from rl_hil.runtime.policy_runtime import PolicyRuntime
 from rl_hil.runtime.policy_step import StepOutcome, policy_step
 from rl_hil.safety.cutoffs import SafetyLimits, SafetyMonitor, check_saturation, cutoff_code
@@ -123,11 +123,12 @@ class LockstepConfig:
     ``initial_state`` and ``seed``."""
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     """The policy-side cutoffs (``deadline_s`` and ``max_sample_gap_s`` cannot trip in lockstep)."""
-    exploration_std_v: float = 0.0
-    """Stationary std of the exploration noise on the actor's volts [V]; 0 = off."""
-    exploration_max_v: float = 2.0
+    exploration_std_v: float = ExplorationOptions.exploration_std_v
+    """Stationary std of the exploration noise on the actor's volts [V]; 0 = off (the defaults of
+    these three: the policy node's, :class:`~rl_hil.runtime.exploration.ExplorationOptions`)."""
+    exploration_max_v: float = ExplorationOptions.exploration_max_v
     """Hard bound on \\|noise\\| [V]."""
-    exploration_correlation_s: float = 0.05
+    exploration_correlation_s: float = ExplorationOptions.exploration_correlation_s
     """Time constant of the noise [s]; 0 = white."""
     initial_noise: float = 0.05
     """Half-width of the uniform noise on each entry of the hanging start state (rad, rad/s)."""

@@ -98,7 +98,9 @@ class SafetyLimits:
     ±:data:`~rl_hil.wire.protocol.VOLTAGE_LIMIT_V` amplifier). The policy node's parameters of the
     same names (docs/parameters.md)."""
 
-    arm_limit_deg: float = parameter(150.0, "|θ| beyond this cuts off (:attr:`arm_limit_rad`)", unit="deg", low=1.0, high=180.0)
+    arm_limit_deg: float = parameter(
+        150.0, "|arm angle θ| beyond this cuts off (the QUBE's travel is ±150°)", unit="deg", low=1.0, high=180.0
+    )
     voltage_band_v: float = parameter(
         VOLTAGE_LIMIT_V, "|actor's requested V| beyond this cuts off (exploration noise excluded)", unit="V", low=0.1, high=24.0
     )
