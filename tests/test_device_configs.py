@@ -15,7 +15,7 @@ from rl_hil_sim_bridge.main import load_config
 DEVICES = Path(__file__).resolve().parents[1] / "config" / "devices"
 
 
-@pytest.mark.parametrize("name", ["virtual_qube.yaml", "virtual_qube_real_style.yaml", "virtual_qube_faults.yaml"])
+@pytest.mark.parametrize("name", sorted(path.name for path in DEVICES.glob("virtual_qube*.yaml")))
 def test_board_configs_load(name):
     config = load_config(DEVICES / name, start_real_style=False)
     VirtualQube(config)  # builds
