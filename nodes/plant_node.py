@@ -3,41 +3,36 @@
     rl-hil-plant-node --ros-args --params-file config/plant_node.yaml [-p backend:=slcan ...]
     ros2 run rl_hil plant_node --ros-args ...          # in a sourced ROS 2 install (see docs/ros2.md)
 
-Lifecycle (the node starts unconfigured; a lifecycle client drives ``~/change_state``):
+Lifecycle (the node starts unconfigured; a lifecycle client drives ``~/change_state``). The node
+converts messages, runs the lifecycle and publishes diagnostics; what it wires together is ROS-free,
+in :mod:`rl_hil.loop`:
 
-- configure: read and check the parameters, open the HAL device (``rl_hil.hal.device.create_device``),
-  read its first samples and check that ``control_rate_hz`` is the device's sample rate. A bad
-  parameter or an unreachable device fails the transition with a message naming the cause; the node
-  stays unconfigured with nothing open.
-- activate: amplifier on at 0 V (``Device.enable``), then the device loop runs
-  (:class:`rl_hil.loop.plant_loop.PlantLoop`, ROS-free; this node only wires it to topics): its device
-  thread ``read()`` → ``CommandGate.on_sample`` → hands the sample to the loop's publisher thread →
-  0 V if the gate says so → serves commands until the next sample is due. The publisher thread
-  (``plant-publish``) sends ``joint_states``. The device thread never publishes: a participant
-  joining the domain can block a Fast DDS publish for tens of ms (discovery, the shared-memory port
-  check), and in the device thread that tripped the board's 50 ms watchdog (2 of 6 runs of a fault
-  campaign). A sample not yet sent when the next one is read is replaced (``samples_overwritten``).
-  rclpy holds the GIL inside ``publish``, which would stall the device thread all the same, so every
-  publish of this node goes through :mod:`rl_hil_nodes.nogil_publish` (the GIL released while DDS sends).
-- ``voltage_command`` (its own thread, ``plant-commands``): decoded and authenticated here, then
-  ``PlantLoop.command``: the gate (:mod:`rl_hil.safety.command_gate`) decides and the decided
-  voltage (0 V for a rejected command) is written at once, by this thread when the device is free
-  (slcan), else by the device thread (the locking is described in :mod:`rl_hil.loop.plant_loop`).
-- deactivate: stop the thread, 0 V, amplifier off. cleanup: close the device (0 V, amplifier off).
-- a fault (any exception in the device thread: HAL timeout, device fault, transport error) → the
-  thread itself commands 0 V with the amplifier off and publishes an ERROR diagnostic at once; then
-  the node deactivates itself (executor thread, within 50 ms), so it ends **inactive** with the
-  device still open and the fault latched in ``diagnostics`` (level ERROR) until it is activated
-  again or cleaned up. Runtime faults do not use lifecycle error processing: rclpy enters that only
-  from a failing transition callback.
+- configure: read and check the parameters, open the device and check that ``control_rate_hz`` is
+  its sample rate (:func:`rl_hil.loop.device_session.open_checked`). A bad parameter or an
+  unreachable device fails the transition with a message naming the cause; nothing stays open.
+- activate: the first joint state out with the amplifier off, then the amplifier on at 0 V
+  (:func:`rl_hil.loop.device_session.enable_fresh`: why in that order), then the device loop runs
+  (:class:`rl_hil.loop.plant_loop.PlantLoop`: its device thread reads, tells the gate, writes; its
+  publisher thread ``plant-publish`` calls this node's ``joint_states`` publish, so a Fast DDS publish
+  blocked by a joining participant never stalls the device thread). Every publish of this node goes
+  through :mod:`rl_hil_nodes.nogil_publish` (rclpy would hold the GIL while DDS sends).
+- ``voltage_command`` (its own thread, ``plant-commands``): decoded here, filtered by
+  :class:`rl_hil.loop.command_intake.CommandIntake` (inactive, unauthenticated), decided by the gate
+  (:mod:`rl_hil.safety.command_gate`) and written at once (``PlantLoop.command``).
+- deactivate: stop the loop, 0 V, amplifier off. cleanup: close the device (0 V, amplifier off).
+- a fault (any exception in the loop: HAL timeout, device fault, transport error) → the loop itself
+  commands 0 V with the amplifier off and the node publishes an ERROR diagnostic at once; then it
+  deactivates itself (executor thread, within 50 ms), so it ends **inactive** with the device still
+  open and the fault latched in ``diagnostics`` (:mod:`rl_hil.loop.plant_health`) until it is
+  activated again or cleaned up. Runtime faults do not use lifecycle error processing: rclpy enters
+  that only from a failing transition callback.
 
-Executor: single-threaded, for services, parameters and timers. With rclpy 7.1's EventsExecutor
-spinning, a publish from another thread (the publisher thread's) blocks forever and guard conditions
-are refused (measured here), so this node does not use it. ``voltage_command`` is served by a thread of its own (``plant-commands``,
-:mod:`rl_hil_nodes.direct_subscription`: the executor's per-wake bookkeeping was two thirds of this
-node's CPU at 1 kHz). The executor thread asks for SCHED_FIFO (``EXECUTOR_PRIORITY``) before
-``rclpy.init``, so the DDS threads made from it inherit it; the command thread asks for the same;
-the device thread asks for 20, the publisher thread for 19 (:mod:`rl_hil.loop.plant_loop`).
+Executor: single-threaded, for services, parameters and timers (with rclpy 7.1's EventsExecutor
+spinning, a publish from another thread blocks forever: measured here). ``voltage_command`` has a
+thread of its own (:mod:`rl_hil_nodes.direct_subscription`: the executor's per-wake bookkeeping was
+two thirds of this node's CPU at 1 kHz). The executor thread asks for SCHED_FIFO
+(``EXECUTOR_PRIORITY``) before ``rclpy.init``, so the DDS threads made from it inherit it; the
+command thread asks for the same; the loop's threads for 20 and 19 (:mod:`rl_hil.loop.plant_loop`).
 
 Parameters (all read at configure; changes are refused while the node is configured):
 
@@ -86,7 +81,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -106,11 +100,15 @@ from rl_hil import __version__
 from rl_hil.config.checks import ConfigError
 from rl_hil.hal.device import CanConfig, Device, DeviceConfig, create_device
 from rl_hil.hal.errors import HalError
-from rl_hil.hal.sample import DeviceSample, StatusFlags
+from rl_hil.hal.sample import DeviceSample
 from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS
-from rl_hil.loop.plant_loop import CommandLog, PlantLoop, catch_up
+from rl_hil.loop.command_intake import CommandIntake
+from rl_hil.loop.device_session import enable_fresh, open_checked, wait_for_port_file
+from rl_hil.loop.plant_health import PlantStatus, describe_error, plant_health, plant_status, prefixed
+from rl_hil.loop.plant_loop import CommandLog, PlantLoop
 from rl_hil.loop.realtime import freeze_heap, request_realtime
-from rl_hil.safety.command_auth import FLAG_CUTOFF, CommandVerifier, parse_tag, read_key_file
+from rl_hil.loop.startup_timing import StartupTimeline
+from rl_hil.safety.command_auth import read_key_file
 from rl_hil.safety.command_gate import CommandGate, CommandGateConfig
 from rl_hil_nodes import nogil_publish
 from rl_hil_nodes.direct_subscription import DirectSubscription
@@ -132,10 +130,6 @@ NODE_NAME = "plant_node"
 BACKENDS = ("sim", "can", "slcan")
 SUPERVISE_PERIOD_S = 0.05
 """How often the executor looks for a fault to act on and for a status change to report [s]."""
-RATE_CHECK_SAMPLES = 5
-"""Samples read at configure; the smallest gap between them must be one control period."""
-RATE_TOLERANCE = 0.25
-"""Relative mismatch between that gap and 1 / control_rate_hz that fails configure."""
 
 
 def _float_range(low: float, high: float) -> list[FloatingPointRange]:
@@ -264,29 +258,6 @@ def settings_from_parameters(values: dict[str, Any], slcan_port: str = "") -> Pl
     )
 
 
-def wait_for_port_file(path: Path, timeout_s: float) -> str:
-    """The port path written in ``path`` once it exists and is non-empty (bounded wait)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if path.is_file():
-            port = path.read_text().strip()
-            if port:
-                return port
-        if time.monotonic() >= deadline:
-            raise ConfigError(f"parameter slcan_port_file: {str(path)!r} did not appear within {timeout_s:.1f} s")
-        time.sleep(0.02)
-
-
-def _describe(error: BaseException) -> str:
-    """``Type: message`` of ``error`` and of up to two causes (python-can hides the serial error there)."""
-    parts, seen = [], 0
-    current: BaseException | None = error
-    while current is not None and seen < 3:
-        parts.append(f"{type(current).__name__}: {current}")
-        current, seen = current.__cause__ or current.__context__, seen + 1
-    return " <- ".join(parts)
-
-
 EXECUTOR_PRIORITY = 16
 """SCHED_FIFO priority of the executor thread, requested before ``rclpy.init`` so that the DDS
 threads created from it (the shared-memory and UDP receivers that wake the executor for each
@@ -304,10 +275,8 @@ class PlantNode(LifecycleNode):
         self.settings: PlantSettings | None = None
         self.device: Device | None = None
         self.gate: CommandGate | None = None
-        self.verifier: CommandVerifier | None = None
-        """Checks each command's proof of sender (None: no command_key_file, unsigned commands taken)."""
-        self.commands_unauthenticated = 0
-        """Commands ignored because they do not prove they come from the armed policy."""
+        self.intake = CommandIntake()
+        """Which commands reach the gate (inactive, unauthenticated ones do not), with their counts."""
         self.last_error = ""
         """Why the last transition failed or the loop stopped (empty if none)."""
         self.fault = ""
@@ -315,25 +284,30 @@ class PlantNode(LifecycleNode):
         self.state_label = "unconfigured"
         self.samples_published = 0
         """joint_states sent (the one before enable, then the loop's publisher thread's)."""
-        self.commands_received = 0
-        self.commands_ignored_inactive = 0
-        # stamp [ns] of the joint state published just before enable (activate): an answer to it is ignored
-        self._pre_enable_stamp_ns = -1
         self.command_log: CommandLog | None = None
         """Every write of the device thread, when parameter ``command_log_file`` is set."""
         self.loop: PlantLoop | None = None
         """The device loop (rl_hil.loop.plant_loop) of the open device: made at configure, run while active."""
-        self._active = False
+        self.startup = StartupTimeline(self.get_logger().info)
+        """When the activation's and the loop's first steps happened: logged once per activation."""
         self._fault_pending = False
         self._joint_pub = None
         self._command_sub = None
-        self._startup: dict[str, float] | None = None
-        self._startup_lock = threading.Lock()
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, RECORD_QOS)
-        self._last_reported: tuple | None = None
+        self._last_reported: PlantStatus | None = None
         self._next_periodic_s = 0.0
         self._supervisor = self.create_timer(SUPERVISE_PERIOD_S, self._supervise)
         self._arm_service = self.create_service(Trigger, "~/arm", self._on_arm)
+
+    @property
+    def commands_written(self) -> int:
+        """Commands the loop wrote to the device (since configure)."""
+        return self.loop.commands_written if self.loop is not None else 0
+
+    @property
+    def zeros_written(self) -> int:
+        """The loop's own 0 V writes: no fresh command (since configure)."""
+        return self.loop.zeros_written if self.loop is not None else 0
 
     # -- parameters ------------------------------------------------------------------------------
     def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
@@ -355,23 +329,22 @@ class PlantNode(LifecycleNode):
             if settings.slcan_port_file and not values["slcan_port"]:
                 port = wait_for_port_file(Path(settings.slcan_port_file), settings.open_timeout_s)
                 settings = settings_from_parameters(values, slcan_port=port)
-            verifier = self._verifier_for(settings.command_key_file)
-            device = self._open_device(settings)
+            key = read_key_file(Path(settings.command_key_file)) if settings.command_key_file else None
+            device = open_checked(settings.device, settings.period_s, settings.open_timeout_s)
         except (ConfigError, HalError, OSError) as error:
             return self._fail("configure", error)
-        self.settings, self.device, self.verifier = settings, device, verifier
-        self.commands_unauthenticated = 0
-        if verifier is None:
+        self.settings, self.device = settings, device
+        self.intake.configure(key)
+        if key is None:
             self.get_logger().warning(
                 "no command_key_file: voltage_command is taken from any sender on the domain (rl-hil bringup sets one)"
             )
-        self._pre_enable_stamp_ns = -1  # a device just opened: its stamps start again
         self.gate = CommandGate(settings.gate)
         self.command_log = CommandLog() if settings.command_log_file else None
         self.loop = PlantLoop(
             device, self.gate, settings.period_s, self._publish_sample, self._on_loop_fault,
             simulated_clock=settings.device.backend == "sim", command_log=self.command_log,
-            log_error=self._log_loop_error, on_step=self._mark_startup,
+            log_error=self.get_logger().error, on_step=self.startup.mark,
         )  # fmt: skip
         self._joint_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, LOOP_QOS)
         # Served by a thread of its own, not the executor (nodes/direct_subscription.py: why).
@@ -385,30 +358,9 @@ class PlantNode(LifecycleNode):
         self._report_now()
         return TransitionCallbackReturn.SUCCESS
 
-    def _open_device(self, settings: PlantSettings) -> Device:
-        """Open the device, read its first samples and check the sample rate; close on failure."""
-        device = create_device(settings.device)
-        try:
-            device.open()
-            previous = device.read(timeout=settings.open_timeout_s)
-            gaps = []
-            for _ in range(RATE_CHECK_SAMPLES):
-                sample = device.read(timeout=max(settings.device.read_timeout_s, 5 * settings.period_s))
-                gaps.append(sample.device_time_s - previous.device_time_s)
-                previous = sample
-            gap = min(gaps)
-            if abs(gap - settings.period_s) > RATE_TOLERANCE * settings.period_s:
-                raise ConfigError(
-                    f"parameter control_rate_hz ({settings.control_rate_hz:g} Hz) does not match the device's "
-                    f"sample period ({gap * 1e3:.2f} ms, {1.0 / gap if gap > 0 else math.inf:.1f} Hz)"
-                )
-        except BaseException:
-            device.close()
-            raise
-        return device
-
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         assert self.device is not None and self.gate is not None and self.loop is not None
+        assert self.settings is not None
         if self._command_sub is None or not self._command_sub.alive:
             stopped = HalError("the voltage_command thread has stopped; clean up and configure again")
             return self._fail("activate", stopped)
@@ -420,43 +372,16 @@ class PlantNode(LifecycleNode):
         expected = 1 + int(bool(self.get_parameter("recorded").value))
         if self._joint_pub is not None and not wait_for_matches(self, [(self._joint_pub, JOINT_STATES_TOPIC, expected)]):
             self.get_logger().warning("not every subscriber of joint_states has matched yet: it may miss the first")
-        # When activation's steps and the loop's first steps happen, relative to the start of the
-        # enable sequence: logged once per activation (at the first write, or at a fault before it),
-        # for the intermittent where nothing reached the board within its watchdog after enable.
-        started = time.monotonic()
-        assert self.settings is not None
-        timeout_s = self.settings.open_timeout_s
         try:
-            sample = catch_up(self.device, timeout_s)
-            # The first joint state goes out now, with the amplifier off. Fast DDS opens a participant's
-            # (a process's) shared-memory port with the first message to it, and its health check of
-            # the port sleeps 333 ms when one of the port's listeners is busy at that instant. In the
-            # device thread's first publish that outlasted the board's 50 ms watchdog: 4 activations
-            # in about 40 at 500 Hz faulted, py-spy showing the thread in
-            # SharedMemGlobal::open_port_internal → nanosleep. Then catch up again for the time it took.
-            if self._joint_pub is not None:
-                message = joint_state_from_sample(sample, self.settings.joint_names)
-                # the answer to it is a command for the inactive node: ignored, as any before activate
-                self._pre_enable_stamp_ns = stamp_nanoseconds(message.header.stamp)
-                nogil_publish.publish(self._joint_pub, message)
-                self.samples_published += 1
-            published = time.monotonic()
-            catch_up(self.device, timeout_s)
-            enabling = time.monotonic()
-            self.device.enable()
+            steps = enable_fresh(self.device, self.settings.open_timeout_s, self._send_first_sample)
         except Exception as error:  # noqa: BLE001 - the HAL's errors, or the publish: amplifier off, named
             self._make_safe()
             return self._fail("activate", error)
-        self._startup = {
-            "enabled": enabling,
-            "catch-up began": started,
-            "first joint state sent": published,
-            "enable confirmed": time.monotonic(),
-        }
+        self.startup.begin(steps)
         self.gate.reset()
         self.fault = self.last_error = ""
         self._fault_pending = False
-        self._active = True
+        self.intake.active = True
         self.state_label = "active"
         self.loop.start()
         self._report_now()
@@ -527,7 +452,7 @@ class PlantNode(LifecycleNode):
         return TransitionCallbackReturn.FAILURE
 
     def _stop_loop(self) -> None:
-        self._active = False
+        self.intake.active = False
         loop = self.loop
         if loop is not None:
             assert self.settings is not None
@@ -539,38 +464,22 @@ class PlantNode(LifecycleNode):
         if self.loop is not None:
             self.loop.make_safe()
 
-    def _log_loop_error(self, text: str) -> None:
-        self.get_logger().error(text)
-
-    # -- the loop --------------------------------------------------------------------------------
+    # -- messages (the command thread, the loop's publisher thread) ------------------------------
     def _on_command(self, msg: JointState) -> None:
-        """Command thread (``plant-commands``): decode and authenticate; the loop's gate decides and
-        the voltage is written (``PlantLoop.command``)."""
-        self.commands_received += 1
-        command = decode_command(msg, self._arm_joint())
-        stamp_ns, volts, tag = command if command is not None else (-1, math.nan, "")
-        if not self._active or (command is not None and stamp_ns == self._pre_enable_stamp_ns):
-            self.commands_ignored_inactive += 1
+        """Command thread (``plant-commands``): decode; the intake drops what is not for an active
+        plant or not from the armed policy, the loop's gate decides the rest and the voltage is
+        written (``PlantLoop.command``)."""
+        self.intake.take(decode_command(msg, self._arm_joint()), self.loop)
+
+    def _send_first_sample(self, sample: DeviceSample) -> None:
+        """The joint state sent before enable, amplifier off (``enable_fresh``: why). The answer to
+        it is a command for the inactive node: ignored, as any before activate."""
+        if self._joint_pub is None or self.settings is None:
             return
-        # Only the armed policy's commands reach the gate: anything else is counted and ignored, so
-        # it neither moves the motor nor uses up the answer of the sample it names.
-        flags = 0
-        verifier = self.verifier
-        if verifier is not None:
-            outcome, flags = verifier.verify(stamp_ns, volts, tag) if command is not None else ("no_tag", 0)
-            if outcome != "authentic":
-                self.commands_unauthenticated += 1
-                return
-        elif command is not None:
-            parsed = parse_tag(tag)  # unsigned mode: a cutoff flag can only take the motor to 0 V
-            flags = parsed.flags if parsed is not None else 0
-        loop = self.loop
-        if loop is None:
-            return
-        if command is not None:
-            loop.command(stamp_ns, volts, sender_cutoff=bool(flags & FLAG_CUTOFF))
-        else:
-            loop.command_malformed()
+        message = joint_state_from_sample(sample, self.settings.joint_names)
+        self.intake.pre_enable_stamp_ns = stamp_nanoseconds(message.header.stamp)
+        nogil_publish.publish(self._joint_pub, message)
+        self.samples_published += 1
 
     def _publish_sample(self, sample: DeviceSample) -> None:
         """The loop's publisher thread: one sample on ``joint_states``. The GIL is released while
@@ -580,54 +489,12 @@ class PlantNode(LifecycleNode):
         nogil_publish.publish(self._joint_pub, joint_state_from_sample(sample, self.settings.joint_names))
         self.samples_published += 1
 
-    @property
-    def commands_written(self) -> int:
-        """Commands the loop wrote to the device (since configure)."""
-        return self.loop.commands_written if self.loop is not None else 0
-
-    @property
-    def zeros_written(self) -> int:
-        """The loop's own 0 V writes: no fresh command (since configure)."""
-        return self.loop.zeros_written if self.loop is not None else 0
-
     def _arm_joint(self) -> str:
         return self.settings.joint_names[0] if self.settings is not None else ARM_JOINT
 
-    def _mark_startup(self, step: str, last: bool = False) -> None:
-        """Note the first time ``step`` happens after enable; log the steps at the first write."""
-        startup = self._startup
-        if startup is None or step in startup:
-            return
-        startup[step] = time.monotonic()
-        if last:
-            self._log_startup()
-
-    def _log_startup(self, ending: str = "", **more_steps: float) -> None:
-        """Log the startup steps once: the first caller takes the dict (the device thread at its first
-        write, or a fault on either thread), a later one finds None. ``more_steps``: name → time.monotonic()."""
-        with self._startup_lock:
-            startup, self._startup = self._startup, None
-        if startup is None:
-            return
-        steps_at = dict(startup) | more_steps  # a copy (taken in C, under the GIL): the device thread may still add
-        enabled = steps_at.pop("enabled", math.nan)
-        steps = ", ".join(f"{name} {(t - enabled) * 1e3:+.1f} ms" for name, t in steps_at.items())
-        self.get_logger().info(f"after the enable sequence began: {steps}{ending}")
-
-    def _verifier_for(self, key_file: str) -> CommandVerifier | None:
-        """The verifier of the key in ``key_file`` (None: no key). The node's verifier is kept when
-        the key is the same (a cleanup and configure within one run): its record of the sequence
-        numbers taken is what refuses a command captured before the reconfigure."""
-        if not key_file:
-            return None
-        key = read_key_file(Path(key_file))
-        previous = self.verifier
-        return previous if previous is not None and previous.key == key else CommandVerifier(key)
-
     def arm(self) -> tuple[bool, str]:
         """The supervisor lets the (signed) policy's commands move the motor: (ok, message)."""
-        gate = self.gate
-        if gate is None or not self._active:
+        if self.gate is None or not self.intake.active:
             ok, message = False, f"refused: the plant node is {self.state_label}, not active"
         else:
             ok, message = self.loop.arm() if self.loop is not None else (False, "refused: no device loop")
@@ -652,12 +519,12 @@ class PlantNode(LifecycleNode):
     def _on_loop_fault(self, error: BaseException, where: str) -> None:
         """The loop stopped on a fault (device, publisher or command thread, ``where``), the device
         already at 0 V with the amplifier off: report; the executor deactivates."""
-        self._active = False
+        self.intake.active = False
         try:  # a fault before the loop's first write: say how far it got (no-op after the first write)
-            self._log_startup(" (no write before the fault)", fault=time.monotonic())
+            self.startup.report(" (no write before the fault)", fault=time.monotonic())
         except Exception:  # noqa: BLE001 - a log line must not keep the fault from being reported
             pass
-        self.fault = _describe(error)
+        self.fault = describe_error(error)
         self.last_error = f"{where} stopped: {self.fault}"
         self.get_logger().error(f"{self.last_error}; 0 V, amplifier off, deactivating")
         self._fault_pending = True
@@ -671,73 +538,54 @@ class PlantNode(LifecycleNode):
         if self._fault_pending and self.state_label == "active":
             self._fault_pending = False
             self.trigger_deactivate()
-        status_key = self._status_key()
-        now = time.monotonic()
-        if status_key != self._last_reported or now >= self._next_periodic_s:
+        if self._status() != self._last_reported or time.monotonic() >= self._next_periodic_s:
             self._report_now()
 
-    def _status_key(self) -> tuple:
-        gate, active = self.gate, self._active
-        zeroing = gate.should_zero() if gate is not None and active else False
-        disarmed = (gate.disarmed or "") if gate is not None and active else ""
-        flags = self.loop.board_flags if self.loop is not None else StatusFlags()
-        return (self.state_label, bool(self.fault), zeroing, flags.amplifier_on, flags.faults(), disarmed)
+    def _status(self) -> PlantStatus:
+        loop = self.loop
+        flags = loop.board_flags if loop is not None else None
+        return plant_status(self.state_label, self.fault, self.gate, self.intake.active, flags)
 
     def _report_now(self) -> None:
         """Publish one DiagnosticArray now (any thread)."""
-        self._last_reported = self._status_key()
+        self._last_reported = self._status()
         period = self.settings.diagnostics_period_s if self.settings is not None else PARAMETERS["diagnostics_period_s"][0]
         self._next_periodic_s = time.monotonic() + period
         nogil_publish.publish(self._diagnostics_pub, self.diagnostics())
 
-    def diagnostics(self) -> DiagnosticArray:
-        """The node's health as one DiagnosticStatus (name = node name, hardware_id = backend)."""
-        state, faulted, zeroing, amplifier_on, board_faults, disarmed = self._status_key()
-        status = DiagnosticStatus()
-        status.name = self.get_name()
-        status.hardware_id = self.settings.hardware_id if self.settings is not None else ""
-        if self.fault or board_faults:
-            status.level = DiagnosticStatus.ERROR
-            status.message = self.fault or f"device reports {', '.join(board_faults)}"
-        elif self.last_error:
-            status.level = DiagnosticStatus.ERROR
-            status.message = self.last_error
-        elif disarmed:
-            status.level = DiagnosticStatus.WARN
-            status.message = f"disarmed ({disarmed}): writing 0 V until ~/arm"
-        elif zeroing:
-            status.level = DiagnosticStatus.WARN
-            status.message = "no fresh commands: writing 0 V"
-        else:
-            status.level = DiagnosticStatus.OK
-            status.message = state
-        values: dict[str, Any] = {
-            "lifecycle_state": state,
-            "fault": self.fault,
-            "last_error": self.last_error,
-            "amplifier_on": amplifier_on,
-            "board_faults": ",".join(board_faults),
-            "zeroing": zeroing,
-            "disarmed": disarmed,
-            "commands_unauthenticated": self.commands_unauthenticated,
-            "signed_commands": self.verifier is not None,
+    def _counters(self) -> dict[str, Any]:
+        """The node's counters, in the order diagnostics lists them (rl_hil.loop.plant_health)."""
+        intake, loop, subscription = self.intake, self.loop, self._command_sub
+        counters: dict[str, Any] = {
+            "commands_unauthenticated": intake.unauthenticated,
+            "signed_commands": intake.verifier is not None,
             "samples_published": self.samples_published,
-            "commands_received": self.commands_received,
-            "commands_ignored_inactive": self.commands_ignored_inactive,
+            "commands_received": intake.received,
+            "commands_ignored_inactive": intake.ignored_inactive,
             "commands_written": self.commands_written,
             "zeros_written": self.zeros_written,
-            "samples_overwritten": self.loop.samples_overwritten if self.loop is not None else 0,
-            "command_callback_failures": self._command_sub.callback_failures if self._command_sub is not None else 0,
+            "samples_overwritten": loop.samples_overwritten if loop is not None else 0,
+            "command_callback_failures": subscription.callback_failures if subscription is not None else 0,
         }
         if self.gate is not None:
-            values.update({f"gate_{key}": value for key, value in self.gate.counters.as_dict().items()})
-        device = self.device
-        if device is not None:
-            values.update({f"link_{key}": value for key, value in device.counters.as_dict().items()})
-        status.values = [KeyValue(key=key, value=str(value)) for key, value in values.items()]
-        msg = DiagnosticArray()
+            counters |= prefixed("gate_", self.gate.counters.as_dict())
+        if self.device is not None:
+            counters |= prefixed("link_", self.device.counters.as_dict())
+        return counters
+
+    def diagnostics(self) -> DiagnosticArray:
+        """The node's health (:func:`rl_hil.loop.plant_health.plant_health`) as one DiagnosticStatus
+        (name = node name, hardware_id = backend)."""
+        health = plant_health(self._status(), self.fault, self.last_error, self._counters())
+        status = DiagnosticStatus(
+            name=self.get_name(),
+            hardware_id=self.settings.hardware_id if self.settings is not None else "",
+            level=bytes([health.level]),
+            message=health.message,
+            values=[KeyValue(key=key, value=str(value)) for key, value in health.values.items()],
+        )
+        msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [status]
         return msg
 
 

@@ -320,14 +320,14 @@ def test_activate_publishes_a_first_joint_state_before_enable_and_ignores_its_an
     wait_for(lambda: h.node._joint_pub.get_subscription_count() > 1, 10.0, "both probes to match joint_states")
     assert h.node.trigger_activate() == SUCCESS, h.node.last_error
     assert at_enable == [(1, False)]  # one joint state out, amplifier still off, when enable began
-    wait_for(lambda: h.node.commands_ignored_inactive >= 1, 5.0, "the answer to the first sample to be ignored")
-    pre_enable = h.node._pre_enable_stamp_ns
+    wait_for(lambda: h.node.intake.ignored_inactive >= 1, 5.0, "the answer to the first sample to be ignored")
+    pre_enable = h.node.intake.pre_enable_stamp_ns
     assert stamp_nanoseconds(received[0].header.stamp) == pre_enable
     # The same answer arriving now, with the node active, is still ignored (not rejected).
-    ignored = h.node.commands_ignored_inactive
+    ignored = h.node.intake.ignored_inactive
     late_answer = voltage_command(Time(sec=pre_enable // 10**9, nanosec=pre_enable % 10**9), 1.0)
     h.node._on_command(late_answer)
-    assert h.node.commands_ignored_inactive == ignored + 1
+    assert h.node.intake.ignored_inactive == ignored + 1
     h.wait_samples(10)
     assert gate_counts(h)["rejected"] == 0
     assert 1.0 not in [volts for _, _, volts in model.command_log] and model.amplifier_on
@@ -463,7 +463,7 @@ def test_a_foreign_sender_with_valid_stamps_never_moves_the_motor(harness, tmp_p
     h.commands.publish(voltage_command(h.latest_sample().header.stamp, 12.0, tag=forged))
     h.wait_samples(5)
     assert 12.0 not in [volts for _, _, volts in model.command_log]
-    assert h.node.commands_unauthenticated >= 5
+    assert h.node.intake.unauthenticated >= 5
     counts = gate_counts(h)
     # ignored, not given to the gate: the policy's answers to the same samples still pass
     assert counts["rejected"] == 0 and counts["accepted"] >= accepted_before + 15
