@@ -103,9 +103,10 @@ from rl_hil.hal.errors import HalError
 from rl_hil.hal.sample import DeviceSample
 from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS
 from rl_hil.loop.command_intake import CommandIntake
+from rl_hil.loop.command_log import CommandLog
 from rl_hil.loop.device_session import enable_fresh, open_checked, wait_for_port_file
 from rl_hil.loop.plant_health import PlantStatus, describe_error, plant_health, plant_status, prefixed
-from rl_hil.loop.plant_loop import CommandLog, PlantLoop
+from rl_hil.loop.plant_loop import PlantLoop
 from rl_hil.loop.realtime import freeze_heap, request_realtime
 from rl_hil.loop.startup_timing import StartupTimeline
 from rl_hil.safety.command_auth import read_key_file
@@ -424,7 +425,7 @@ class PlantNode(LifecycleNode):
     def _write_command_log(self) -> None:
         """Write the command log (if any) to ``command_log_file``; an error is logged, never raised."""
         log, settings = self.command_log, self.settings
-        if log is None or settings is None or not settings.command_log_file or log.saved == (len(log), log.dropped):
+        if log is None or settings is None or not settings.command_log_file or not log.unsaved:
             return  # nothing new since the last write (deactivate, then cleanup, then shutdown)
         try:
             log.write(Path(settings.command_log_file), control_rate_hz=settings.control_rate_hz,

@@ -28,7 +28,7 @@ ACCEPTED, REJECTED, ZERO = 0, 1, 2  # CommandLog.KINDS in nodes/plant_node.py
 
 
 def test_command_log_kinds_match_the_plant_node(bench):
-    from rl_hil_nodes.plant_node import CommandLog
+    from rl_hil.loop.command_log import CommandLog
 
     assert CommandLog.KINDS[bench.ACCEPTED] == "accepted"
     assert CommandLog.COLUMNS[:4] == ("kind", "stamp_ns", "number", "counter")
@@ -319,19 +319,3 @@ def test_two_seconds_of_the_whole_loop_at_100_hz(bench, tmp_path):
     floor = row["floor"]
     assert floor["period_s"] == pytest.approx(0.01) and floor["periods"] > 0
     assert floor["p50_ms"] <= floor["p99_ms"] <= floor["max_ms"] <= floor["longest_stall_ms"]
-
-
-def test_plant_command_log_is_capped_and_written_atomically(tmp_path):
-    from rl_hil_nodes.plant_node import CommandLog
-
-    log = CommandLog(capacity=3)
-    for k in range(5):
-        log.append(CommandLog.ACCEPTED, 1000 + k, k + 1, (k + 1) & 0xFF, 7)
-    assert len(log) == 3 and log.dropped == 2
-    path = tmp_path / "sub/plant_commands.json"
-    log.write(path, control_rate_hz=500.0)
-    payload = json.loads(path.read_text())
-    assert payload["columns"] == list(CommandLog.COLUMNS) and payload["kinds"] == list(CommandLog.KINDS)
-    assert payload["rows"] == [[0, 1000, 1, 1, 7], [0, 1001, 2, 2, 7], [0, 1002, 3, 3, 7]]
-    assert payload["dropped"] == 2 and payload["control_rate_hz"] == 500.0
-    assert log.saved == (3, 2) and not list(path.parent.glob("*.tmp"))

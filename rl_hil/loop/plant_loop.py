@@ -34,20 +34,18 @@ blocks in ``read()``; a lock held across that read would delay every command to 
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import select
 import threading
 import time
-from array import array
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 from rl_hil.data.loop_topics import stamp_ns_from_seconds
 from rl_hil.hal.device import Device
 from rl_hil.hal.errors import DeviceTimeoutError, HalError, ProtocolError
 from rl_hil.hal.sample import DeviceSample, StatusFlags
+from rl_hil.loop.command_log import CommandLog
 from rl_hil.loop.realtime import request_realtime
 from rl_hil.safety.command_gate import CommandGate
 
@@ -65,64 +63,6 @@ last sample and calls read(), which then waits up to read_timeout_s (frames alre
 python-can's own buffer, should there be any, are picked up there)."""
 MAILBOX_WAIT_S = 0.1
 """Longest wait of the publisher thread for a sample before it looks at the stop flag again."""
-
-COMMAND_LOG_CAPACITY = 1_000_000
-"""Most rows a :class:`CommandLog` keeps (about 17 min at 1 kHz, 40 MB); later writes are counted
-as dropped, so a forgotten log never grows without bound."""
-
-
-class CommandLog:
-    """Every voltage the device thread wrote, for measuring the loop (``bench/loop_latency.py``).
-
-    One row per write: ``kind`` (:data:`KINDS` index), ``stamp_ns`` (device time of the sample
-    the write answers, the ``voltage_command`` stamp; for the node's own 0 V, the newest sample's;
-    -1 for a malformed command), ``number`` (the HAL's ``commands_sent`` after the write: the
-    board's 8-bit command counter unwrapped from the device's first command, number 1),
-    ``counter`` (that 8-bit counter), ``host_ns`` (``time.monotonic_ns()`` after the write).
-    Appends cost a few array stores (no allocation but the arrays' occasional growth); the file
-    is written by the executor thread while the device thread is stopped.
-    """
-
-    COLUMNS = ("kind", "stamp_ns", "number", "counter", "host_ns")
-    KINDS = ("accepted", "rejected", "zero")
-    """accepted: a policy command the gate accepted; rejected: a command the gate refused (0 V
-    written); zero: the node's own 0 V (no fresh command, ``missing_commands_to_zero``)."""
-    ACCEPTED, REJECTED, ZERO = 0, 1, 2
-
-    def __init__(self, capacity: int = COMMAND_LOG_CAPACITY) -> None:
-        self.capacity = capacity
-        self._columns = tuple(array("q") for _ in self.COLUMNS)
-        self.dropped = 0
-        self.saved: tuple[int, int] | None = None
-        """(rows, dropped) at the last :meth:`write`."""
-
-    def __len__(self) -> int:
-        return len(self._columns[0])
-
-    def append(self, kind: int, stamp_ns: int, number: int, counter: int, host_ns: int) -> None:
-        columns = self._columns
-        if len(columns[0]) >= self.capacity:
-            self.dropped += 1
-            return
-        columns[0].append(kind)
-        columns[1].append(stamp_ns)
-        columns[2].append(number)
-        columns[3].append(counter)
-        columns[4].append(host_ns)
-
-    def rows(self) -> list[tuple[int, ...]]:
-        return list(zip(*self._columns, strict=True))
-
-    def write(self, path: Path, **extra: Any) -> None:
-        """Replace ``path`` atomically with ``{"columns", "kinds", "rows", "dropped", **extra}``."""
-        payload = {"columns": list(self.COLUMNS), "kinds": list(self.KINDS), "dropped": self.dropped, **extra}
-        payload["rows"] = [list(row) for row in self.rows()]
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(payload, separators=(",", ":")))
-        os.replace(tmp, path)
-        self.saved = (len(self), self.dropped)
-
 
 class LatestMailbox:
     """One slot between two threads: :meth:`put` never blocks and replaces an item not yet taken
