@@ -19,6 +19,11 @@ if the bag could not be read). The summary also says whether the machine held th
 stall outlasted its watchdog, it says so and by how much. Each run has a directory of its own,
 ``run-<time>`` (``-2``, ``-3``, … for runs started in the same second).
 
+What runs (the processes, their arguments and parameter files) is described once in
+:mod:`rl_hil_nodes.run_description`, which ``resource/launch/loop.launch.py`` uses too; this module is
+the supervision (start, lifecycle, arm, watch, safe shutdown); the record and the verdict of the run
+are :mod:`rl_hil.loop.run_summary`.
+
 Exit code: 0 when the run completed and the bag holds every sample and command; 1 otherwise (a
 child died, a transition failed, counts differ); 2 for a bad configuration.
 """
@@ -26,7 +31,6 @@ child died, a transition failed, counts differ); 2 for a bad configuration.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import secrets
@@ -35,73 +39,15 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from rl_hil.config.checks import ConfigError, from_mapping, require_positive
-from rl_hil.safety.command_auth import write_key_file
-
-REPO = Path(__file__).resolve().parents[1]
-DEFAULT_POLICY = REPO / "models/ddpg_qube/policy.npz"
-DEFAULT_PARAMS = {name: REPO / f"config/{name}.yaml" for name in ("plant_node", "policy_node", "recorder")}
-
-
-@dataclass(frozen=True)
-class BringupConfig:
-    """What ``rl-hil bringup`` runs (YAML: these fields; anything left out keeps its default)."""
-
-    duration_s: float = 20.0
-    """Length of the controlled run, from the policy node's first command [s]."""
-    control_rate_hz: float = 100.0
-    """The board's sample rate and the policy's: must match the policy file's sample time."""
-    policy_file: str = str(DEFAULT_POLICY)
-    device: dict[str, Any] = field(default_factory=dict)
-    """VirtualQubeConfig fields of the board (``state_rate_hz`` is set from ``control_rate_hz``)."""
-    plant_node: dict[str, Any] = field(default_factory=dict)
-    """Extra ROS parameters of the plant node (over config/plant_node.yaml)."""
-    policy_node: dict[str, Any] = field(default_factory=dict)
-    recorder: dict[str, Any] = field(default_factory=dict)
-    record: bool = True
-    """Start the recorder (the bag, its read-back and figure); False only for measurements of the
-    loop alone (bench/loop_latency.py --no-recorder)."""
-    output_dir: str = "out/bringup"
-    startup_timeout_s: float = 30.0
-    """Longest wait for a child to come up (its lifecycle services, the board's terminal) [s]."""
-    domain_id: int | None = None
-    """ROS_DOMAIN_ID of the run (0..232, the range whose DDS ports fit under 65535; 102..214 overlap
-    Linux's ephemeral ports, so a port there can be taken); None draws a fresh one in 1..100."""
-
-    def __post_init__(self) -> None:
-        require_positive(self, "duration_s", "control_rate_hz", "startup_timeout_s")
-        for name in ("duration_s", "control_rate_hz", "startup_timeout_s"):
-            if not math.isfinite(getattr(self, name)):
-                raise ConfigError(f"BringupConfig.{name} must be finite, got {getattr(self, name)!r}")
-        for name in ("device", "plant_node", "policy_node", "recorder"):
-            if not isinstance(getattr(self, name), dict):
-                raise ConfigError(f"BringupConfig.{name} must be a mapping, got {getattr(self, name)!r}")
-        if self.domain_id is not None and (
-            isinstance(self.domain_id, bool) or not isinstance(self.domain_id, int) or not 0 <= self.domain_id <= 232
-        ):
-            raise ConfigError(f"BringupConfig.domain_id must be an integer in 0..232, got {self.domain_id!r}")
-        if not Path(self.policy_file).is_file():
-            raise ConfigError(f"BringupConfig.policy_file {self.policy_file!r} does not exist")
-
-
-def load_config(path: Path | None, overrides: dict[str, Any]) -> BringupConfig:
-    values: dict[str, Any] = {}
-    if path is not None:
-        loaded = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(loaded, dict):
-            raise ConfigError(f"{path}: expected a mapping of BringupConfig fields")
-        values.update(loaded)
-    values.update({k: v for k, v in overrides.items() if v is not None})
-    policy = values.get("policy_file")
-    if isinstance(policy, str) and not Path(policy).is_absolute() and not Path(policy).exists():
-        values["policy_file"] = str(REPO / policy)  # config paths are relative to the project
-    return from_mapping(BringupConfig, values)
+from rl_hil.config.checks import ConfigError
+from rl_hil.loop.run_summary import EXIT_MACHINE_STALLED, judge, make_run_dir, print_summary, summarize_run
+from rl_hil_nodes.run_description import REPO, BringupConfig, RunPaths, load_config, prepare_run
 
 
 def ros_environment(domain_id: int) -> dict[str, str]:
@@ -144,43 +90,9 @@ class Child:
         return self.process.returncode
 
 
-def _params_file(path: Path, node: str, parameters: dict[str, Any]) -> Path:
-    path.write_text(yaml.safe_dump({node: {"ros__parameters": parameters}}, sort_keys=True))
-    return path
-
-
-def _node_argv(module: str, name: str, run_dir: Path, parameters: dict[str, Any]) -> list[str]:
-    argv = [sys.executable, "-m", f"rl_hil_nodes.{module}", "--ros-args"]
-    if DEFAULT_PARAMS[name].is_file():
-        argv += ["--params-file", str(DEFAULT_PARAMS[name])]
-    wiring = _params_file(run_dir / f"{name}.params.yaml", name, parameters)
-    return [*argv, "--params-file", str(wiring)]
-
-
 class RunFailed(RuntimeError):
     pass
 
-
-def make_run_dir(output_dir: Path, stamp: str | None = None) -> Path:
-    """Create and return a new ``output_dir/run-<stamp>`` (default stamp: local time to the second);
-    ``run-<stamp>-2``, ``-3``, … when taken. The create is atomic (mkdir without exist_ok), so two
-    bringups started in the same second never share a directory (nor a board's terminal)."""
-    stamp = stamp or time.strftime("%Y%m%d-%H%M%S")
-    output_dir.mkdir(parents=True, exist_ok=True)
-    for attempt in range(1, 1000):  # bounded: a thousand runs in one second is a bug elsewhere
-        path = output_dir / (f"run-{stamp}" if attempt == 1 else f"run-{stamp}-{attempt}")
-        try:
-            path.mkdir()
-        except FileExistsError:
-            continue
-        return path
-    raise RunFailed(f"no free run directory run-{stamp}[-N] in {output_dir}")
-
-
-BOARD_PRIORITY = 40
-"""SCHED_FIFO priority of the virtual board, above every thread of the nodes (plant 20, policy 15):
-it stands in for hardware, which host software cannot starve. At 10 (below them) a busy node took
-its core for longer than its own 50 ms watchdog, which then tripped on commands already queued."""
 
 SHUTDOWN_STEP_TIMEOUT_S = 5.0
 """Longest wait for one lifecycle transition during shutdown [s] (a hung node must not hold 0 V up)."""
@@ -197,7 +109,8 @@ class Bringup:
         self.config = config
         self.domain_id = config.domain_id if config.domain_id is not None else 1 + secrets.randbelow(100)
         self.run_dir = make_run_dir(Path(config.output_dir))
-        self.bag_path = self.run_dir / "bag"
+        self.paths = RunPaths(self.run_dir)
+        self.bag_path = self.paths.bag
         self.children: dict[str, Child] = {}
         self.stop_requested = False
         self.node: Any = None
@@ -212,42 +125,16 @@ class Bringup:
 
     # -- processes -------------------------------------------------------------------------------
     def _start_children(self) -> None:
-        cfg = self.config
+        """The run's processes (rl_hil_nodes.run_description), the board first: the others start
+        once its terminal exists."""
         logs = self.run_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         env = ros_environment(self.domain_id)
-        port_file = self.run_dir / "qube.port"
-        # The run's command key: only the policy node (which signs) and the plant node (which
-        # verifies) read it; a node elsewhere on the domain cannot make a command the plant takes.
-        key_file = self.run_dir / "command.key"
-        write_key_file(key_file)
-        device = {**cfg.device, "state_rate_hz": cfg.control_rate_hz}
-        device_yaml = self.run_dir / "device.yaml"
-        device_yaml.write_text(yaml.safe_dump(device))
-        self.children["virtual_qube"] = Child(
-            "virtual_qube",
-            [sys.executable, "-m", "rl_hil_sim_bridge.main", "--transport", "slcan", "--port-file", str(port_file),
-             "--config", str(device_yaml), "--stats-json", str(self.run_dir / "device.json"), "--log-commands",
-             "--realtime-priority", str(BOARD_PRIORITY)],
-            env,
-            logs,
-        )  # fmt: skip
-        self._wait_for(lambda: port_file.is_file(), "the virtual QUBE's terminal")
-        if cfg.record:
-            recorder = {**cfg.recorder, "bag_path": str(self.bag_path)}
-            self.children["recorder"] = Child(
-                "recorder", _node_argv("recorder", "recorder", self.run_dir, recorder), env, logs
-            )
-        plant = {**cfg.plant_node, "backend": "slcan", "slcan_port_file": str(port_file),
-                 "control_rate_hz": cfg.control_rate_hz, "recorded": cfg.record,
-                 "command_key_file": str(key_file)}  # fmt: skip
-        self.children["plant_node"] = Child("plant_node", _node_argv("plant_node", "plant_node", self.run_dir, plant), env, logs)
-        policy = {**cfg.policy_node, "policy_file": str(Path(cfg.policy_file).resolve()),
-                  "control_rate_hz": cfg.control_rate_hz, "recorded": cfg.record,
-                  "command_key_file": str(key_file)}  # fmt: skip
-        self.children["policy_node"] = Child(
-            "policy_node", _node_argv("policy_node", "policy_node", self.run_dir, policy), env, logs
-        )
+        board, *nodes = prepare_run(self.config, self.run_dir)
+        self.children[board.name] = Child(board.name, board.argv(), env, logs)
+        self._wait_for(self.paths.port_file.is_file, "the virtual QUBE's terminal")
+        for process in nodes:
+            self.children[process.name] = Child(process.name, process.argv(), env, logs)
 
     def _on_command(self, msg: Any) -> None:
         if self.first_command_s is None:
@@ -604,14 +491,11 @@ class Bringup:
 
     # -- after the run ---------------------------------------------------------------------------
     def report(self, failure: str | None) -> dict[str, Any]:
-        """Read the bag back: metrics, count checks, figure; whether the machine held the board's
-        rate (``machine_stalls``, from ``device.json``); write ``bringup.json``, whatever failed
-        (a report that fails is ``bag_error``)."""
-        from rl_hil.loop.report import machine_stalls, read_run
-
+        """Read the bag back and the board's record, write ``bringup.json`` whatever failed
+        (:func:`rl_hil.loop.run_summary.summarize_run`); the summary."""
         # The run's command key is worth nothing after the run and must not outlive it on disk.
-        (self.run_dir / "command.key").unlink(missing_ok=True)
-        summary: dict[str, Any] = {
+        self.paths.key_file.unlink(missing_ok=True)
+        head = {
             "run_dir": str(self.run_dir),
             "bag": str(self.bag_path),
             "domain_id": self.domain_id,
@@ -619,22 +503,7 @@ class Bringup:
             "failure": failure,
             "exit_codes": {name: child.process.returncode for name, child in self.children.items()},
         }
-        try:
-            if self.bag_path.is_dir():
-                try:
-                    summary |= read_run(self.bag_path, self.run_dir / "run.png")
-                except Exception as error:  # noqa: BLE001 - the record of the run is written whatever the bag holds
-                    summary["bag_error"] = f"{type(error).__name__}: {error}"
-            else:
-                summary["bag_error"] = "no bag was written"
-            device_path = self.run_dir / "device.json"
-            try:
-                summary["machine_stalls"] = machine_stalls(json.loads(device_path.read_text())["board_stalls"])
-            except Exception as error:  # noqa: BLE001 - no device record (the board never ran) is no report failure
-                summary["machine_stalls"] = {"error": f"{device_path}: {type(error).__name__}: {error}"}
-        finally:
-            (self.run_dir / "bringup.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
-        return summary
+        return summarize_run(self.run_dir, self.bag_path, self.paths.device_json, head)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -653,74 +522,6 @@ def build_parser() -> argparse.ArgumentParser:
         f"cutoff (exit {EXIT_MACHINE_STALLED} instead when the machine could not hold the rate: the run judges nothing)",
     )
     return parser
-
-
-EXIT_MACHINE_STALLED = 3
-"""Exit status of a run that failed while the machine could not hold the board's rate (``machine_stalls``)."""
-
-
-def judge(summary: dict[str, Any], expect_upright: bool) -> tuple[int, str]:
-    """(exit status, message) of a finished run: 0 when it did what was asked (the loop ran, its bag
-    is complete, and with ``expect_upright`` the pendulum was swung up and held with no cutoff);
-    1 when it did not; :data:`EXIT_MACHINE_STALLED` when only the control failed (not upright, not
-    held, a cutoff) and the board's record shows the machine could not hold the rate, so the failure
-    says nothing about the policy. A failed process or a wrong record is 1 whatever the machine did."""
-    metrics = summary.get("metrics", {})
-    # What a slow machine can explain (the control itself) and what it cannot (a process that
-    # failed, a record that is wrong): only the former is excused.
-    broken, problems = [], []
-    if summary.get("failure"):
-        broken.append(f"the run failed: {summary['failure']}")
-    if "bag_error" in summary:
-        broken.append("the bag could not be read")
-    elif not summary.get("counts_match", False):
-        broken.append("the bag's counts do not match what the nodes published")
-    if expect_upright:
-        upright = metrics.get("time_to_upright_s", math.inf)
-        if not math.isfinite(upright):
-            problems.append("the pendulum never reached upright")
-        elif not metrics.get("held_to_end"):
-            problems.append(f"upright at {upright:.2f} s but not held to the end")
-        if metrics.get("cutoffs"):
-            problems.append(f"cutoffs: {', '.join(metrics['cutoffs'])}")
-    if not problems and not broken:
-        return 0, "bringup: ok"
-    stalls = summary.get("machine_stalls", {})
-    if not broken and stalls.get("held_rate") is False:
-        return EXIT_MACHINE_STALLED, (
-            f"bringup: {'; '.join(problems)} — and {stalls['message']}: this machine could not run the loop in "
-            "real time during the run, so the run says nothing about the policy (try again on a quieter machine)"
-        )
-    return 1, f"bringup: FAILED: {'; '.join(broken + problems)}"
-
-
-def print_summary(summary: dict[str, Any]) -> None:
-    metrics = summary.get("metrics", {})
-    if metrics:
-        upright = metrics.get("time_to_upright_s", math.inf)
-        print(
-            f"bringup: upright at {upright:.2f} s, held to the end: {metrics.get('held_to_end')}, "
-            f"max |theta| {metrics.get('max_abs_theta_deg', math.nan):.1f} deg, "
-            f"cutoffs: {', '.join(metrics.get('cutoffs', [])) or 'none'}"
-        )
-    for line in summary.get("count_checks", []):
-        print(f"  {line}")
-    if "bag_error" in summary:
-        print(f"bringup: the bag could not be read: {summary['bag_error']}", file=sys.stderr)
-    stalls = summary.get("machine_stalls", {})
-    if stalls.get("held_rate") is False:
-        excused = stalls["watchdog_checks_excused"]
-        print(
-            f"bringup: {stalls['message']}"
-            + (f"; the board's watchdog excused {excused} checks for its own stalls" if excused else ""),
-            file=sys.stderr,
-        )
-    elif "message" in stalls:
-        print(f"bringup: {stalls['message']}")
-    print(f"bag: {summary['bag']}")
-    if summary.get("figure"):
-        print(f"figure: {summary['figure']}")
-    print(f"summary: {summary['run_dir']}/bringup.json")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,5 +1,6 @@
-"""nodes/bringup.py without ROS: a run directory of its own for every run, a bringup.json for
-every bag (a malformed one included), and the machine's stalls told apart in the summary."""
+"""A bringup run's record without ROS (rl_hil.loop.run_summary, as nodes/bringup.py uses it): a run
+directory of its own for every run, a bringup.json for every bag (a malformed one included), and the
+machine's stalls told apart in the summary and the verdict."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from rl_hil.loop.report import LATE_TICKS_LIMIT, machine_stalls
-from rl_hil_nodes.bringup import EXIT_MACHINE_STALLED, Bringup, BringupConfig, judge, make_run_dir, print_summary
+from rl_hil.loop.run_summary import EXIT_MACHINE_STALLED, judge, make_run_dir, print_summary
+from rl_hil_nodes.bringup import Bringup, BringupConfig
 
 
 def test_two_runs_started_in_the_same_second_get_directories_of_their_own(tmp_path):
