@@ -1,13 +1,24 @@
-"""Shared test set-up: DDS stays on this host, and slow (training) tests run only when asked; and
-:func:`load_bench` for the tests of the bench scripts."""
+"""Shared test set-up: DDS stays on this host, and slow (training) tests run only when asked; and the
+helpers several test files use (``from conftest import ...``):
+
+- :func:`load_bench`: a bench script as a module, for the tests of the bench scripts;
+- :func:`wait_until` / :func:`wait_for`: poll a condition, bounded (the latter asserts, naming it);
+- :func:`rclpy_context` (and the module-scoped ``context`` fixture made with it): an rclpy context
+  of the test's own, always shut down;
+- :func:`spin_until_true`: spin an executor until a condition holds, bounded (not
+  ``rl_hil_nodes.spinning.spin_until``: that is a node's own executor loop, which runs until told
+  to stop and survives a failing callback);
+- :func:`bringup_environment`: what an in-process ``Bringup`` needs of the test's environment.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import ModuleType
 
@@ -39,6 +50,61 @@ def wait_until(predicate, timeout_s: float = 1.0, poll_s: float = 0.002) -> bool
             break
         time.sleep(poll_s)
     return bool(predicate())
+
+
+def wait_for(predicate, timeout_s: float, what: str, poll_s: float = 0.002) -> None:
+    """:func:`wait_until`, asserting: fails naming ``what`` after ``timeout_s``."""
+    assert wait_until(predicate, timeout_s, poll_s), f"timed out after {timeout_s} s waiting for {what}"
+
+
+@contextlib.contextmanager
+def rclpy_context(domain_id: int | None = None, args: list[str] | None = None):
+    """A fresh rclpy context (``domain_id``: None takes ROS_DOMAIN_ID; ``args``: e.g. ``--ros-args``),
+    shut down on leaving, whatever happened."""
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(args=args, context=ctx, domain_id=domain_id)
+    try:
+        yield ctx
+    finally:
+        ctx.try_shutdown()
+
+
+@pytest.fixture(scope="module")
+def context():
+    """One rclpy context for a test module's in-process nodes."""
+    with rclpy_context() as ctx:
+        yield ctx
+
+
+def spin_until_true(
+    executor, condition: Callable[[], bool], timeout_s: float, *, alive: Callable[[], bool] | None = None,
+    spin_s: float = 0.01,
+) -> bool:  # fmt: skip
+    """``executor.spin_once(spin_s)`` until ``condition()`` or ``timeout_s`` has passed (or, with
+    ``alive``, until that returns False: a process the test waits on has exited); returns
+    ``condition()``. Bounded in count too."""
+    deadline = time.monotonic() + timeout_s
+    for _ in range(int(timeout_s / spin_s) * 10 + 10):  # spin_once may return at once: the deadline ends it
+        if condition():
+            return True
+        if time.monotonic() > deadline or (alive is not None and not alive()):
+            break
+        executor.spin_once(timeout_sec=spin_s)
+    return bool(condition())
+
+
+def bringup_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Before an in-process ``Bringup.start``: it sets the run's domain and discovery in os.environ
+    (for its own rclpy.init), which monkeypatch puts back after the test; no static peers; and the
+    default rclpy context unused (Bringup would join its domain)."""
+    import rclpy
+
+    for name in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "PYTHONUNBUFFERED"):
+        monkeypatch.setenv(name, os.environ.get(name, ""))
+    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
+    assert not rclpy.ok(), "the default rclpy context is in use: Bringup.start would join its domain"
 
 
 # Any test that starts rclpy must discover only on localhost, in a domain of its own (the Makefile

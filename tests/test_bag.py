@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import rclpy
 import yaml
+from conftest import rclpy_context
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
@@ -142,16 +143,12 @@ def test_metadata_is_rosbag2_jazzy_with_the_rclpy_type_hashes(tmp_path):
     assert isinstance(info["custom_data"], dict)  # yaml-cpp cannot read a null map
 
     # The hash rosbag2 and Foxglove check is the one rclpy announces for the type.
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=164)
-    try:
+    with rclpy_context(164) as context:
         node = rclpy.create_node("hash_probe", context=context)
         for topic, msg_type in TYPES.items():
             node.create_publisher(msg_type, topic, 1)
         announced = {topic: str(node.get_publishers_info_by_topic(topic)[0].topic_type_hash) for topic in TYPES}
         node.destroy_node()
-    finally:
-        rclpy.shutdown(context=context)
     recorded = {
         t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"]
         for t in info["topics_with_message_count"]

@@ -8,7 +8,6 @@ from __future__ import annotations
 import threading
 import time
 
-import pytest
 import rclpy
 from conftest import wait_until
 from rclpy.executors import SingleThreadedExecutor
@@ -22,14 +21,6 @@ from rl_hil_nodes.direct_subscription import DirectSubscription
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 TOPIC = "direct_subscription_test"
-
-
-@pytest.fixture
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.shutdown(context=ctx)
 
 
 def test_messages_reach_the_callback_from_its_own_thread_and_never_the_executor(context) -> None:

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from conftest import bringup_environment
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -282,11 +283,7 @@ def start_run(tmp_path, monkeypatch, stall_monitor):
     runs: list[Run] = []
 
     def start(domain_id: int, *, start: bool = True, **fields) -> Run:
-        assert not rclpy.ok(), "the default rclpy context is in use: Bringup.start would join its domain"
-        # Bringup.start sets these in os.environ (for its own rclpy.init); monkeypatch puts them back.
-        for name in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "PYTHONUNBUFFERED"):
-            monkeypatch.setenv(name, os.environ.get(name, ""))
-        monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
+        bringup_environment(monkeypatch)
         config = BringupConfig(
             duration_s=5.0, control_rate_hz=fields.pop("control_rate_hz", RATE_HZ), output_dir=str(tmp_path),
             startup_timeout_s=30.0, domain_id=domain_id, **fields,

@@ -11,6 +11,7 @@ import time
 import uuid
 
 import pytest
+from conftest import wait_for
 
 from rl_hil.board.virtual_qube import VirtualQube
 from rl_hil.hal.device import CanConfig, DeviceConfig, create_device
@@ -21,13 +22,6 @@ from rl_hil_sim_bridge.runner import RealTimeRunner
 
 BLOCK_S = 0.2
 """How long the blocking publish blocks: four times the board's 50 ms watchdog."""
-
-
-def wait_for(predicate, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        assert time.monotonic() < deadline, f"timed out after {timeout_s} s waiting for {what}"
-        time.sleep(0.002)
 
 
 class BlockingOnce:

@@ -16,8 +16,8 @@ import uuid
 from pathlib import Path
 
 import pytest
-import rclpy
 from builtin_interfaces.msg import Time
+from conftest import rclpy_context, wait_for
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.context import Context
 from rclpy.exceptions import InvalidParameterValueException
@@ -45,21 +45,6 @@ from rl_hil_sim_bridge.links import PythonCanLink
 from rl_hil_sim_bridge.runner import RealTimeRunner
 
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
-
-
-@pytest.fixture(scope="module")
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.shutdown(context=ctx)
-
-
-def wait_for(predicate, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        assert time.monotonic() < deadline, f"timed out after {timeout_s} s waiting for {what}"
-        time.sleep(0.005)
 
 
 class Harness:
@@ -521,9 +506,7 @@ def join_and_leave(index: int) -> int:
     environment: conftest) subscribes to joint_states and voltage_command, spins 100 ms (up to
     0.5 s while nothing came), leaves.
     Returns how many messages it got."""
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
+    with rclpy_context() as ctx:
         joiner = Node(f"joiner_{index}_{uuid.uuid4().hex[:6]}", context=ctx)
         got: list[JointState] = []
         joiner.create_subscription(JointState, JOINT_STATES_TOPIC, got.append, LOOP_QOS)
@@ -537,8 +520,6 @@ def join_and_leave(index: int) -> int:
         executor.shutdown()
         joiner.destroy_node()
         return len(got)
-    finally:
-        rclpy.shutdown(context=ctx)
 
 
 JOINER_PROCESS = (

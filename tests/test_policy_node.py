@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import spin_until_true
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -49,14 +50,6 @@ STATE = (0.1, 3.0, 0.2, 0.1)
 RELAXED = {"max_sample_gap_s": 10.0, "deadline_s": 1.0, "hard_deadline_s": 1.0}
 
 
-@pytest.fixture(scope="module")
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    ctx.try_shutdown()
-
-
 def overrides(**values) -> list[Parameter]:
     params = {"policy_file": str(POLICY), "control_rate_hz": 100.0, "diagnostics_period_s": 30.0, **values}
     return [Parameter(name, value=value) for name, value in params.items()]
@@ -88,14 +81,7 @@ class Probe:
         self.sequence = 0
 
     def spin_until(self, condition, timeout_s: float = WAIT_S) -> bool:
-        deadline = time.monotonic() + timeout_s
-        for _ in range(100_000):
-            if condition():
-                return True
-            if time.monotonic() > deadline:
-                return False
-            self.executor.spin_once(timeout_sec=0.01)
-        return condition()
+        return spin_until_true(self.executor, condition, timeout_s)
 
     def activate(self) -> None:
         assert self.node.trigger_configure() == TransitionCallbackReturn.SUCCESS
@@ -444,12 +430,8 @@ def test_entry_point_runs_the_lifecycle_and_stops_at_zero_volts(tmp_path):
         change = probe_node.create_client(ChangeState, "/policy_node/change_state")
 
         def spin_until(condition, timeout_s=30.0, while_running=True):
-            deadline = time.monotonic() + timeout_s
-            while time.monotonic() < deadline and not (while_running and process.poll() is not None):
-                if condition():
-                    return True
-                executor.spin_once(timeout_sec=0.02)
-            return condition()
+            running = (lambda: process.poll() is None) if while_running else None
+            return spin_until_true(executor, condition, timeout_s, alive=running, spin_s=0.02)
 
         assert spin_until(change.service_is_ready), "the node's change_state service never appeared"
         for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):

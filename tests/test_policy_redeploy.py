@@ -21,12 +21,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import bringup_environment
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -121,10 +121,7 @@ def test_redeploy_swaps_the_policy_while_the_plant_keeps_running(tmp_path, monke
     """Four phases on one plant session: A; redeploy B with exploration (from active); redeploy B with
     a 0.1 V band (latches at once); deactivate, redeploy A (from inactive): still latched; rearm."""
     policy_b = make_policy_b(tmp_path / "policy_b.npz")
-    for name in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "PYTHONUNBUFFERED"):
-        monkeypatch.setenv(name, os.environ.get(name, ""))  # Bringup.start sets them; restored after
-    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
-    assert not rclpy.ok(), "the default rclpy context is in use: Bringup.start would join its domain"
+    bringup_environment(monkeypatch)
     config = BringupConfig(
         duration_s=5.0, control_rate_hz=RATE_HZ, policy_file=str(POLICY_A), output_dir=str(tmp_path / "out"),
         startup_timeout_s=30.0, domain_id=DOMAIN_ID, record=False, **TOLERANT,

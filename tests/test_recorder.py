@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 import rclpy
 import yaml
+from conftest import rclpy_context
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
@@ -75,14 +76,12 @@ def recorder_process(domain_id: int, log_path: Path, *ros_args: str):
 @contextmanager
 def loop_node(domain_id: int):
     """A node in the recorder's domain publishing the loop's topics with the loop's QoS."""
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain_id)
-    node = rclpy.create_node("loop_stand_in", context=context)
-    try:
-        yield node
-    finally:
-        node.destroy_node()
-        rclpy.shutdown(context=context)
+    with rclpy_context(domain_id) as context:
+        node = rclpy.create_node("loop_stand_in", context=context)
+        try:
+            yield node
+        finally:
+            node.destroy_node()
 
 
 def _wait_for_recorder(publishers, process, log_path: Path) -> None:

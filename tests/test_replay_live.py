@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import spin_until_true
 
 from rl_hil.config.checks import from_mapping
 from rl_hil.loop.lockstep import LockstepConfig, run_episodes
@@ -79,14 +80,12 @@ def test_replayed_samples_make_a_policy_node_compute_the_logged_actions(lockstep
         )
         change = probe.create_client(ChangeState, "/policy_node/change_state")
 
+        def policy_alive() -> bool:
+            assert policy.poll() is None, f"the policy node exited: {(tmp_path / 'policy_node.log').read_text()}"
+            return True
+
         def spin_until(condition, timeout_s=WAIT_S) -> bool:
-            deadline = time.monotonic() + timeout_s
-            while time.monotonic() < deadline:
-                if condition():
-                    return True
-                assert policy.poll() is None, f"the policy node exited: {(tmp_path / 'policy_node.log').read_text()}"
-                executor.spin_once(timeout_sec=0.02)
-            return condition()
+            return spin_until_true(executor, condition, timeout_s, alive=policy_alive, spin_s=0.02)
 
         assert spin_until(change.service_is_ready), "the policy node's change_state never appeared"
         for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
