@@ -138,19 +138,16 @@ class RosLoop:
             self.sessions_started += 1
         return self.sessions[key]
 
-    def evaluate(self, policy: Path, device, episodes: int, seed: int) -> dict:
-        from bench.finetune_loop import summarize
+    def evaluate(self, policy: Path, device, episodes: int, seed: int) -> list:
+        """Greedy episodes' metrics (``finetune_loop.summarize`` sums them up)."""
+        return self._session(device, policy).episodes(policy, episodes, self.episode_s, self.settle_s, seed, 0.0)
 
-        return summarize(
-            self._session(device, policy).episodes(policy, episodes, self.episode_s, self.settle_s, seed, 0.0)
-        )
-
-    def collect(self, policy: Path, device, episodes: int, seed: int, bag: Path, std_v: float) -> tuple[dict, Path]:
-        from bench.finetune_loop import summarize
-
+    def collect(self, policy: Path, device, episodes: int, seed: int, bag: Path, std_v: float) -> tuple[list, Path]:
+        """Episodes with exploration noise: (their metrics, the session's bag; ``bag`` is not used:
+        the session records one bag for all its episodes)."""
         session = self._session(device, policy)
         results = session.episodes(policy, episodes, self.episode_s, self.settle_s, seed, std_v)
-        return summarize(results), session.bringup.bag_path
+        return results, session.bringup.bag_path
 
     def close(self) -> None:
         for key in list(self.sessions):

@@ -32,10 +32,7 @@ The table is printed and the JSON written before the exit code: 0 when no run fa
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
-import platform
 import signal
 import subprocess
 import sys
@@ -43,13 +40,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-try:  # run as `python bench/bringup_repeat.py` from the repo root without an install
-    import rl_hil  # noqa: F401
-except ImportError:  # pragma: no cover
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: bench._harness; rl_hil without an install
 
 import yaml
 
+from bench._harness import load_average, machine_info, machine_line, read_json, write_json
 from rl_hil.board.virtual_qube import VirtualQubeConfig
 from rl_hil.loop.timing_floor import TimingFloor
 
@@ -220,14 +215,6 @@ def stop_busy(processes: list[subprocess.Popen]) -> None:
             process.wait(5.0)
 
 
-def _read_json(path: Path) -> dict[str, Any] | None:
-    try:
-        loaded = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return loaded if isinstance(loaded, dict) else None
-
-
 def watchdog_of(run_dir: Path | None) -> float:
     """The board's watchdog [s]: its device.yaml's ``watchdog_timeout_s`` if set, else the default."""
     default = VirtualQubeConfig().watchdog_timeout_s
@@ -246,7 +233,7 @@ def run_once(index: int, duration_s: float, out: Path, floor_priority: int) -> d
     out.mkdir(parents=True, exist_ok=True)
     argv = [str(rl_hil_command()), "bringup", "--duration", f"{duration_s:g}", "--out", str(out), "--expect-upright"]
     floor = TimingFloor(period_s=FLOOR_PERIOD_S, priority=floor_priority)
-    load_before = [round(x, 2) for x in os.getloadavg()]
+    load_before = load_average()
     with (out / "bringup.log").open("wb") as log:
         floor.start()
         child = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
@@ -263,11 +250,11 @@ def run_once(index: int, duration_s: float, out: Path, floor_priority: int) -> d
             result = floor.stop()
     runs = sorted(out.glob("run-*/bringup.json"), key=lambda p: p.stat().st_mtime)
     run_dir = runs[-1].parent if runs else None
-    summary = _read_json(runs[-1]) if runs else None
-    device = _read_json(run_dir / "device.json") if run_dir else None
+    summary = read_json(runs[-1]) if runs else None
+    device = read_json(run_dir / "device.json") if run_dir else None
     row = run_row(index, exit_code, summary, device, result.as_dict(), watchdog_of(run_dir))
     row["log"] = str(out / "bringup.log")
-    row["load_before"], row["load_after"] = load_before, [round(x, 2) for x in os.getloadavg()]
+    row["load_before"], row["load_after"] = load_before, load_average()
     return row
 
 
@@ -307,30 +294,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         for index in range(1, args.runs + 1):
             print(f"run {index}/{args.runs}: rl-hil bringup --duration {args.duration:g} "
-                  f"(busy {args.busy}, load {[round(x, 2) for x in os.getloadavg()]}) ...", flush=True)  # fmt: skip
+                  f"(busy {args.busy}, load {load_average()}) ...", flush=True)  # fmt: skip
             rows.append(run_once(index, args.duration, args.out / f"run-{index:02d}", floor_priority))
             print(f"  -> {rows[-1]['verdict']} {rows[-1]['reason']}", flush=True)
     finally:
         stop_busy(busy)
     print()
-    print(
-        f"rl_hil bringup_repeat: {platform.platform()}, Python {platform.python_version()}, {os.cpu_count()} CPUs, "
-        f"{args.runs} runs of {args.duration:g} s, {args.busy} busy processes, floor at priority {floor_priority}"
-    )
+    info = machine_info()
+    print(machine_line("bringup_repeat", info, f"{args.runs} runs of {args.duration:g} s",
+                       f"{args.busy} busy processes", f"floor at priority {floor_priority}"))  # fmt: skip
     print(format_table(rows))
     counts = count_verdicts(rows)
     print(f"\n{counts['pass']} pass, {counts['fail']} fail, {counts['excused']} excused")
     payload = {
-        "machine": {"platform": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count()},
+        "machine": info,
         "settings": {"runs": args.runs, "duration_s": args.duration, "busy": args.busy,
                      "floor_period_s": FLOOR_PERIOD_S, "floor_priority": floor_priority},  # fmt: skip
         "rows": rows,
         "counts": counts,
         "passed": counts["fail"] == 0,
     }
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(payload, indent=2, default=float) + "\n")
-    print(f"wrote {args.json}")
+    write_json(args.json, payload, default=float)
     return 0 if payload["passed"] else 1
 
 

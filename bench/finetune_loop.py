@@ -45,7 +45,6 @@ Prints a table per seed and the wall time of the whole loop; writes JSON (``--js
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import asdict, replace
@@ -53,17 +52,18 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: bench._harness; rl_hil without an install
 
-from rl_hil.board.virtual_qube import VirtualQubeConfig  # noqa: E402
-from rl_hil.config.checks import from_mapping  # noqa: E402
-from rl_hil.data.dataset import build_dataset  # noqa: E402
-from rl_hil.loop.lockstep import LockstepConfig, run_episodes  # noqa: E402
-from rl_hil.plants.qube import profile  # noqa: E402
-from rl_hil.sim2real.identification import IdentificationError, identify_dataset  # noqa: E402
-from rl_hil.sim2real.identified_sim import SimFinetuneOptions, finetune_in_simulation  # noqa: E402
-from rl_hil.sim2real.td3bc import FinetuneOptions, finetune  # noqa: E402
+from bench._harness import REPO as ROOT
+from bench._harness import machine_info, machine_line, write_json
+from rl_hil.board.virtual_qube import VirtualQubeConfig
+from rl_hil.config.checks import from_mapping
+from rl_hil.data.dataset import build_dataset
+from rl_hil.loop.lockstep import LockstepConfig, run_episodes
+from rl_hil.plants.qube import profile
+from rl_hil.sim2real.identification import IdentificationError, identify_dataset
+from rl_hil.sim2real.identified_sim import SimFinetuneOptions, finetune_in_simulation
+from rl_hil.sim2real.td3bc import FinetuneOptions, finetune
 
 START_CHECKPOINT = ROOT / "models" / "ddpg_qube" / "agent.pt"
 """The shipped saved agent (weights, optimizers, options; no replay memory: --sim-replay-fraction needs a
@@ -97,23 +97,24 @@ def summarize(results) -> dict:
 
 
 class LockstepLoop:
-    """The workflow's deploy/record/measure steps on the in-process sim board."""
+    """The workflow's deploy/record/measure steps on the in-process sim board. A loop (this one or
+    ``bench._finetune_ros.RosLoop``) returns each episode's metrics; :func:`summarize` sums them up."""
 
     name = "lockstep"
 
     def __init__(self, episode_s: float) -> None:
         self.episode_s = episode_s
 
-    def evaluate(self, policy: Path, device: VirtualQubeConfig, episodes: int, seed: int) -> dict:
+    def evaluate(self, policy: Path, device: VirtualQubeConfig, episodes: int, seed: int) -> list:
         config = LockstepConfig(policy_file=str(policy), device=device)
-        return summarize(run_episodes(config, episodes, self.episode_s, seed))
+        return run_episodes(config, episodes, self.episode_s, seed)
 
     def collect(
         self, policy: Path, device: VirtualQubeConfig, episodes: int, seed: int, bag: Path, std_v: float
-    ) -> tuple[dict, Path]:
-        """Run with exploration noise, recording into a new bag at ``bag``: (summary, bag)."""
+    ) -> tuple[list, Path]:
+        """Run with exploration noise, recording into a new bag at ``bag``: (episodes, bag)."""
         config = LockstepConfig(policy_file=str(policy), device=device, exploration_std_v=std_v)
-        return summarize(run_episodes(config, episodes, self.episode_s, seed, bag_path=bag)), bag
+        return run_episodes(config, episodes, self.episode_s, seed, bag_path=bag), bag
 
     def close(self) -> None:
         pass
@@ -125,16 +126,17 @@ def run_seed(args, seed: int, loop, out: Path) -> dict:
     real_device = real_style_device(args.device)
     eval_seed = 10_000 + seed  # evaluation starts differ from the collection starts
     row: dict = {"seed": seed}
-    row["sim"] = loop.evaluate(START_POLICY, sim_device, args.eval_episodes, eval_seed)
-    row["before"] = loop.evaluate(START_POLICY, real_device, args.eval_episodes, eval_seed)
+    row["sim"] = summarize(loop.evaluate(START_POLICY, sim_device, args.eval_episodes, eval_seed))
+    row["before"] = summarize(loop.evaluate(START_POLICY, real_device, args.eval_episodes, eval_seed))
     checkpoint, policy = START_CHECKPOINT, START_POLICY
     bags: list[Path] = []
     rounds = []
     for index in range(args.rounds):
         bag = out / f"seed{seed}" / f"round{index}_bag"
-        collected, recorded = loop.collect(
+        episodes, recorded = loop.collect(
             policy, real_device, args.collect_episodes, seed * 100 + index, bag, args.exploration_std_v
         )
+        collected = summarize(episodes)
         if recorded not in bags:  # the ROS loop records one bag per session
             bags.append(recorded)
         dataset, drops = build_dataset(bags, policy)
@@ -152,7 +154,9 @@ def run_seed(args, seed: int, loop, out: Path) -> dict:
             options = replace(args.finetune_options, seed=seed * 100 + index)
             result = finetune(checkpoint, dataset, round_dir, options)
         checkpoint, policy = result.checkpoint, result.export
-        progress = loop.evaluate(policy, real_device, args.eval_episodes, eval_seed) if args.eval_every_round else None
+        progress = (
+            summarize(loop.evaluate(policy, real_device, args.eval_episodes, eval_seed)) if args.eval_every_round else None
+        )
         rounds.append(
             {
                 "round": index,
@@ -181,7 +185,7 @@ def run_seed(args, seed: int, loop, out: Path) -> dict:
             + (f", upright fraction {progress['upright_fraction']:.2f}" if progress else ""),
             flush=True,
         )
-    row["after"] = loop.evaluate(policy, real_device, args.eval_episodes, eval_seed)
+    row["after"] = summarize(loop.evaluate(policy, real_device, args.eval_episodes, eval_seed))
     if args.identify:
         row["identified"] = identified(dataset)
         print(f"  seed {seed}: {describe_identified(row['identified'])}", flush=True)
@@ -327,6 +331,8 @@ def make_loop(args):
 def main(argv=None) -> int:
     args = parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    info = machine_info(numpy=np.__version__)
+    print(machine_line("finetune_loop", info, f"loop {args.loop}, method {args.method}"))
     started = time.perf_counter()
     loop = make_loop(args)
     rows = []
@@ -344,15 +350,14 @@ def main(argv=None) -> int:
     )
     payload = {
         "loop": args.loop,
+        "machine": info,
         "options": {k: v for k, v in vars(args).items() if k not in ("finetune_options", "sim_options", "out", "json")},
         "finetune_options": asdict(args.sim_options if args.method == "identified-sim" else args.finetune_options),
         "rows": rows,
         "wall_s": wall,
         "target_met": met,
     }
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(payload, indent=2, default=str) + "\n")
-    print(f"JSON: {args.json}")
+    write_json(args.json, payload, default=str)
     return 0 if met else 1
 
 

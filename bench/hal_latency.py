@@ -31,7 +31,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -41,14 +40,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-try:  # run as `python bench/hal_latency.py` from the repo root without an install
-    import rl_hil  # noqa: F401
-except ImportError:  # pragma: no cover
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: bench._harness; rl_hil without an install
 
-import numpy as np
 import yaml
 
+from bench._harness import all_passed, check_lines, checks_json, machine_info, machine_line, percentiles, write_json
 from rl_hil.board.virtual_qube import VirtualQube
 from rl_hil.hal.device import create_device
 from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS
@@ -58,18 +54,6 @@ from rl_hil_sim_bridge.runner import RealTimeRunner, prepare_process
 DEFAULT_JSON = Path("out/bench/hal_latency.json")
 TARGET_P99_MS = {"virtual": 0.5, "slcan": 1.0}
 TARGET_RATE_HZ = 1000
-
-
-def percentiles(values_s: Sequence[float]) -> dict[str, float]:
-    v = np.asarray(values_s, dtype=float) * 1e3
-    if v.size == 0:
-        return {"n": 0, "p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan}
-    return {
-        "n": int(v.size),
-        "p50_ms": float(np.percentile(v, 50)),
-        "p99_ms": float(np.percentile(v, 99)),
-        "max_ms": float(v.max()),
-    }
 
 
 def host_loop(device_config: dict[str, Any], rate_hz: float, seconds: float) -> dict[str, Any]:
@@ -245,21 +229,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"measuring {transport} at {rate:.0f} Hz for {args.seconds:.0f} s ...", flush=True)
             rows.append(measure(transport, rate, args.seconds, args.device_priority))
     print()
-    print(f"rl_hil hal_latency: {platform.platform()}, Python {platform.python_version()}, {os.cpu_count()} CPUs")
+    info = machine_info()
+    print(machine_line("hal_latency", info))
     print(format_table(rows))
     targets = check_targets(rows)
     print()
-    for text, ok in targets:
-        print(f"{'PASS' if ok else 'FAIL'}  {text}")
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    payload = {
-        "machine": {"platform": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count()},
-        "rows": rows,
-        "targets": [{"check": t, "pass": ok} for t, ok in targets],
-        "passed": all(ok for _, ok in targets),
-    }
-    args.json.write_text(json.dumps(payload, indent=2, default=float) + "\n")
-    print(f"\nwrote {args.json}")
+    print(check_lines(targets))
+    payload = {"machine": info, "rows": rows, "targets": checks_json(targets), "passed": all_passed(targets)}
+    print()
+    write_json(args.json, payload, default=float)
     return 0 if payload["passed"] else 1
 
 

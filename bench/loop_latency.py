@@ -65,7 +65,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import shutil
 import sys
 import tempfile
@@ -74,17 +73,24 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-try:  # run as `python bench/loop_latency.py` from the repo root without an install
-    import rl_hil  # noqa: F401
-except ImportError:  # pragma: no cover
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: bench._harness; rl_hil without an install
 
 import numpy as np
 
+from bench._harness import (
+    REPO,
+    all_passed,
+    check_lines,
+    checks_json,
+    load_average,
+    machine_info,
+    machine_line,
+    percentiles,
+    write_json,
+)
 from rl_hil.loop.timing_floor import TimingFloor
 from rl_hil.wire.protocol import TIMESTAMP_WRAP_US
 
-REPO = Path(__file__).resolve().parent.parent
 DEFAULT_JSON = Path("out/bench/loop_latency.json")
 DEFAULT_POLICY = REPO / "models/ddpg_qube/policy.npz"
 DEFAULT_DOMAIN_ID = 190
@@ -117,20 +123,7 @@ ACCEPTED = 0
 """``CommandLog.KINDS`` index of a policy command the plant's gate accepted (nodes/plant_node.py)."""
 
 
-# -- pure parts: percentiles, the join, the missed periods ---------------------------------------
-def percentiles(values_s: Sequence[float]) -> dict[str, float]:
-    """n, p50, p99, max of ``values_s`` [s] in ms (NaN when empty)."""
-    v = np.asarray(values_s, dtype=float) * 1e3
-    if v.size == 0:
-        return {"n": 0, "p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan}
-    return {
-        "n": int(v.size),
-        "p50_ms": float(np.percentile(v, 50)),
-        "p99_ms": float(np.percentile(v, 99)),
-        "max_ms": float(v.max()),
-    }
-
-
+# -- pure parts: the join, the missed periods ---------------------------------------
 def board_latches(board_log: Sequence[Sequence[float]]) -> dict[int, tuple[float, float]]:
     """Command number → (latch time [s, board clock], volts) from the board's log.
 
@@ -306,10 +299,6 @@ def policy_for_rate(source: Path, rate_hz: float, directory: Path) -> Path:
     return target
 
 
-def load_text() -> list[float]:
-    return [round(x, 2) for x in os.getloadavg()]
-
-
 def _fixed_work() -> int:
     total = 0
     for i in range(20_000):  # about 1 ms of pure Python on this machine
@@ -375,7 +364,7 @@ def run_rate(
         record=record,
     )
     bringup = Bringup(config)
-    load_before = load_text()
+    load_before = load_average()
     speed_before = cpu_speed()
     failure: str | None = None
     window_end = math.nan
@@ -399,7 +388,7 @@ def run_rate(
         window_end = time.monotonic()  # shutdown (the policy's last 0 V, the plant's zeros) is outside
         floor_result = floor.stop() if floor.running else None
         bringup.stop()
-    load_after = load_text()
+    load_after = load_average()
     speed_after = cpu_speed()
     row: dict[str, Any] = {
         "rate_hz": rate_hz,
@@ -558,29 +547,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows = []
     try:
         for i, rate in enumerate(args.rates):
-            print(f"measuring the loop at {rate:.0f} Hz for {args.seconds:g} s (load {load_text()}) ...", flush=True)
+            print(f"measuring the loop at {rate:.0f} Hz for {args.seconds:g} s (load {load_average()}) ...", flush=True)
             rows.append(run_rate(rate, args.seconds, args.domain_id + i, run_root, args.policy, not args.no_recorder,
                                  args.floor_during))  # fmt: skip
     finally:
         if args.keep_runs is None:
             shutil.rmtree(run_root, ignore_errors=True)
     print()
-    print(f"rl_hil loop_latency: {platform.platform()}, Python {platform.python_version()}, {os.cpu_count()} CPUs")
+    info = machine_info()
+    print(machine_line("loop_latency", info))
     print(format_table(rows))
     targets = check_targets(rows)
     print()
-    for text, ok in targets:
-        print(f"{'PASS' if ok else 'FAIL'}  {text}")
-    args.json.parent.mkdir(parents=True, exist_ok=True)
+    print(check_lines(targets))
     payload = {
-        "machine": {"platform": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count()},
+        "machine": info,
         "policy_parameters": BENCH_POLICY_PARAMETERS,
         "rows": rows,
-        "targets": [{"check": t, "pass": ok} for t, ok in targets],
-        "passed": all(ok for _, ok in targets),
+        "targets": checks_json(targets),
+        "passed": all_passed(targets),
     }
-    args.json.write_text(json.dumps(payload, indent=2, default=float) + "\n")
-    print(f"\nwrote {args.json}")
+    print()
+    write_json(args.json, payload, default=float)
     return 0 if payload["passed"] else 1
 
 

@@ -25,27 +25,30 @@ code is 1 if a target fails, 0 otherwise.
 from __future__ import annotations
 
 import argparse
-import json
-import math
-import os
-import platform
 import statistics
 import sys
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-try:  # run as `python bench/sim_speed.py` from the repo root without an install
-    import rl_hil  # noqa: F401
-except ImportError:  # pragma: no cover - depends on how it is launched
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: bench._harness; rl_hil without an install
 
 import gymnasium as gym
 import numpy as np
 
 import rl_hil.envs  # noqa: F401  (registers rl_hil/QubeSwingUp-v0)
+from bench._harness import (
+    Run,
+    machine_info,
+    machine_line,
+    positive_float,
+    positive_int,
+    timed_loop,
+    utc_now,
+    verdict_word,
+    write_json,
+)
 from rl_hil.envs.qube import QubeEnvConfig, QubeSwingUpEnv, QubeSwingUpVectorEnv
 from rl_hil.plants.qube import integrate
 
@@ -63,36 +66,6 @@ WARMUP_S = 0.2
 
 # --------------------------------------------------------------------------------------------
 # Timing core
-
-
-@dataclass
-class Run:
-    steps: int
-    seconds: float
-
-    @property
-    def rate(self) -> float:
-        return self.steps / self.seconds if self.seconds > 0 else 0.0
-
-
-def timed_loop(step: Callable[[int], None], seconds: float, max_steps: int, check_every: int = 1) -> Run:
-    """Call ``step(i)`` until ``seconds`` of wall time or ``max_steps`` calls, whichever first.
-
-    The clock is read every ``check_every`` calls (always after the first), so the loop overruns
-    its budget by at most that many calls.
-    """
-    if seconds <= 0 or max_steps < 1 or check_every < 1:
-        raise ValueError("seconds > 0, max_steps >= 1 and check_every >= 1 are required")
-    perf = time.perf_counter
-    t0 = perf()
-    deadline = t0 + seconds
-    i = 0
-    while i < max_steps:
-        step(i)
-        i += 1
-        if i % check_every == 0 and perf() >= deadline:
-            break
-    return Run(steps=i, seconds=perf() - t0)
 
 
 @dataclass
@@ -315,22 +288,9 @@ def check_targets(rows: Sequence[Row]) -> list[Target]:
     ]
 
 
-def machine_info() -> dict[str, Any]:
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        usable = None
-    return {
-        "platform": platform.platform(),
-        "machine": platform.machine(),
-        "processor": platform.processor(),
-        "python": platform.python_version(),
-        "python_implementation": platform.python_implementation(),
-        "numpy": np.__version__,
-        "gymnasium": gym.__version__,
-        "cpu_count": os.cpu_count(),
-        "cpu_usable": usable,
-    }
+def sim_machine_info() -> dict[str, Any]:
+    """The harness's machine info with the versions of the simulation's libraries."""
+    return machine_info(numpy=np.__version__, gymnasium=gym.__version__)
 
 
 def _fmt(x: float, digits: int = 0) -> str:
@@ -382,16 +342,15 @@ def format_targets(targets: Sequence[Target]) -> str:
     out = []
     for t in targets:
         value = "missing" if t.value is None else _fmt(t.value)
-        verdict = "PASS" if t.passed else "FAIL"
-        out.append(f"{verdict}  {t.name}: {value} (median) >= {_fmt(t.threshold)}")
+        out.append(f"{verdict_word(t.passed)}  {t.name}: {value} (median) >= {_fmt(t.threshold)}")
     return "\n".join(out)
 
 
 def build_report(rows: Sequence[Row], targets: Sequence[Target], settings: dict[str, Any]) -> dict[str, Any]:
     return {
         "benchmark": "rl_hil sim_speed",
-        "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "machine": machine_info(),
+        "time_utc": utc_now(),
+        "machine": sim_machine_info(),
         "settings": settings,
         "rows": [r.to_json() for r in rows],
         "targets": [{**asdict(t), "passed": t.passed} for t in targets],
@@ -403,26 +362,12 @@ def build_report(rows: Sequence[Row], targets: Sequence[Target], settings: dict[
 # Command
 
 
-def _positive_float(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return value
-
-
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description="QUBE swing-up simulation speed (single env, plant, vector env).")
-    p.add_argument("--seconds", type=_positive_float, default=1.0, help="wall seconds per repeat (default 1)")
-    p.add_argument("--repeats", type=_positive_int, default=3, help="repeats per row (default 3)")
-    p.add_argument("--batch", type=_positive_int, default=1024, help="extra vector batch size (default 1024)")
-    p.add_argument("--max-steps", type=_positive_int, default=10_000_000, help="step cap per repeat (default 1e7)")
+    p.add_argument("--seconds", type=positive_float, default=1.0, help="wall seconds per repeat (default 1)")
+    p.add_argument("--repeats", type=positive_int, default=3, help="repeats per row (default 3)")
+    p.add_argument("--batch", type=positive_int, default=1024, help="extra vector batch size (default 1024)")
+    p.add_argument("--max-steps", type=positive_int, default=10_000_000, help="step cap per repeat (default 1e7)")
     p.add_argument("--seed", type=int, default=0, help="seed of the action pattern and resets (default 0)")
     p.add_argument("--json", type=Path, default=DEFAULT_JSON, help=f"JSON output (default {DEFAULT_JSON})")
     return p.parse_args(argv)
@@ -439,11 +384,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "seed": args.seed,
         "warmup_s": min(WARMUP_S, args.seconds),
     }
-    info = machine_info()
-    print(
-        f"rl_hil sim_speed: {info['platform']}, Python {info['python']}, numpy {info['numpy']}, "
-        f"gymnasium {info['gymnasium']}, {info['cpu_count']} CPUs ({info['cpu_usable']} usable)"
-    )
+    print(machine_line("sim_speed", sim_machine_info(), versions=("numpy", "gymnasium")))
     print(f"{args.repeats} repeats x {args.seconds:g} s per row, batches {batches}, Ts from QubeEnvConfig\n")
 
     rows = run_all(args.seconds, args.repeats, batches, args.max_steps, args.seed)
@@ -453,9 +394,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(format_targets(targets))
 
     report = build_report(rows, targets, settings)
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
-    print(f"\nwrote {args.json}")
+    print()
+    write_json(args.json, report)
     return 0 if report["passed"] else 1
 
 

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -35,14 +34,15 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: bench._harness; rl_hil without an install
 
-from rl_hil.board.virtual_qube import RealStyleConfig, VirtualQubeConfig  # noqa: E402
-from rl_hil.control.qube_baselines import COURSEWARE_SWINGUP, EnergySwingUp  # noqa: E402
-from rl_hil.hal.device import DeviceConfig, create_device  # noqa: E402
-from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone  # noqa: E402
-from rl_hil.plants.qube import profile, rk4_step, wrap_angle  # noqa: E402
+from bench._harness import REPO, machine_info, machine_line, write_json
+from rl_hil.board.virtual_qube import RealStyleConfig, VirtualQubeConfig
+from rl_hil.control.qube_baselines import COURSEWARE_SWINGUP, EnergySwingUp
+from rl_hil.hal.device import DeviceConfig, create_device
+from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone
+from rl_hil.plants.qube import profile, rk4_step, wrap_angle
+from rl_hil.wire.protocol import VOLTAGE_LIMIT_V
 
 RATE_HZ = 100.0
 EPISODE_S = 10.0
@@ -56,7 +56,7 @@ class Compensated:
     predicted ``delay`` ahead with the commands in flight (courseware model, 1 ms RK4), and its
     voltage gets the friction fed forward and the dead zone inverted."""
 
-    def __init__(self, inner, params, effects: dict, voltage_limit_v: float = 12.0) -> None:
+    def __init__(self, inner, params, effects: dict, voltage_limit_v: float = VOLTAGE_LIMIT_V) -> None:
         self.inner, self.k = inner, params.constants()
         self.dead_zone_v, self.friction_nm = effects["dead_zone_v"], effects["coulomb_friction_nm"]
         self.delay_periods = round(effects["transport_delay_s"] * RATE_HZ)
@@ -132,7 +132,7 @@ def run(config: VirtualQubeConfig, controller, seed: int) -> dict:
             if from_upright < UPRIGHT_RAD:
                 upright += 1
                 first = k / RATE_HZ if first is None else first
-            device.write_voltage(float(np.clip(controller.voltage(state), -12.0, 12.0)))
+            device.write_voltage(float(np.clip(controller.voltage(state), -VOLTAGE_LIMIT_V, VOLTAGE_LIMIT_V)))
     finally:
         device.close()
     return {"upright_fraction": upright / steps, "first_upright_s": first, "max_swing_deg": math.degrees(swing)}
@@ -169,10 +169,12 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=3, help="episodes per row")
     parser.add_argument("--search", type=int, default=300, help="random gain sets tried on the real-style board")
-    parser.add_argument("--json", type=Path, default=ROOT / "out" / "bench_swingup_feasibility.json")
+    parser.add_argument("--json", type=Path, default=REPO / "out" / "bench_swingup_feasibility.json")
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.search < 0:
         parser.error("--seeds must be >= 1 and --search >= 0")
+    info = machine_info(numpy=np.__version__)
+    print(machine_line("swingup_feasibility", info))
     started = time.perf_counter()
     cw = profile("courseware")
     rows = []
@@ -195,7 +197,7 @@ def main(argv=None) -> int:
                 args.seeds,
             )
         )
-    for limit in (12.0, 11.9, 11.8, 11.7, 11.4):
+    for limit in (VOLTAGE_LIMIT_V - cut for cut in (0.0, 0.1, 0.2, 0.3, 0.6)):
         rows.append(
             row(
                 f"energy swing-up limited to ±{limit:g} V",
@@ -229,10 +231,7 @@ def main(argv=None) -> int:
             f"{reached} reached upright; largest swing {best['max_swing_deg']:.0f} deg from hanging"
         )
     print(f"wall time {wall:.0f} s")
-    payload = {"rows": rows, "search": search, "wall_s": wall, "seeds": args.seeds}
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(payload, indent=2) + "\n")
-    print(f"JSON: {args.json}")
+    write_json(args.json, {"machine": info, "rows": rows, "search": search, "wall_s": wall, "seeds": args.seeds})
     return 0
 
 

@@ -1,4 +1,4 @@
-"""bench/fault_campaign.py: what the board applied and when (from a synthetic device.json), which
+"""bench/fault_campaign.py (its judge: bench/_fault_report.py): what the board applied and when (from a synthetic device.json), which
 board commands were foreign, the verdict of an injection and the table; its ``--help``. No ROS,
 no processes but the --help one."""
 
@@ -19,7 +19,14 @@ START = 1000.0
 
 @pytest.fixture(scope="module")
 def bench():
-    yield from load_bench("fault_campaign.py")
+    """The campaign's judge: the board's record, the verdicts, the table."""
+    yield from load_bench("_fault_report.py")
+
+
+@pytest.fixture(scope="module")
+def participants():
+    """The foreign node's messages and the pty's bytes."""
+    yield from load_bench("_fault_participants.py")
 
 
 def _device(commands, amplifier_events):
@@ -153,7 +160,7 @@ def test_the_seen_time_of_foreign_joint_states_is_the_first_answer_to_them(bench
     assert bench.seen_host_s(inj, answered[:1], wall) is None
 
 
-def test_pty_garbage_holds_no_frame_the_reader_would_take(bench):
+def test_pty_garbage_holds_no_frame_the_reader_would_take(participants):
     import random
 
     from rl_hil.hal.errors import ProtocolError
@@ -162,7 +169,7 @@ def test_pty_garbage_holds_no_frame_the_reader_would_take(bench):
 
     for side in ("host", "board"):
         parser = SlcanParser()
-        events = parser.feed(bench.pty_garbage("frames", side, random.Random(1)))
+        events = parser.feed(participants.pty_garbage("frames", side, random.Random(1)))
         assert parser.malformed >= 4
         for event in events:
             assert isinstance(event, Frame)
@@ -170,15 +177,15 @@ def test_pty_garbage_holds_no_frame_the_reader_would_take(bench):
                 protocol.decode(event.arbitration_id, bytes(event.data))
 
 
-def test_garbage_joint_states_are_what_the_case_names(bench):
+def test_garbage_joint_states_are_what_the_case_names(participants):
     pytest.importorskip("sensor_msgs")
     from rl_hil_nodes.messages import JOINT_NAMES, decode_joint_state
 
-    assert decode_joint_state(bench.garbage_joint_state("empty", 1), JOINT_NAMES) is None
-    assert decode_joint_state(bench.garbage_joint_state("wrong_names", 1), JOINT_NAMES) is None
-    assert all(math.isnan(x) or math.isinf(x) for x in decode_joint_state(bench.garbage_joint_state("nan", 1), JOINT_NAMES))
-    huge = bench.garbage_joint_state("huge", 1)
-    assert len(huge.name) == len(huge.position) == bench.HUGE_ELEMENTS
+    assert decode_joint_state(participants.garbage_joint_state("empty", 1), JOINT_NAMES) is None
+    assert decode_joint_state(participants.garbage_joint_state("wrong_names", 1), JOINT_NAMES) is None
+    assert all(math.isnan(x) or math.isinf(x) for x in decode_joint_state(participants.garbage_joint_state("nan", 1), JOINT_NAMES))
+    huge = participants.garbage_joint_state("huge", 1)
+    assert len(huge.name) == len(huge.position) == participants.HUGE_ELEMENTS
 
 
 def test_help():
