@@ -66,7 +66,7 @@ bench: venv
 bench-peer: venv
 	$(PIP) install -c $(CONSTRAINTS) -e ".[bench]"
 	@mkdir -p $(OUT)
-	$(PY) bench/peer_rl.py --json $(OUT)/bench_peer_rl.json $(BENCH_PEER_ARGS)
+	$(PY) experiments/peer_rl.py --json $(OUT)/bench_peer_rl.json $(BENCH_PEER_ARGS)
 
 clean:
 	rm -rf $(VENV) $(OUT) build *.egg-info .pytest_cache .hypothesis

@@ -1,4 +1,4 @@
-"""bench/peer_rl.py: settings come from the DDPG config, targets are computed, every agent runs.
+"""experiments/peer_rl.py: settings come from the DDPG config, targets are computed, every agent runs.
 
 The runs use a copy of ``config/train/ddpg_qube.yaml`` shrunk to tiny networks and 50-step
 episodes, a 200-step budget: they check the plumbing, not learning.
@@ -22,7 +22,7 @@ QUBE_CONFIG = REPO / "config/train/ddpg_qube.yaml"
 
 @pytest.fixture(scope="module")
 def peer():
-    yield from load_bench("peer_rl.py")
+    yield from load_bench("../experiments/peer_rl.py")  # a research script: experiments/, next to bench/
 
 
 def tiny_config(tmp_path: Path) -> Path:

@@ -1,6 +1,6 @@
 """Plant identification on the virtual real-style board: does ``rl-hil identify`` find the board it logged?
 
-    python bench/identify_real_style.py [--delays-ms 20 15] [--episodes 6] [--episode-s 10]
+    python experiments/identify_real_style.py [--delays-ms 20 15] [--episodes 6] [--episode-s 10]
                                         [--exploration-std-v 1.0] [--seed 3] [--json PATH]
 
 Per transport delay: the shipped swing-up policy runs on the real-style board (courseware plant,
@@ -15,22 +15,21 @@ dynamics determine), with the board's. Prints the table and the wall time; write
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: bench._harness; rl_hil without an install
 
-from rl_hil.board.virtual_qube import RealStyleConfig, VirtualQubeConfig  # noqa: E402
-from rl_hil.data.dataset import build_dataset  # noqa: E402
-from rl_hil.loop.lockstep import LockstepConfig, run_episodes  # noqa: E402
-from rl_hil.plants.qube import profile  # noqa: E402
-from rl_hil.sim2real.identification import identify_dataset  # noqa: E402
+from bench._harness import REPO, machine_info, machine_line, write_json
+from rl_hil.board.virtual_qube import RealStyleConfig, VirtualQubeConfig
+from rl_hil.data.dataset import build_dataset
+from rl_hil.loop.lockstep import LockstepConfig, run_episodes
+from rl_hil.plants.qube import profile
+from rl_hil.sim2real.identification import identify_dataset
 
-POLICY = ROOT / "models" / "ddpg_qube" / "policy.npz"
+POLICY = REPO / "models" / "ddpg_qube" / "policy.npz"
 
 
 def per_gravity(params) -> dict[str, float]:
@@ -92,17 +91,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--json", type=Path, default=Path("out/bench_identify_real_style.json"))
     args = parser.parse_args(argv)
+    info = machine_info()
+    print(machine_line("identify_real_style", info))
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="identify_") as tmp:
         rows = [run_one(delay / 1e3, args, Path(tmp)) for delay in args.delays_ms]
     print(format_table(rows))
     wall = time.perf_counter() - started
     print(f"\nwall time {wall:.0f} s")
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(
-        json.dumps({"rows": rows, "wall_s": wall, "options": vars(args) | {"json": str(args.json)}}, indent=2)
-    )
-    print(f"wrote {args.json}")
+    write_json(args.json, {"machine": info, "rows": rows, "wall_s": wall, "options": vars(args) | {"json": str(args.json)}})
     return 0
 
 
