@@ -216,7 +216,9 @@ def plan(repeats: int, cases: Sequence[int], period_s: float, watchdog_s: float)
     dead_plant = watchdog_s + PHYSICS_PERIOD_S
     sessions: list[Planned] = []
     if 1 in cases or 2 in cases:
-        sessions.append(("foreign", None, partial(foreign_commands_session, repeats=repeats, cases=cases, bound_s=two), True))
+        sessions.append(
+            ("foreign", None, partial(foreign_commands_session, repeats=repeats, cases=cases, bound_s=two), True)
+        )
     if 3 in cases:
         sessions.append(("garbage", None, partial(garbage_session, repeats=repeats, bound_s=two), True))
     if 7 in cases:

@@ -310,4 +310,3 @@ def inject_pty(port: str, side: str, data: bytes) -> str:
         return ""
     finally:
         os.close(fd)
-

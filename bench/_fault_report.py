@@ -84,7 +84,9 @@ def foreign_commands(device: dict[str, Any], plant_rows: list[list[int]], policy
         if abs(volts) < 0.0005:
             continue
         host_s = start + float(t)
-        candidates = [(abs(h - host_s), stamp) for h, stamp in by_counter.get(int(counter), []) if abs(h - host_s) < match_s]
+        candidates = [
+            (abs(h - host_s), stamp) for h, stamp in by_counter.get(int(counter), []) if abs(h - host_s) < match_s
+        ]
         if not candidates:
             unattributed += 1
             continue
@@ -282,4 +284,3 @@ def case_verdicts(rows: list[dict[str, Any]]) -> dict[int, str]:
     """Per case: ``pass`` when every injection of it passed."""
     return {case: ("pass" if all(r["verdict"] == "pass" for r in rows if r["case"] == case) else "fail")
             for case in sorted({r["case"] for r in rows})}  # fmt: skip
-

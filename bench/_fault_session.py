@@ -160,4 +160,3 @@ def rearm(session: Session, inj: Injection) -> None:
     except RunFailed as error:
         inj.note = (inj.note + "; " if inj.note else "") + f"rearm failed: {str(error).splitlines()[0]}"
         raise
-

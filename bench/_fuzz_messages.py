@@ -47,9 +47,6 @@ STREAM_HEADROOM_S = 10**6
 the newest stamp the monitor saw, and must still fit the type for 10^8 messages after it."""
 
 
-
-
-
 def _random_text(rng: random.Random, max_len: int = 40) -> str:
     pools = (string.printable, "rlhil1:0123456789abcdef", "arm_jointpendulum_joint", "é²١٢３𝟘\u200b\x00")
     pool = rng.choice(pools)
@@ -167,7 +164,9 @@ def fuzz_joint_states(n_messages: int, seed: int) -> dict[str, Any]:
             stamp_ns = stamp_nanoseconds(msg.header.stamp)  # the node's own conversion, before decode
             observed = decode_joint_state(msg, JOINT_NAMES)
             decoded["decoded" if observed is not None else "malformed (None: a non-finite observation)"] += 1
-            outcome = policy_step(monitor, runtime, exploration, stamp_ns, host_s, observed, lambda now=host_s: now + 0.0005)
+            outcome = policy_step(
+                monitor, runtime, exploration, stamp_ns, host_s, observed, lambda now=host_s: now + 0.0005
+            )
             decision = outcome.decision
         except Exception as error:  # noqa: BLE001 - a crash of the node's chain, counted
             record_crash(report, "decode_joint_state/policy_step", error, msg)
@@ -280,7 +279,7 @@ class _CommandFuzzer:
         if roll < 0.37:
             return "genuine, cutoff flag", self.genuine_message(newest_ns, 0.0, FLAG_CUTOFF)
         if roll < 0.43:
-            offset = rng.choice((-30_000_000, -10**9, -(10**12), 10_000_000, 10**9))
+            offset = rng.choice((-30_000_000, -(10**9), -(10**12), 10_000_000, 10**9))
             stamp = max(0, newest_ns + offset)
             return "genuine, old or future stamp", self.genuine_message(stamp, volts)
         if roll < 0.46:
@@ -365,7 +364,9 @@ class _Plants:
             g.on_sample(stamp_ns)
             if g.disarmed is not None:  # a supervisor that re-arms at once (refused while latched)
                 ok, _ = g.arm()
-                self.supervisor[("keyed" if g is self.gate else "unsigned") + (": armed" if ok else ": arm refused")] += 1
+                self.supervisor[
+                    ("keyed" if g is self.gate else "unsigned") + (": armed" if ok else ": arm refused")
+                ] += 1
 
     def keyed_plant(self, kind: str, command: tuple | None) -> None:
         """The plant node with the run's key (nodes/plant_node.py, _on_command)."""

@@ -283,7 +283,9 @@ def _poll_once(device: Any, polls: Counter[str]) -> None:
                 polls["NON-FINITE SAMPLE"] += 1
 
 
-def _feed(master: int, data: bytes, device: Any, tracker: _LineTracker, written: int, polls: Counter[str]) -> tuple[int, bool]:
+def _feed(
+    master: int, data: bytes, device: Any, tracker: _LineTracker, written: int, polls: Counter[str]
+) -> tuple[int, bool]:
     """Write ``data`` to the pty's master while the host polls, until the host has taken every byte
     written so far (``written`` before this case); returns (bytes sent, whether it got stuck: bytes
     written that never reached the host)."""

@@ -114,7 +114,9 @@ def session_rows(result: SessionResult, command_log: Path) -> list[dict[str, Any
     max_loss_s = MAX_BAG_LOSS_S if "kill-recorder" in result.name else None
     board_counted = None
     if device is not None:
-        board_counted = int(device["device"].get("commands_rejected", 0)) + int(device.get("link", {}).get("malformed_lines", 0))
+        board_counted = int(device["device"].get("commands_rejected", 0)) + int(
+            device.get("link", {}).get("malformed_lines", 0)
+        )
     rows = []
     for inj in result.injections:
         if inj.case == 6 and inj.variant.endswith("board"):
@@ -158,8 +160,10 @@ def run_sessions(sessions: list, out: Path) -> tuple[list[dict[str, Any]], list[
         result = session.run(inject)
         results.append(result)
         rows += session_rows(result, session.command_log)
-        for row in rows[-len(result.injections):] if result.injections else []:
-            print(f"  case {row['case']} {row['variant']} #{row['repeat']}: {row['verdict']} {row['reason']}", flush=True)
+        for row in rows[-len(result.injections) :] if result.injections else []:
+            print(
+                f"  case {row['case']} {row['variant']} #{row['repeat']}: {row['verdict']} {row['reason']}", flush=True
+            )
     rows.sort(key=lambda r: (r["case"], r["variant"], r["repeat"]))
     return rows, results, stop["requested"]
 
@@ -208,9 +212,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         "machine": info,
         "settings": {"repeats": args.repeats, "cases": cases, "period_s": period_s, "watchdog_s": watchdog_s},
         "rows": rows,
-        "sessions": [{"name": r.name, "run_dir": str(r.run_dir), "failure": r.failure, "crashed": r.crashed,
-                      "published": r.published, **{k: v for k, v in r.extra.items() if k != "diagnostics"}}
-                     for r in results],  # fmt: skip
+        "sessions": [
+            {
+                "name": r.name,
+                "run_dir": str(r.run_dir),
+                "failure": r.failure,
+                "crashed": r.crashed,
+                "published": r.published,
+                **{k: v for k, v in r.extra.items() if k != "diagnostics"},
+            }
+            for r in results
+        ],  # fmt: skip
         "cases": verdicts,
         "passed": bool(rows) and all(v == "pass" for v in verdicts.values()) and not stopped,
     }

@@ -155,7 +155,9 @@ def run_seed(args, seed: int, loop, out: Path) -> dict:
             result = finetune(checkpoint, dataset, round_dir, options)
         checkpoint, policy = result.checkpoint, result.export
         progress = (
-            summarize(loop.evaluate(policy, real_device, args.eval_episodes, eval_seed)) if args.eval_every_round else None
+            summarize(loop.evaluate(policy, real_device, args.eval_episodes, eval_seed))
+            if args.eval_every_round
+            else None
         )
         rounds.append(
             {

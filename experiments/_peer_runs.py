@@ -371,5 +371,3 @@ def gemm_floor(kind: str, config: str, steps: int = 100, repeats: int = 50) -> d
         "ceiling_steps_s": 1.0 / floor_s,
         "products_per_step": sum(products.values()) / steps,
     }
-
-

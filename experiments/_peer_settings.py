@@ -209,5 +209,3 @@ def derive_settings(config_path: Path) -> PeerSettings:
     ddpg = train.agent_options
     notes = inequality_notes(ddpg, td3, max(int(ddpg.mini_batch_size), int(ddpg.warmup_steps)))
     return PeerSettings(str(config_path), train, td3, tuple(notes))
-
-

@@ -99,7 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     print(format_table(rows))
     wall = time.perf_counter() - started
     print(f"\nwall time {wall:.0f} s")
-    write_json(args.json, {"machine": info, "rows": rows, "wall_s": wall, "options": vars(args) | {"json": str(args.json)}})
+    write_json(
+        args.json, {"machine": info, "rows": rows, "wall_s": wall, "options": vars(args) | {"json": str(args.json)}}
+    )
     return 0
 
 

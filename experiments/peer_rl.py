@@ -100,7 +100,6 @@ DEFAULT_EVAL_EVERY = 10_000
 THROUGHPUT_RATIO_TARGET = 3.0
 
 
-
 def run_in_subprocess(spec: RunSpec) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="peer_rl_") as tmp:
         out = Path(tmp) / "result.json"
@@ -303,15 +302,26 @@ def peer_machine_info() -> dict[str, Any]:
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description="Our DDPG/TD3 against stable-baselines3 on the QUBE swing-up.")
-    p.add_argument("--budget", type=positive_int, default=None,
-                   help=f"env steps per agent (default {DEFAULT_BUDGET:,}; "
-                        f"{THROUGHPUT_ONLY_BUDGET:,} with --throughput-only)")
+    p.add_argument(
+        "--budget",
+        type=positive_int,
+        default=None,
+        help=f"env steps per agent (default {DEFAULT_BUDGET:,}; {THROUGHPUT_ONLY_BUDGET:,} with --throughput-only)",
+    )
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds (default 0)")
     p.add_argument("--agents", nargs="+", choices=AGENTS, default=list(AGENTS), help="agents (default all five)")
-    p.add_argument("--eval-every", type=positive_int, default=DEFAULT_EVAL_EVERY,
-                   help=f"env steps between evaluations (default {DEFAULT_EVAL_EVERY:,})")
-    p.add_argument("--sb3-denormals", choices=("kept", "flushed", "both"), default="both",
-                   help="SB3 as shipped (kept), with torch.set_flush_denormal(True) (flushed), or both rows (default)")
+    p.add_argument(
+        "--eval-every",
+        type=positive_int,
+        default=DEFAULT_EVAL_EVERY,
+        help=f"env steps between evaluations (default {DEFAULT_EVAL_EVERY:,})",
+    )
+    p.add_argument(
+        "--sb3-denormals",
+        choices=("kept", "flushed", "both"),
+        default="both",
+        help="SB3 as shipped (kept), with torch.set_flush_denormal(True) (flushed), or both rows (default)",
+    )
     p.add_argument("--throughput-only", action="store_true", help="no evaluation: learning throughput only")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="DDPG training config (default ddpg_qube.yaml)")
     p.add_argument("--json", type=Path, default=DEFAULT_JSON, help=f"JSON output (default {DEFAULT_JSON})")
@@ -341,9 +351,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     info = peer_machine_info()
     print(machine_line("peer_rl", info, f"nice {info['nice']}", versions=("torch", "stable_baselines3")))
     shared = settings.sb3_shared()
-    print(f"config {args.config}: budget {budget:,} env steps per agent, seeds {args.seeds}, "
-          f"evaluation {f'every {eval_every:,} steps' if eval_every else 'off'}; "
-          "one subprocess per run, one at a time, 1 torch thread")
+    print(
+        f"config {args.config}: budget {budget:,} env steps per agent, seeds {args.seeds}, "
+        f"evaluation {f'every {eval_every:,} steps' if eval_every else 'off'}; "
+        "one subprocess per run, one at a time, 1 torch thread"
+    )
     print(f"shared: pi={shared['net_arch']['pi']} qf={shared['net_arch']['qf']} batch={shared['batch_size']} "
           f"gamma={shared['gamma']:g} tau={shared['tau']:g} lr={shared['learning_rate']:g} "
           f"buffer={shared['buffer_size']:,} learning_starts={shared['learning_starts']}\n")  # fmt: skip
@@ -366,9 +378,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     for f in floors:
         f["ceiling_over_best_sb3"] = f["ceiling_steps_s"] / best_sb3 if best_sb3 > 0 else None
         versus = "" if not best_sb3 else f" = {f['ceiling_over_best_sb3']:.2f}x the best SB3 row"
-        print(f"  {f['agent']}: {f['products_per_step']:.0f} products {f['gemm_s_per_step'] * 1e3:.2f} ms + env step "
-              f"{f['env_step_s'] * 1e3:.2f} ms per step: no 1-thread float32 implementation exceeds "
-              f"{f['ceiling_steps_s']:,.0f} steps/s{versus}")
+        print(
+            f"  {f['agent']}: {f['products_per_step']:.0f} products {f['gemm_s_per_step'] * 1e3:.2f} ms + env step "
+            f"{f['env_step_s'] * 1e3:.2f} ms per step: no 1-thread float32 implementation exceeds "
+            f"{f['ceiling_steps_s']:,.0f} steps/s{versus}"
+        )
     decided = [t["passed"] for t in report["targets"] if t["passed"] is not None]
     passed = all(decided) if decided else None
     payload = {

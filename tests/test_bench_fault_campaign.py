@@ -183,7 +183,10 @@ def test_garbage_joint_states_are_what_the_case_names(participants):
 
     assert decode_joint_state(participants.garbage_joint_state("empty", 1), JOINT_NAMES) is None
     assert decode_joint_state(participants.garbage_joint_state("wrong_names", 1), JOINT_NAMES) is None
-    assert all(math.isnan(x) or math.isinf(x) for x in decode_joint_state(participants.garbage_joint_state("nan", 1), JOINT_NAMES))
+    assert all(
+        math.isnan(x) or math.isinf(x)
+        for x in decode_joint_state(participants.garbage_joint_state("nan", 1), JOINT_NAMES)
+    )
     huge = participants.garbage_joint_state("huge", 1)
     assert len(huge.name) == len(huge.position) == participants.HUGE_ELEMENTS
 

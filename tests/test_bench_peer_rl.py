@@ -151,8 +151,11 @@ def test_compute_floor_is_a_lower_bound_of_a_real_learning_step(peer, tmp_path):
     floor = peer.gemm_floor("ddpg", str(config), steps=20, repeats=5)
     torch.set_flush_denormal(False)  # gemm_floor sets the process-wide flag; hypothesis needs it cleared
     assert floor["products_per_step"] >= 6  # at least forward and backward of actor and critic
-    assert 0 < floor["gemm_s_per_step"] < floor["floor_s_per_step"] == pytest.approx(
-        floor["gemm_s_per_step"] + floor["env_step_s"]
+    assert (
+        0
+        < floor["gemm_s_per_step"]
+        < floor["floor_s_per_step"]
+        == pytest.approx(floor["gemm_s_per_step"] + floor["env_step_s"])
     )
     settings = peer.derive_settings(config)
     env = gym.make(settings.train.env_id, config=settings.train.env_config).unwrapped
