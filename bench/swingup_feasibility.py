@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -35,15 +34,15 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: bench._harness; rl_hil without an install
 
-from rl_hil.board.virtual_qube import RealStyleConfig, VirtualQubeConfig  # noqa: E402
-from rl_hil.control.qube_baselines import COURSEWARE_SWINGUP, EnergySwingUp  # noqa: E402
-from rl_hil.hal.device import DeviceConfig, create_device  # noqa: E402
-from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone  # noqa: E402
-from rl_hil.plants.qube import profile, rk4_step, wrap_angle  # noqa: E402
-from rl_hil.wire.protocol import VOLTAGE_LIMIT_V  # noqa: E402
+from bench._harness import REPO, machine_info, machine_line, write_json
+from rl_hil.board.virtual_qube import RealStyleConfig, VirtualQubeConfig
+from rl_hil.control.qube_baselines import COURSEWARE_SWINGUP, EnergySwingUp
+from rl_hil.hal.device import DeviceConfig, create_device
+from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone
+from rl_hil.plants.qube import profile, rk4_step, wrap_angle
+from rl_hil.wire.protocol import VOLTAGE_LIMIT_V
 
 RATE_HZ = 100.0
 EPISODE_S = 10.0
@@ -170,10 +169,12 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=3, help="episodes per row")
     parser.add_argument("--search", type=int, default=300, help="random gain sets tried on the real-style board")
-    parser.add_argument("--json", type=Path, default=ROOT / "out" / "bench_swingup_feasibility.json")
+    parser.add_argument("--json", type=Path, default=REPO / "out" / "bench_swingup_feasibility.json")
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.search < 0:
         parser.error("--seeds must be >= 1 and --search >= 0")
+    info = machine_info(numpy=np.__version__)
+    print(machine_line("swingup_feasibility", info))
     started = time.perf_counter()
     cw = profile("courseware")
     rows = []
@@ -196,7 +197,7 @@ def main(argv=None) -> int:
                 args.seeds,
             )
         )
-    for limit in (VOLTAGE_LIMIT_V, 11.9, 11.8, 11.7, 11.4):
+    for limit in (VOLTAGE_LIMIT_V - cut for cut in (0.0, 0.1, 0.2, 0.3, 0.6)):
         rows.append(
             row(
                 f"energy swing-up limited to ±{limit:g} V",
@@ -230,10 +231,7 @@ def main(argv=None) -> int:
             f"{reached} reached upright; largest swing {best['max_swing_deg']:.0f} deg from hanging"
         )
     print(f"wall time {wall:.0f} s")
-    payload = {"rows": rows, "search": search, "wall_s": wall, "seeds": args.seeds}
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(payload, indent=2) + "\n")
-    print(f"JSON: {args.json}")
+    write_json(args.json, {"machine": info, "rows": rows, "search": search, "wall_s": wall, "seeds": args.seeds})
     return 0
 
 

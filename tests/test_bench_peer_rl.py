@@ -1,4 +1,4 @@
-"""bench/peer_rl.py: settings come from the DDPG config, targets are computed, every agent runs.
+"""experiments/peer_rl.py: settings come from the DDPG config, targets are computed, every agent runs.
 
 The runs use a copy of ``config/train/ddpg_qube.yaml`` shrunk to tiny networks and 50-step
 episodes, a 200-step budget: they check the plumbing, not learning.
@@ -22,7 +22,7 @@ QUBE_CONFIG = REPO / "config/train/ddpg_qube.yaml"
 
 @pytest.fixture(scope="module")
 def peer():
-    yield from load_bench("peer_rl.py")
+    yield from load_bench("../experiments/peer_rl.py")  # a research script: experiments/, next to bench/
 
 
 def tiny_config(tmp_path: Path) -> Path:
@@ -151,8 +151,11 @@ def test_compute_floor_is_a_lower_bound_of_a_real_learning_step(peer, tmp_path):
     floor = peer.gemm_floor("ddpg", str(config), steps=20, repeats=5)
     torch.set_flush_denormal(False)  # gemm_floor sets the process-wide flag; hypothesis needs it cleared
     assert floor["products_per_step"] >= 6  # at least forward and backward of actor and critic
-    assert 0 < floor["gemm_s_per_step"] < floor["floor_s_per_step"] == pytest.approx(
-        floor["gemm_s_per_step"] + floor["env_step_s"]
+    assert (
+        0
+        < floor["gemm_s_per_step"]
+        < floor["floor_s_per_step"]
+        == pytest.approx(floor["gemm_s_per_step"] + floor["env_step_s"])
     )
     settings = peer.derive_settings(config)
     env = gym.make(settings.train.env_id, config=settings.train.env_config).unwrapped
