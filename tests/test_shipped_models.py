@@ -2,7 +2,7 @@
 they do what issue 4 asks of them in simulation.
 
 Each ``models/<name>/`` is written by ``rl-hil train config/train/<name>.yaml --out
-models/<name>`` (docs/guide.md, "Trained agents"): ``agent.pt`` (the saved agent, no replay memory), ``policy.npz`` (its numpy
+models/<name>`` (docs/models.md): ``agent.pt`` (the saved agent, no replay memory), ``policy.npz`` (its numpy
 export), the Episode Manager log and figure. The slow test trains each config again and checks
 that the command regenerates the shipped agent bit for bit; that holds only on the kind of CPU the
 agent trained on (torch's and MKL's kernels differ per CPU in the last bits: docs/training.md).

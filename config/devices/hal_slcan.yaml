@@ -10,4 +10,4 @@ can:
   interface: slcan
   channel: /dev/ttyACM0
   bitrate: 1000000
-  options: {sleep_after_open: 0, timeout: 0.001}   # see rl_hil.wire.slcan.SLCAN_BUS_KWARGS
+  options: {sleep_after_open: 0, timeout: 0.001}   # see rl_hil.hal.slcan_host.SLCAN_BUS_KWARGS
