@@ -14,9 +14,12 @@ env's config dataclass or a mapping of its fields. The envs truncate their own e
 
 from __future__ import annotations
 
+import importlib
+
 import gymnasium as gym
 
 from rl_hil.envs.motor import DCMotorDQNEnv, DCMotorTrackingEnv, MotorEnvConfig
+from rl_hil.envs.observation import ObservationSpec
 from rl_hil.envs.qube import QubeEnvConfig, QubeSwingUpEnv, QubeSwingUpVectorEnv
 
 ENV_IDS = {
@@ -33,6 +36,15 @@ def register_envs() -> None:
             gym.register(id=env_id, entry_point=entry_point)
 
 
+def observation_spec(env_id: str) -> ObservationSpec:
+    """The :class:`~rl_hil.envs.observation.ObservationSpec` the env ``env_id`` declares
+    (``KeyError`` naming the known ids for another)."""
+    if env_id not in ENV_IDS:
+        raise KeyError(f"{env_id!r} is not an rl_hil env id; known: {sorted(ENV_IDS)}")
+    module_name, class_name = ENV_IDS[env_id].split(":")
+    return getattr(importlib.import_module(module_name), class_name).observation_spec
+
+
 register_envs()
 
 __all__ = [
@@ -40,8 +52,10 @@ __all__ = [
     "DCMotorDQNEnv",
     "DCMotorTrackingEnv",
     "MotorEnvConfig",
+    "ObservationSpec",
     "QubeEnvConfig",
     "QubeSwingUpEnv",
     "QubeSwingUpVectorEnv",
+    "observation_spec",
     "register_envs",
 ]

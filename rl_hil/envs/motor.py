@@ -52,6 +52,7 @@ import numpy as np
 
 from rl_hil.config.checks import ConfigError, from_mapping, require_int, require_non_negative, require_positive
 from rl_hil.envs.normalization import MinMax
+from rl_hil.envs.observation import ObservationSpec
 from rl_hil.envs.signals import ReferenceConfig, build_reference
 from rl_hil.plants.dc_motor import DCMotorParameters, DCMotorPlant
 
@@ -188,6 +189,32 @@ def tracking_default_config() -> MotorEnvConfig:
     return MotorEnvConfig(reference=ReferenceConfig(kind="random_steps"), episode_steps=600)
 
 
+DQN_OBSERVATION = ObservationSpec(
+    names=("speed_error_rad_s", "speed_rad_s"),
+    units=("rad/s", "rad/s"),
+    inputs=("speed_rad_s", "reference_rad_s"),
+    build=dqn_observation,
+    default_config=dqn_default_config,
+    scales_of=None,
+    action_map_of=None,
+    action_to_voltage="action index j -> action_set[j] volts",
+)
+"""The DQN task's observation: raw [e, y] (module docstring); the action indexes the voltage set."""
+
+TRACKING_OBSERVATION = ObservationSpec(
+    names=("speed_norm", "reference_norm", "speed_rate_norm", "reference_rate_norm"),
+    units=("1",) * 4,
+    inputs=("speed_rad_s", "reference_rad_s", "speed_rate_rad_s2", "reference_rate_rad_s2"),
+    build=tracking_observation,
+    default_config=tracking_default_config,
+    scales_of=lambda config: config.observation,
+    action_map_of=lambda config: MinMax(config.motor.voltage_min_v, config.motor.voltage_max_v),
+    action_to_voltage="min-max [-1, 1] -> [motor.voltage_min_v, motor.voltage_max_v]",
+)
+"""The tracking task's observation: :func:`tracking_observation` with the config's ``observation``
+scales; the action a ↦ MinMax(V_min, V_max)(a) volts."""
+
+
 class _MotorEnv(gym.Env):
     """Shared machinery of both motor tasks: plant, reference, noise, reward, episode bookkeeping."""
 
@@ -259,7 +286,8 @@ class _MotorEnv(gym.Env):
 class DCMotorDQNEnv(_MotorEnv):
     """The tutorial's DQN task: observe [e, y], choose one of 1201 voltages 0:0.01:12 V."""
 
-    observation_names = ("speed_error_rad_s", "speed_rad_s")
+    observation_spec = DQN_OBSERVATION
+    observation_names = DQN_OBSERVATION.names
 
     default_config = staticmethod(dqn_default_config)
 
@@ -289,14 +317,14 @@ class DCMotorDQNEnv(_MotorEnv):
 class DCMotorTrackingEnv(_MotorEnv):
     """The tutorial's DDPG task: normalized [y, y_ref, ẏ, ẏ_ref], continuous action in [−1, 1]."""
 
-    observation_names = ("speed_norm", "reference_norm", "speed_rate_norm", "reference_rate_norm")
+    observation_spec = TRACKING_OBSERVATION
+    observation_names = TRACKING_OBSERVATION.names
 
     default_config = staticmethod(tracking_default_config)
 
     def __init__(self, config: MotorEnvConfig | dict[str, Any] | None = None, render_mode: str | None = None):
         super().__init__(config, render_mode)
-        m = self.config.motor
-        self.action_map = MinMax(m.voltage_min_v, m.voltage_max_v)
+        self.action_map = TRACKING_OBSERVATION.action_map(self.config)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.observation_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
 

@@ -81,6 +81,7 @@ from rl_hil.config.checks import (
     require_positive,
 )
 from rl_hil.envs.normalization import MinMax
+from rl_hil.envs.observation import JOINT_STATE, ObservationSpec
 from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone
 from rl_hil.plants.qube import PROFILES, QubeParameters, integrate, integrate_batch, profile, rk4_step, wrap_angle
 
@@ -329,18 +330,31 @@ class _Actuator:
 def _action_spaces() -> tuple[gym.spaces.Box, gym.spaces.Box]:
     return (
         gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32),
-        gym.spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32),
+        gym.spaces.Box(-1.0, 1.0, shape=(len(QUBE_OBSERVATION.names),), dtype=np.float32),
     )
 
 
-OBSERVATION_NAMES = ("sin_theta", "cos_theta", "sin_alpha", "cos_alpha", "theta_dot_norm", "alpha_dot_norm")
+QUBE_OBSERVATION = ObservationSpec(
+    names=("sin_theta", "cos_theta", "sin_alpha", "cos_alpha", "theta_dot_norm", "alpha_dot_norm"),
+    units=("1",) * 6,
+    inputs=JOINT_STATE,
+    build=qube_observation,
+    default_config=QubeEnvConfig,
+    scales_of=lambda config: config.observation,
+    action_map_of=lambda config: MinMax.symmetric(config.parameters.voltage_limit_v),
+    action_to_voltage="min-max [-1, 1] -> [-voltage_limit_v, +voltage_limit_v] of the plant profile",
+)
+"""The swing-up's observation (module docstring's table): :func:`qube_observation` of the joint
+state with the config's ``observation`` scales; the action a ↦ MinMax(±voltage_limit_v)(a) volts."""
+OBSERVATION_NAMES = QUBE_OBSERVATION.names
 """The layout of :func:`qube_observation`, as exported with a policy."""
 
 
 class QubeSwingUpEnv(gym.Env):
     """One QUBE, scalar fast path (Python floats inside the integrator)."""
 
-    observation_names = OBSERVATION_NAMES
+    observation_spec = QUBE_OBSERVATION
+    observation_names = QUBE_OBSERVATION.names
 
     metadata: dict[str, Any] = {"render_modes": []}
 
@@ -350,7 +364,7 @@ class QubeSwingUpEnv(gym.Env):
         self.config = from_mapping(QubeEnvConfig, config)
         self.params = self.config.parameters
         self.action_space, self.observation_space = _action_spaces()
-        self.action_map = MinMax.symmetric(self.params.voltage_limit_v)
+        self.action_map = QUBE_OBSERVATION.action_map(self.config)
         self._k = self.params.constants()
         self._actuator = _Actuator(self.config, self._k) if self.config.has_actuator_effects else None
         self.state: tuple[float, float, float, float] = (0.0, math.pi, 0.0, 0.0)
@@ -416,6 +430,7 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
     """
 
     metadata: dict[str, Any] = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+    observation_spec = QUBE_OBSERVATION
 
     def __init__(self, num_envs: int, config: QubeEnvConfig | dict[str, Any] | None = None):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -426,7 +441,7 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
         self.single_action_space, self.single_observation_space = _action_spaces()
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
-        self.action_map = MinMax.symmetric(self.params.voltage_limit_v)
+        self.action_map = QUBE_OBSERVATION.action_map(self.config)
         self._k = self.params.constants()
         self._actuator = _Actuator(self.config, self._k, (num_envs,)) if self.config.has_actuator_effects else None
         self.state = np.zeros((4, num_envs))

@@ -15,21 +15,8 @@ import gymnasium as gym
 import numpy as np
 
 import rl_hil
-import rl_hil.envs  # noqa: F401  (registers the env ids)
+from rl_hil.envs import observation_spec  # importing rl_hil.envs registers the env ids
 from rl_hil.training.trainer import load_checkpoint, resolved_env_config
-
-OBSERVATION_FUNCTIONS = {
-    "rl_hil/QubeSwingUp-v0": "rl_hil.envs.qube:qube_observation",
-    "rl_hil/DCMotorTracking-v0": "rl_hil.envs.motor:tracking_observation",
-    "rl_hil/DCMotorDQN-v0": "rl_hil.envs.motor:dqn_observation",
-}
-"""The pure function of each env that built the observations the policy trained on."""
-
-ACTION_TO_VOLTAGE = {
-    "rl_hil/QubeSwingUp-v0": "min-max [-1, 1] -> [-voltage_limit_v, +voltage_limit_v] of the plant profile",
-    "rl_hil/DCMotorTracking-v0": "min-max [-1, 1] -> [motor.voltage_min_v, motor.voltage_max_v]",
-    "rl_hil/DCMotorDQN-v0": "action index j -> action_set[j] volts",
-}
 
 
 def agent_from_checkpoint(path: Path) -> tuple[Any, Any, gym.Env, dict]:
@@ -78,17 +65,18 @@ def export_checkpoint(checkpoint: Path, out: Path, *, checkpoint_name: Path | No
     from rl_hil.agents.export import export_policy, weights_from_torch
 
     agent, config, env, payload = agent_from_checkpoint(checkpoint)
+    observation = observation_spec(config.env_id)
     metadata: dict[str, Any] = {
         "env_id": config.env_id,
         "env_config": config.env_config,
         # Everything a node needs to rebuild the observation with the training code and to check it
         # against the plant it drives: every env default filled in, the function that builds the
-        # observation, and how an action becomes volts.
+        # observation, and how an action becomes volts (the env's ObservationSpec).
         "env_config_resolved": resolved_env_config(config),
-        "observation_function": OBSERVATION_FUNCTIONS[config.env_id],
-        "action_to_voltage": ACTION_TO_VOLTAGE[config.env_id],
+        "observation_function": observation.function_path,
+        "action_to_voltage": observation.action_to_voltage,
         "sample_time_s": float(env.config.sample_time_s),
-        "observation_names": list(env.observation_names),
+        "observation_names": list(observation.names),
         "agent": config.agent,
         "trained_episodes": int(payload["episode"]),
         "trained_steps": int(payload["total_steps"]),
