@@ -42,43 +42,33 @@ Semantics (docs/data.md has the same with examples):
   bag (``before_first_command``: the policy was not active yet); commands and details that answer
   no kept sample, or answer one a second time.
 
-Observations are float32 (N, 6) in the file's layout (``observation_names``); actions float32
-(N, 1); rewards float32 (N,); stamps int64 ns; states float64 (N, 4) [θ, α, θ̇, α̇] (rad, rad/s,
-:mod:`rl_hil.plants.qube` conventions: α = 0 upright).
+The dataset's arrays, dtypes and file are :mod:`rl_hil.data.transitions`'s, its summary
+:mod:`rl_hil.data.summary`'s; both are re-exported here.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
 from rl_hil.agents.export import load_policy
-from rl_hil.atomic_file import write_atomically
 from rl_hil.data.loop_bag import LoopBagError, LoopLog, read_loop_bag
 from rl_hil.data.loop_topics import POLICY_DETAIL_TOPIC, VOLTAGE_COMMAND_TOPIC
+from rl_hil.data.summary import COVERAGE_BINS, format_summary, summarize, write_json
+from rl_hil.data.transitions import ARRAYS, DatasetError, EpisodeSpan, TransitionDataset
 from rl_hil.envs.qube import qube_reward
-from rl_hil.plants.qube import wrap_angle
 from rl_hil.runtime.policy_runtime import PolicyRuntime
 from rl_hil.safety.cutoffs import CUTOFF_REASONS
 
 SAMPLE_STEP_RTOL = 0.25
 """Consecutive samples' stamps differ by the policy's sample time within this fraction of it."""
-COVERAGE_BINS = 20
-"""Bins per axis of the state-coverage grids in :func:`summarize`."""
-DATASET_FORMAT = "rl_hil.transitions"
-DATASET_FORMAT_VERSION = 1
-
-
-class DatasetError(ValueError):
-    """The bags or the policy file cannot give a dataset; the message says which and why."""
 
 
 def cutoff_reason(code: int) -> str:
@@ -172,148 +162,6 @@ class DropReport:
         )
 
 
-class EpisodeSpan(NamedTuple):
-    """One episode's transitions: ``dataset[start:stop]``."""
-
-    episode_id: int
-    start: int
-    stop: int
-    terminated: bool
-
-    @property
-    def slice(self) -> slice:
-        return slice(self.start, self.stop)
-
-
-_ARRAYS = {
-    "observations": np.float32,
-    "actions": np.float32,
-    "rewards": np.float32,
-    "next_observations": np.float32,
-    "terminated": np.bool_,
-    "truncated": np.bool_,
-    "episode_ids": np.int64,
-    "stamps_ns": np.int64,
-    "dt_s": np.float64,
-    "raw_actions": np.float64,
-    "requested_v": np.float64,
-    "command_v": np.float64,
-    "states": np.float64,
-    "next_states": np.float64,
-    "bag_index": np.int64,
-}
-
-
-@dataclass
-class TransitionDataset:
-    """Transitions of logged runs (module docstring), one row per transition, episodes contiguous."""
-
-    observations: np.ndarray
-    """obs_k, float32 (N, observation_dim)."""
-    actions: np.ndarray
-    """a_k ∈ [−1, 1], float32 (N, 1): the command sent, in the env's action units."""
-    rewards: np.ndarray
-    """r_{k+1}, float32 (N,)."""
-    next_observations: np.ndarray
-    """obs_{k+1}, float32 (N, observation_dim)."""
-    terminated: np.ndarray
-    """bool (N,): the episode ended on the arm limit after this transition (no bootstrap)."""
-    truncated: np.ndarray
-    """bool (N,): the episode ended otherwise after this transition (bootstrap from obs_{k+1})."""
-    episode_ids: np.ndarray
-    """int64 (N,), 0, 1, … across all bags."""
-    stamps_ns: np.ndarray
-    """Stamp of sample k [ns of device time], int64 (N,)."""
-    dt_s: np.ndarray
-    """Stamp of sample k+1 minus that of sample k [s], float64 (N,)."""
-    raw_actions: np.ndarray
-    """The actor's output at sample k (detail ``raw_action``), float64 (N,)."""
-    requested_v: np.ndarray
-    """Requested voltage at sample k (detail; actor + exploration noise) [V], float64 (N,)."""
-    command_v: np.ndarray
-    """V_k, the voltage applied over the step [V], float64 (N,)."""
-    states: np.ndarray
-    """[θ, α, θ̇, α̇] of sample k (rad, rad/s), float64 (N, 4)."""
-    next_states: np.ndarray
-    """[θ, α, θ̇, α̇] of sample k+1, float64 (N, 4)."""
-    bag_index: np.ndarray
-    """Index into ``bag_paths`` of each transition's bag, int64 (N,)."""
-    bag_paths: tuple[str, ...] = ()
-    env_id: str = ""
-    observation_names: tuple[str, ...] = ()
-    policy_file: str = ""
-    sample_time_s: float = math.nan
-    voltage_limit_v: float = math.nan
-    env_config: dict[str, Any] = field(default_factory=dict)
-    """The policy file's ``env_config_resolved`` (observation scales, reward weights, plant)."""
-
-    def __post_init__(self) -> None:
-        n = len(self.rewards)
-        for name, dtype in _ARRAYS.items():
-            array = np.asarray(getattr(self, name), dtype=dtype)
-            if len(array) != n:
-                raise DatasetError(f"TransitionDataset.{name} has {len(array)} rows, rewards has {n}")
-            setattr(self, name, array)
-        self.bag_paths = tuple(self.bag_paths)
-        self.observation_names = tuple(self.observation_names)
-
-    def __len__(self) -> int:
-        return len(self.rewards)
-
-    def episodes(self) -> list[EpisodeSpan]:
-        """The episodes in order, each a contiguous run of rows."""
-        if len(self) == 0:
-            return []
-        starts = np.flatnonzero(np.r_[True, self.episode_ids[1:] != self.episode_ids[:-1]])
-        stops = np.r_[starts[1:], len(self)]
-        return [
-            EpisodeSpan(int(self.episode_ids[a]), int(a), int(b), bool(self.terminated[b - 1]))
-            for a, b in zip(starts, stops)
-        ]
-
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write the dataset as ``.npz`` (arrays + a JSON header), atomically; returns the path."""
-        target = Path(path)
-        header = {
-            "format": DATASET_FORMAT,
-            "format_version": DATASET_FORMAT_VERSION,
-            "bag_paths": list(self.bag_paths),
-            "env_id": self.env_id,
-            "observation_names": list(self.observation_names),
-            "policy_file": self.policy_file,
-            "sample_time_s": self.sample_time_s,
-            "voltage_limit_v": self.voltage_limit_v,
-            "env_config": self.env_config,
-        }
-        arrays = {name: getattr(self, name) for name in _ARRAYS}
-        arrays["header"] = np.array(json.dumps(header))
-        return write_atomically(target, lambda stream: np.savez(stream, **arrays))
-
-    @classmethod
-    def load(cls, path: str | os.PathLike) -> TransitionDataset:
-        """Read a file written by :meth:`save`; DatasetError says what is wrong with another file."""
-        path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                arrays = {name: npz[name] for name in npz.files}
-            header = json.loads(str(arrays.pop("header")[()]))
-        except FileNotFoundError:
-            raise DatasetError(f"dataset file {path} does not exist") from None
-        except Exception as error:  # noqa: BLE001 - zip, npy and JSON errors all mean "not a dataset"
-            raise DatasetError(f"{path} is not a dataset file ({type(error).__name__}: {error})") from None
-        if not isinstance(header, dict) or header.get("format") != DATASET_FORMAT:
-            raise DatasetError(f"{path} is not a dataset file (format {header.get('format')!r})")
-        if header.get("format_version") != DATASET_FORMAT_VERSION:
-            raise DatasetError(
-                f"{path}: dataset format version {header.get('format_version')!r}, expected {DATASET_FORMAT_VERSION}"
-            )
-        missing = sorted(set(_ARRAYS) - set(arrays))
-        if missing:
-            raise DatasetError(f"{path}: dataset file without arrays {missing}")
-        extra = {f.name: header[f.name] for f in fields(cls) if f.name not in _ARRAYS and f.name in header}
-        return cls(**{name: arrays[name] for name in _ARRAYS}, **extra)
-
-
 # -- building ---------------------------------------------------------------------------------------
 
 
@@ -384,22 +232,18 @@ def _pair(log: LoopLog, report: DropReport) -> _Pairing:
     return _Pairing(np.asarray(kept[first:], dtype=np.int64), has_command[first:], command_v[first:], detail[first:])
 
 
-def _bag_transitions(
-    log: LoopLog, runtime: PolicyRuntime, report: DropReport, bag_index: int, first_episode: int
-) -> dict[str, list]:
-    pairing = _pair(log, report)
-    rows, n = pairing.rows, len(pairing.rows)
-    report.samples_read += log.samples
-    report.samples_kept += n
-    config = runtime.env_config
-    sample_time_ns = runtime.sample_time_s * 1e9
-
-    why_not: list[str | None] = []  # None: controlled
+def _cutoff_codes(log: LoopLog, pairing: _Pairing) -> np.ndarray:
+    """The cutoff code of each kept sample's detail (0 where it has none)."""
     if len(log.detail_cutoff_code):
-        codes = np.where(pairing.detail >= 0, log.detail_cutoff_code[np.maximum(pairing.detail, 0)], 0)
-    else:  # the topic is there but holds no usable detail: every sample is then "no_detail"
-        codes = np.zeros(len(pairing.detail), dtype=int)
-    for index in range(n):
+        return np.where(pairing.detail >= 0, log.detail_cutoff_code[np.maximum(pairing.detail, 0)], 0)
+    # the topic is there but holds no usable detail: every sample is then "no_detail"
+    return np.zeros(len(pairing.detail), dtype=int)
+
+
+def _not_controlled(log: LoopLog, pairing: _Pairing, codes: np.ndarray, report: DropReport) -> list[str | None]:
+    """Why each kept sample is not controlled (module docstring), None where it is; counted in ``report``."""
+    why_not: list[str | None] = []
+    for index in range(len(pairing.rows)):
         detail = pairing.detail[index]
         if not pairing.has_command[index]:
             reason: str | None = "no_command"
@@ -416,9 +260,17 @@ def _bag_transitions(
         if reason is not None:
             report.not_controlled[reason] += 1
         why_not.append(reason)
+    return why_not
 
-    sequence = log.sample_sequence[rows]
-    stamps = log.sample_stamp_ns[rows]
+
+def _with_transition(
+    log: LoopLog, pairing: _Pairing, why_not: list[str | None], sample_time_s: float, report: DropReport
+) -> list[bool]:
+    """Whether each kept sample starts a transition: controlled, and its next sample consecutive."""
+    n = len(pairing.rows)
+    sample_time_ns = sample_time_s * 1e9
+    sequence = log.sample_sequence[pairing.rows]
+    stamps = log.sample_stamp_ns[pairing.rows]
     consecutive = (np.diff(sequence) == 1) & (
         np.abs(np.diff(stamps) - sample_time_ns) <= SAMPLE_STEP_RTOL * sample_time_ns
     )
@@ -426,8 +278,23 @@ def _bag_transitions(
     for k in range(n):
         if why_not[k] is None and not has_transition[k]:
             report.notes["controlled_without_next_sample"] += 1
+    return has_transition
 
-    out: dict[str, list] = {name: [] for name in _ARRAYS}
+
+def _bag_transitions(
+    log: LoopLog, runtime: PolicyRuntime, report: DropReport, bag_index: int, first_episode: int
+) -> dict[str, list]:
+    """One bag's transitions as columns of :data:`ARRAYS`, episodes numbered from ``first_episode``."""
+    pairing = _pair(log, report)
+    rows, n = pairing.rows, len(pairing.rows)
+    report.samples_read += log.samples
+    report.samples_kept += n
+    codes = _cutoff_codes(log, pairing)
+    why_not = _not_controlled(log, pairing, codes, report)
+    has_transition = _with_transition(log, pairing, why_not, runtime.sample_time_s, report)
+    config = runtime.env_config
+    stamps = log.sample_stamp_ns[rows]
+    out: dict[str, list] = {name: [] for name in ARRAYS}
     episode = first_episode
     observe = runtime.observation
     for k in range(n):
@@ -485,11 +352,11 @@ def build_dataset(
     runtime = load_runtime(policy_file)
     logs = [read_bag(bag, runtime) for bag in bags]  # every bag checked before any work
     report = DropReport(bags=[str(log.path) for log in logs])
-    columns: dict[str, list] = {name: [] for name in _ARRAYS}
+    columns: dict[str, list] = {name: [] for name in ARRAYS}
     episodes = 0
     for index, log in enumerate(logs):
         part = _bag_transitions(log, runtime, report, index, episodes)
-        for name in _ARRAYS:
+        for name in ARRAYS:
             columns[name].extend(part[name])
         if part["episode_ids"]:
             episodes = part["episode_ids"][-1] + 1
@@ -504,7 +371,7 @@ def build_dataset(
     }
     dims |= {"actions": (-1, 1), "states": (-1, 4), "next_states": (-1, 4)}
     arrays = {
-        name: np.asarray(columns[name], dtype=dtype).reshape(dims.get(name, (-1,))) for name, dtype in _ARRAYS.items()
+        name: np.asarray(columns[name], dtype=dtype).reshape(dims.get(name, (-1,))) for name, dtype in ARRAYS.items()
     }
     dataset = TransitionDataset(
         **arrays,
@@ -517,168 +384,6 @@ def build_dataset(
         env_config=dict(runtime.policy.metadata["env_config_resolved"]),
     )
     return dataset, report
-
-
-# -- summary ----------------------------------------------------------------------------------------
-
-
-def _range(values: np.ndarray) -> list[float] | None:
-    return [float(np.min(values)), float(np.max(values))] if len(values) else None
-
-
-def _coverage(x: np.ndarray, y: np.ndarray, x_limit: float, y_limit: float) -> float:
-    """Fraction of the COVERAGE_BINS² grid over [−x_limit, x_limit] × [−y_limit, y_limit] visited
-    (values beyond the grid count in its edge bins)."""
-    if len(x) == 0:
-        return 0.0
-    edges = np.linspace(-1.0, 1.0, COVERAGE_BINS + 1)
-    counts, _, _ = np.histogram2d(np.clip(x / x_limit, -1.0, 1.0), np.clip(y / y_limit, -1.0, 1.0), bins=[edges, edges])
-    return float(np.count_nonzero(counts)) / counts.size
-
-
-def summarize(dataset: TransitionDataset, report: DropReport) -> dict[str, Any]:
-    """Counts, state coverage, signal ranges, cutoffs and drops of a dataset (JSON-ready).
-
-    Coverage: fraction of a ``COVERAGE_BINS``² grid visited by the transitions' states, over
-    (wrap(α) ∈ [−π, π], α̇ ∈ ±α̇_max) and (θ ∈ ±arm limit, θ̇ ∈ ±θ̇_max), the maxima being the
-    policy's observation scales and the arm limit its reward's. Upright: |wrap(α)| below the
-    reward's upright band (10° by default).
-    """
-    runtime_scales = _scales(dataset)
-    states = dataset.states
-    alpha = wrap_angle(states[:, 1]) if len(dataset) else np.zeros(0)
-    spans = dataset.episodes()
-    lengths = np.array([span.stop - span.start for span in spans])
-    returns = np.array([float(np.sum(dataset.rewards[span.slice], dtype=np.float64)) for span in spans])
-    band = runtime_scales["upright_band_rad"]
-    return {
-        "bags": list(dataset.bag_paths),
-        "policy_file": dataset.policy_file,
-        "env_id": dataset.env_id,
-        "counts": {
-            "samples_read": report.samples_read,
-            "samples_kept": report.samples_kept,
-            "transitions": len(dataset),
-            "episodes": len(spans),
-            "terminated": int(np.count_nonzero(dataset.terminated)),
-            "truncated": int(np.count_nonzero(dataset.truncated)),
-            "duration_s": float(np.sum(dataset.dt_s)),
-        },
-        "episodes": {
-            "length_steps": {"min": int(lengths.min()), "median": float(np.median(lengths)), "max": int(lengths.max())}
-            if len(lengths)
-            else None,
-            "return": {"min": float(returns.min()), "mean": float(returns.mean()), "max": float(returns.max())}
-            if len(returns)
-            else None,
-        },
-        "reward": {
-            "min": float(dataset.rewards.min()),
-            "mean": float(dataset.rewards.mean()),
-            "max": float(dataset.rewards.max()),
-        }
-        if len(dataset)
-        else None,
-        "coverage": {
-            "bins_per_axis": COVERAGE_BINS,
-            "alpha_alpha_dot": _coverage(alpha, states[:, 3], math.pi, runtime_scales["alpha_dot_max_rad_s"]),
-            "theta_theta_dot": _coverage(
-                states[:, 0], states[:, 2], runtime_scales["arm_limit_rad"], runtime_scales["theta_dot_max_rad_s"]
-            ),
-            "upright_fraction": float(np.mean(np.abs(alpha) < band)) if len(alpha) else 0.0,
-            "upright_band_deg": math.degrees(band),
-        },
-        "ranges": {
-            "theta_rad": _range(states[:, 0]),
-            "alpha_wrapped_rad": _range(alpha),
-            "theta_dot_rad_s": _range(states[:, 2]),
-            "alpha_dot_rad_s": _range(states[:, 3]),
-            "command_v": _range(dataset.command_v),
-            "raw_action": _range(dataset.raw_actions[np.isfinite(dataset.raw_actions)]),
-        },
-        "cutoffs": dict(sorted(report.cutoff_events.items())),
-        "episode_ends": dict(sorted(report.episode_ends.items())),
-        "dropped": dict(sorted(report.dropped.items())),
-        "not_controlled": dict(sorted(report.not_controlled.items())),
-        "notes": dict(sorted(report.notes.items())),
-    }
-
-
-def _scales(dataset: TransitionDataset) -> dict[str, float]:
-    """The policy's observation scales, arm limit and upright band (env defaults where not given)."""
-    from rl_hil.envs.qube import QubeObservationScales, QubeRewardWeights
-
-    observation = {**vars(QubeObservationScales()), **dict(dataset.env_config.get("observation") or {})}
-    reward = {**vars(QubeRewardWeights()), **dict(dataset.env_config.get("reward") or {})}
-    return {
-        "theta_dot_max_rad_s": float(observation["theta_dot_max_rad_s"]),
-        "alpha_dot_max_rad_s": float(observation["alpha_dot_max_rad_s"]),
-        "arm_limit_rad": float(reward["arm_limit_rad"]),
-        "upright_band_rad": float(reward["upright_band_rad"]),
-    }
-
-
-def _finite_or_none(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {key: _finite_or_none(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite_or_none(item) for item in value]
-    return value
-
-
-def write_json(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
-    """Write ``payload`` as JSON (NaN and inf as null) atomically: a temporary file, then rename."""
-    text = json.dumps(_finite_or_none(payload), indent=2, allow_nan=False) + "\n"
-    return write_atomically(path, lambda stream: stream.write(text), text=True)
-
-
-def format_summary(summary: dict[str, Any]) -> str:
-    """The summary as a readable table (what ``rl-hil dataset`` prints)."""
-    lines = [f"dataset of {len(summary['bags'])} bag(s) for {summary['policy_file']} ({summary['env_id']})"]
-
-    def row(name: str, value: Any) -> None:
-        lines.append(f"  {name:<34} {value}")
-
-    def fmt_range(values: list[float] | None, unit: str) -> str:
-        return "-" if values is None else f"{values[0]:+.3f} .. {values[1]:+.3f} {unit}"
-
-    lines.append("counts")
-    for key, value in summary["counts"].items():
-        row(key, f"{value:.2f}" if isinstance(value, float) else value)
-    episodes = summary["episodes"]
-    if episodes["length_steps"]:
-        lengths, returns = episodes["length_steps"], episodes["return"]
-        row("episode length [steps] min/med/max", f"{lengths['min']} / {lengths['median']:g} / {lengths['max']}")
-        row("episode return min/mean/max", f"{returns['min']:.2f} / {returns['mean']:.2f} / {returns['max']:.2f}")
-    if summary["reward"]:
-        reward = summary["reward"]
-        row("reward per step min/mean/max", f"{reward['min']:.3f} / {reward['mean']:.3f} / {reward['max']:.3f}")
-    coverage = summary["coverage"]
-    lines.append(f"coverage ({coverage['bins_per_axis']}×{coverage['bins_per_axis']} bins visited)")
-    row("(wrap α, α̇)", f"{coverage['alpha_alpha_dot']:.1%}")
-    row("(θ, θ̇)", f"{coverage['theta_theta_dot']:.1%}")
-    row(f"upright (|α| < {coverage['upright_band_deg']:g}°)", f"{coverage['upright_fraction']:.1%} of transitions")
-    lines.append("ranges")
-    units = {
-        "theta_rad": "rad",
-        "alpha_wrapped_rad": "rad",
-        "theta_dot_rad_s": "rad/s",
-        "alpha_dot_rad_s": "rad/s",
-        "command_v": "V",
-        "raw_action": "",
-    }
-    for key, values in summary["ranges"].items():
-        row(key, fmt_range(values, units.get(key, "")))
-    for title in ("cutoffs", "episode_ends", "dropped", "not_controlled", "notes"):
-        lines.append(title.replace("_", " "))
-        counts = summary[title]
-        if not counts:
-            row("(none)", "")
-        for reason, count in counts.items():
-            row(reason, count)
-    return "\n".join(lines)
 
 
 __all__ = [
