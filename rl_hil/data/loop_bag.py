@@ -357,77 +357,17 @@ def read_loop_bag(path: str | os.PathLike, *, joint_names: tuple[str, str] = JOI
     """
     bag = Path(path)
     reader, files = _open_reader(bag)
+    rows = _LoopRows(joint_names)
     try:
-        by_topic = {connection.topic: connection for connection in reader.connections}
-        for topic in REQUIRED_TOPICS:
-            name = absolute_topic(topic)
-            if name not in by_topic:
-                raise LoopBagError(f"bag {bag} has no topic {name} (it has {sorted(by_topic)})")
-            expected = _SPECS[name].msgtype
-            if by_topic[name].msgtype != expected:
-                raise LoopBagError(f"bag {bag}: topic {name} is {by_topic[name].msgtype}, the loop's is {expected}")
-        wanted = [by_topic[absolute_topic(topic)] for topic in REQUIRED_TOPICS]
+        wanted = _loop_connections(bag, reader)
         typestore = get_typestore(Stores.ROS2_JAZZY)
-        samples: list[tuple[int, int, int, tuple[float, float, float, float], str]] = []
-        names_seen: set[tuple[str, ...]] = set()
-        commands: list[tuple[int, int, float]] = []
-        details: list[tuple[int, float, float, float, float, int]] = []
-        malformed = dict.fromkeys((absolute_topic(topic) for topic in REQUIRED_TOPICS), 0)
-        nan_state = (math.nan,) * 4
         try:
             for connection, bag_ns, data in reader.messages(connections=wanted):
-                topic = connection.topic
                 try:
                     msg = deserialize(typestore, data, connection.msgtype)
                 except Exception:  # noqa: BLE001 - one bad message is counted, not fatal
                     msg = None
-                if topic == absolute_topic(JOINT_STATES_TOPIC):
-                    if msg is None:
-                        samples.append((bag_ns, -1, -1, nan_state, "undecodable"))
-                        continue
-                    stamp = int(msg.header.stamp.sec) * _NS_PER_S + int(msg.header.stamp.nanosec)
-                    names = list(msg.name)
-                    names_seen.add(tuple(names))
-                    try:
-                        sequence = int(msg.header.frame_id)
-                    except ValueError:
-                        sequence = -1
-                    indices = _joint_indices(names, joint_names)
-                    if indices is None:
-                        samples.append((bag_ns, stamp, sequence, nan_state, "malformed_names"))
-                    elif len(msg.position) != len(names) or len(msg.velocity) != len(names):
-                        samples.append((bag_ns, stamp, sequence, nan_state, "malformed_lengths"))
-                    else:
-                        arm, pendulum = indices
-                        state = (
-                            float(msg.position[arm]),
-                            float(msg.position[pendulum]),
-                            float(msg.velocity[arm]),
-                            float(msg.velocity[pendulum]),
-                        )
-                        problem = ""
-                        if sequence < 0:
-                            problem = "malformed_sequence"
-                        elif not all(math.isfinite(x) for x in state):
-                            problem = "non_finite_state"
-                        samples.append((bag_ns, stamp, sequence, state, problem))
-                elif topic == absolute_topic(VOLTAGE_COMMAND_TOPIC):
-                    if msg is None or len(msg.effort) != 1:
-                        malformed[topic] += 1
-                        continue
-                    stamp = int(msg.header.stamp.sec) * _NS_PER_S + int(msg.header.stamp.nanosec)
-                    commands.append((bag_ns, stamp, float(msg.effort[0])))
-                else:
-                    if msg is None or len(msg.data) != len(POLICY_DETAIL_FIELDS):
-                        malformed[topic] += 1
-                        continue
-                    stamp_s, raw, requested, command, code = (float(x) for x in msg.data)
-                    if not (math.isfinite(stamp_s) and math.isfinite(code)):
-                        malformed[topic] += 1
-                        continue
-                    details.append((bag_ns, stamp_s, raw, requested, command, int(round(code))))
-        except LoopBagError:
-            raise
+                rows.add(connection.topic, bag_ns, msg)
         except Exception as error:  # noqa: BLE001 - rosbags/MCAP errors of a damaged file
             raise LoopBagError(
                 f"bag {bag}: storage {', '.join(p.name for p in files)} cannot be read "
@@ -435,33 +375,114 @@ def read_loop_bag(path: str | os.PathLike, *, joint_names: tuple[str, str] = JOI
             ) from None
     finally:
         reader.close()
-
-    if samples and all(problem == "malformed_names" for *_, problem in samples):
+    if rows.samples and all(problem == "malformed_names" for *_, problem in rows.samples):
         raise LoopBagError(
-            f"bag {bag}: joint_states name the joints {sorted(names_seen)}, the loop's are {list(joint_names)}"
+            f"bag {bag}: joint_states name the joints {sorted(rows.names_seen)}, the loop's are {list(joint_names)}"
         )
-    sample_arrays = _columns(samples, 4)
-    command_arrays = _columns(commands, 3)
-    detail_arrays = _columns(details, 6)
-    return LoopLog(
-        path=bag,
-        storage_files=tuple(p.name for p in files),
-        sample_bag_ns=np.asarray(sample_arrays[0], dtype=np.int64),
-        sample_stamp_ns=np.asarray(sample_arrays[1], dtype=np.int64),
-        sample_sequence=np.asarray(sample_arrays[2], dtype=np.int64),
-        sample_states=np.asarray(sample_arrays[3], dtype=np.float64).reshape(-1, 4),
-        sample_problem=[problem for *_, problem in samples],
-        command_bag_ns=np.asarray(command_arrays[0], dtype=np.int64),
-        command_stamp_ns=np.asarray(command_arrays[1], dtype=np.int64),
-        command_v=np.asarray(command_arrays[2], dtype=np.float64),
-        detail_bag_ns=np.asarray(detail_arrays[0], dtype=np.int64),
-        detail_stamp_s=np.asarray(detail_arrays[1], dtype=np.float64),
-        detail_raw_action=np.asarray(detail_arrays[2], dtype=np.float64),
-        detail_requested_v=np.asarray(detail_arrays[3], dtype=np.float64),
-        detail_command_v=np.asarray(detail_arrays[4], dtype=np.float64),
-        detail_cutoff_code=np.asarray(detail_arrays[5], dtype=np.int64),
-        malformed=MappingProxyType(malformed),
-    )
+    return rows.log(bag, files)
+
+
+def _loop_connections(bag: Path, reader: Reader) -> list[Any]:
+    """The reader's connections of :data:`REQUIRED_TOPICS`; LoopBagError for one missing or of another type."""
+    by_topic = {connection.topic: connection for connection in reader.connections}
+    for topic in REQUIRED_TOPICS:
+        name = absolute_topic(topic)
+        if name not in by_topic:
+            raise LoopBagError(f"bag {bag} has no topic {name} (it has {sorted(by_topic)})")
+        expected = _SPECS[name].msgtype
+        if by_topic[name].msgtype != expected:
+            raise LoopBagError(f"bag {bag}: topic {name} is {by_topic[name].msgtype}, the loop's is {expected}")
+    return [by_topic[absolute_topic(topic)] for topic in REQUIRED_TOPICS]
+
+
+def _stamp_ns(msg: Any) -> int:
+    return int(msg.header.stamp.sec) * _NS_PER_S + int(msg.header.stamp.nanosec)
+
+
+class _LoopRows:
+    """The rows of a loop bag's topics as they are read (decoded messages, None if undecodable)."""
+
+    _NAN_STATE = (math.nan,) * 4
+
+    def __init__(self, joint_names: tuple[str, str]) -> None:
+        self.joint_names = joint_names
+        self.samples: list[tuple[int, int, int, tuple[float, float, float, float], str]] = []
+        self.names_seen: set[tuple[str, ...]] = set()
+        self.commands: list[tuple[int, int, float]] = []
+        self.details: list[tuple[int, float, float, float, float, int]] = []
+        self.malformed = dict.fromkeys((absolute_topic(topic) for topic in REQUIRED_TOPICS), 0)
+
+    def add(self, topic: str, bag_ns: int, msg: Any) -> None:
+        if topic == absolute_topic(JOINT_STATES_TOPIC):
+            self.samples.append(self._sample(bag_ns, msg))
+        elif topic == absolute_topic(VOLTAGE_COMMAND_TOPIC):
+            if msg is None or len(msg.effort) != 1:
+                self.malformed[topic] += 1
+                return
+            self.commands.append((bag_ns, _stamp_ns(msg), float(msg.effort[0])))
+        else:
+            if msg is None or len(msg.data) != len(POLICY_DETAIL_FIELDS):
+                self.malformed[topic] += 1
+                return
+            stamp_s, raw, requested, command, code = (float(x) for x in msg.data)
+            if not (math.isfinite(stamp_s) and math.isfinite(code)):
+                self.malformed[topic] += 1
+                return
+            self.details.append((bag_ns, stamp_s, raw, requested, command, int(round(code))))
+
+    def _sample(self, bag_ns: int, msg: Any) -> tuple[int, int, int, tuple[float, float, float, float], str]:
+        """(bag time, stamp, sequence, [θ, α, θ̇, α̇], problem) of a ``joint_states`` message."""
+        if msg is None:
+            return bag_ns, -1, -1, self._NAN_STATE, "undecodable"
+        stamp = _stamp_ns(msg)
+        names = list(msg.name)
+        self.names_seen.add(tuple(names))
+        try:
+            sequence = int(msg.header.frame_id)
+        except ValueError:
+            sequence = -1
+        indices = _joint_indices(names, self.joint_names)
+        if indices is None:
+            return bag_ns, stamp, sequence, self._NAN_STATE, "malformed_names"
+        if len(msg.position) != len(names) or len(msg.velocity) != len(names):
+            return bag_ns, stamp, sequence, self._NAN_STATE, "malformed_lengths"
+        arm, pendulum = indices
+        state = (
+            float(msg.position[arm]),
+            float(msg.position[pendulum]),
+            float(msg.velocity[arm]),
+            float(msg.velocity[pendulum]),
+        )
+        problem = ""
+        if sequence < 0:
+            problem = "malformed_sequence"
+        elif not all(math.isfinite(x) for x in state):
+            problem = "non_finite_state"
+        return bag_ns, stamp, sequence, state, problem
+
+    def log(self, bag: Path, files: list[Path]) -> LoopLog:
+        sample_arrays = _columns(self.samples, 4)
+        command_arrays = _columns(self.commands, 3)
+        detail_arrays = _columns(self.details, 6)
+        return LoopLog(
+            path=bag,
+            storage_files=tuple(p.name for p in files),
+            sample_bag_ns=np.asarray(sample_arrays[0], dtype=np.int64),
+            sample_stamp_ns=np.asarray(sample_arrays[1], dtype=np.int64),
+            sample_sequence=np.asarray(sample_arrays[2], dtype=np.int64),
+            sample_states=np.asarray(sample_arrays[3], dtype=np.float64).reshape(-1, 4),
+            sample_problem=[problem for *_, problem in self.samples],
+            command_bag_ns=np.asarray(command_arrays[0], dtype=np.int64),
+            command_stamp_ns=np.asarray(command_arrays[1], dtype=np.int64),
+            command_v=np.asarray(command_arrays[2], dtype=np.float64),
+            detail_bag_ns=np.asarray(detail_arrays[0], dtype=np.int64),
+            detail_stamp_s=np.asarray(detail_arrays[1], dtype=np.float64),
+            detail_raw_action=np.asarray(detail_arrays[2], dtype=np.float64),
+            detail_requested_v=np.asarray(detail_arrays[3], dtype=np.float64),
+            detail_command_v=np.asarray(detail_arrays[4], dtype=np.float64),
+            detail_cutoff_code=np.asarray(detail_arrays[5], dtype=np.int64),
+            malformed=MappingProxyType(self.malformed),
+        )
 
 
 def _columns(rows: list[tuple], count: int) -> list[list]:
