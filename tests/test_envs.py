@@ -13,7 +13,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rl_hil.config.checks import ConfigError
-from rl_hil.envs import ENV_IDS, DCMotorDQNEnv, DCMotorTrackingEnv, QubeSwingUpEnv, QubeSwingUpVectorEnv
+from rl_hil.envs import (
+    ENV_IDS,
+    DCMotorDQNEnv,
+    DCMotorTrackingEnv,
+    QubeSwingUpEnv,
+    QubeSwingUpVectorEnv,
+    observation_spec,
+)
 from rl_hil.envs.motor import (
     MotorObservationScales,
     MotorRewardWeights,
@@ -32,6 +39,7 @@ from rl_hil.envs.qube import (
     qube_state_from_observation,
 )
 from rl_hil.plants.qube import TUTORIAL, wrap_angle
+from rl_hil.runtime.policy_runtime import SUPPORTED_ENV_IDS, resolve_function
 
 QUBE_ID = "rl_hil/QubeSwingUp-v0"
 DQN_ID = "rl_hil/DCMotorDQN-v0"
@@ -226,6 +234,42 @@ def test_tracking_observation_is_clipped_to_unit_box(values: list[float]) -> Non
 def test_tracking_observation_end_points() -> None:
     obs = tracking_observation(0.0, MOTOR_SCALES.speed_max_rad_s, -MOTOR_SCALES.rate_max_rad_s2, 0.0, MOTOR_SCALES)
     np.testing.assert_array_equal(obs, [-1.0, 1.0, -1.0, 0.0])
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_each_env_declares_the_observation_it_returns(env_id: str) -> None:
+    spec = observation_spec(env_id)
+    env = gym.make(env_id).unwrapped
+    assert env.observation_spec is spec
+    assert tuple(env.observation_names) == spec.names and len(spec.units) == len(spec.names)
+    assert env.observation_space.shape == (len(spec.names),)
+    # the exported "module:function" names the very function the spec builds with
+    assert resolve_function(spec.function_path) is spec.build
+    obs, info = env.reset(seed=3)
+    if env_id == QUBE_ID:
+        inputs = tuple(info["state"])
+    else:
+        inputs = (info["speed_rad_s"], info["reference_rad_s"], 0.0, 0.0)[: len(spec.inputs)]
+    scales = spec.scales(env.config)
+    built = spec.build(*inputs) if scales is None else spec.build(*inputs, scales)
+    np.testing.assert_array_equal(obs, built)
+
+
+def test_the_spec_rebuilds_the_env_config_from_a_mapping_and_maps_actions_as_the_env() -> None:
+    spec = observation_spec(QUBE_ID)
+    config = spec.config({"plant": "courseware", "observation": {"theta_dot_max_rad_s": 25.0}})
+    assert spec.scales(config) == QubeObservationScales(theta_dot_max_rad_s=25.0)
+    env = QubeSwingUpEnv(config)
+    assert spec.action_map(config) == env.action_map
+    assert env.action_map == type(env.action_map).symmetric(config.parameters.voltage_limit_v)
+    with pytest.raises(ValueError, match="action index"):
+        observation_spec(DQN_ID).action_map(DCMotorDQNEnv().config)
+    with pytest.raises(KeyError, match="not an rl_hil env id"):
+        observation_spec("rl_hil/NoSuch-v0")
+
+
+def test_only_envs_observed_from_the_joint_state_are_driven_by_the_runtime() -> None:
+    assert SUPPORTED_ENV_IDS == tuple(i for i in ENV_IDS if observation_spec(i).from_joint_state) == (QUBE_ID,)
 
 
 def test_dqn_env_has_1201_voltages_from_0_to_12_in_10_mv_steps() -> None:

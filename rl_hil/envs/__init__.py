@@ -10,6 +10,10 @@
 ``gymnasium.make("rl_hil.envs:rl_hil/QubeSwingUp-v0")``, which imports it). ``config`` takes the
 env's config dataclass or a mapping of its fields. The envs truncate their own episodes
 (``episode_steps``), so no TimeLimit wrapper is registered.
+
+Each env class declares its observation once, as ``observation_spec`` (an
+:class:`~rl_hil.envs.observation.ObservationSpec`: layout, units, the function that builds it, the
+scales, the action → volts map); :func:`observation_spec` finds it by env id.
 """
 
 from __future__ import annotations
