@@ -400,6 +400,42 @@ def identify(
     """
     options = options or IdentificationOptions()
     started = time.perf_counter()
+    angles, volts, episodes = _checked_logs(states, command_v, episode_ids, sample_time_s)
+    windows = _windows(angles, volts, episodes, options)
+    need = options.horizon_steps + options.longest_delay_steps + 1
+    if len(windows.starts) < MIN_WINDOWS:
+        raise IdentificationError(
+            f"only {len(windows.starts)} windows of {need} consecutive samples in {len(volts)} samples: "
+            f"log longer runs (at least {MIN_WINDOWS} windows, one every {options.window_stride} samples)"
+        )
+    fits = _Fits(options, float(sample_time_s), counts_per_rev)
+    start, delay, x_best = fits.screen(windows)
+    if options.refine_delay:
+        delay, x_best = fits.refine_delay(windows, start, delay, x_best)
+    # 3. The final fit at that delay on up to max_windows windows.
+    final = windows.subset(options.max_windows)
+    rms, x, fit = fits.run(start, delay, final, x_best, options.max_evaluations)
+    friction_nm, dead_zone_v = fit.actuator(x)
+    covered = np.unique((final.starts[:, None] + np.arange(options.horizon_steps + 1)[None, :]).ravel())
+    return Identification(
+        params=fit.params(x),
+        start_profile=start,
+        coulomb_friction_nm=friction_nm,
+        dead_zone_v=dead_zone_v,
+        transport_delay_s=delay * float(sample_time_s) / options.substeps,
+        rms_counts=rms,
+        windows=len(final.starts),
+        samples=int(len(covered)),
+        wall_s=time.perf_counter() - started,
+        candidates=tuple(fits.candidates),
+    )
+
+
+def _checked_logs(
+    states: np.ndarray, command_v: np.ndarray, episode_ids: np.ndarray, sample_time_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(angles (N, 2) [θ, α] rad, commands (N,) V, episode ids (N,)) of :func:`identify`'s arguments,
+    refused with IdentificationError when they do not fit together or are not finite."""
     states = np.asarray(states, dtype=np.float64)
     volts = np.asarray(command_v, dtype=np.float64).reshape(-1)
     episodes = np.asarray(episode_ids).reshape(-1)
@@ -413,43 +449,57 @@ def identify(
         raise IdentificationError("states and command_v must be finite")
     if not (isinstance(sample_time_s, (int, float)) and math.isfinite(sample_time_s) and sample_time_s > 0):
         raise IdentificationError(f"sample_time_s must be a positive time, got {sample_time_s!r}")
-    windows = _windows(states[:, :2], volts, episodes, options)
-    need = options.horizon_steps + options.longest_delay_steps + 1
-    if len(windows.starts) < MIN_WINDOWS:
-        raise IdentificationError(
-            f"only {len(windows.starts)} windows of {need} consecutive samples in {len(volts)} samples: "
-            f"log longer runs (at least {MIN_WINDOWS} windows, one every {options.window_stride} samples)"
-        )
-    n_global = len(FITTED_PARAMETERS) + 2
-    candidates: list[Candidate] = []
+    return states[:, :2], volts, episodes
 
-    def run(start: str, delay_substeps: int, subset: _Windows, x_global: np.ndarray | None, evaluations: int):
-        fit = _Model(profile(start), delay_substeps, subset, options, float(sample_time_s), counts_per_rev)
+
+class _Fits:
+    """The fits of one identification, each recorded as a :class:`Candidate`."""
+
+    def __init__(self, options: IdentificationOptions, sample_time_s: float, counts_per_rev: int) -> None:
+        self.options, self.sample_time_s, self.counts_per_rev = options, sample_time_s, counts_per_rev
+        self.candidates: list[Candidate] = []
+
+    def run(
+        self, start: str, delay_substeps: int, subset: _Windows, x_global: np.ndarray | None, evaluations: int
+    ) -> tuple[float, np.ndarray, _Model]:
+        """(rms residual, fitted vector, model) of one fit from profile ``start`` at a delay, the global
+        parameters started from ``x_global`` if given."""
+        fit = _Model(profile(start), delay_substeps, subset, self.options, self.sample_time_s, self.counts_per_rev)
         x0 = fit.x0()
         if x_global is not None:
+            n_global = len(FITTED_PARAMETERS) + 2
             x0[:n_global] = x_global[:n_global]
         x, rms, used = fit.fit(x0, evaluations)
-        candidates.append(Candidate(start, delay_substeps, len(subset.starts), rms, used))
+        self.candidates.append(Candidate(start, delay_substeps, len(subset.starts), rms, used))
         return rms, x, fit
 
-    # 1. Screen every start profile at every whole-period delay.
-    screening = windows.subset(options.screening_windows)
-    screened = [
-        (run(start, delay * options.substeps, screening, None, options.screening_evaluations)[:2], start, delay)
-        for start in options.start_profiles
-        for delay in options.delay_steps
-    ]
-    (_, x_best), start, delay_steps = min(screened, key=lambda item: item[0][0])
-    delay = delay_steps * options.substeps
-    # 2. Climb sub-step by sub-step from the screened delay while the residual falls (within one period).
-    if options.refine_delay:
+    def screen(self, windows: _Windows) -> tuple[str, int, np.ndarray]:
+        """1. Every start profile at every whole-period delay: (best profile, its delay in sub-steps, its fit)."""
+        options = self.options
+        screening = windows.subset(options.screening_windows)
+        screened = [
+            (
+                self.run(start, delay * options.substeps, screening, None, options.screening_evaluations)[:2],
+                start,
+                delay,
+            )
+            for start in options.start_profiles
+            for delay in options.delay_steps
+        ]
+        (_, x_best), start, delay_steps = min(screened, key=lambda item: item[0][0])
+        return start, delay_steps * options.substeps, x_best
+
+    def refine_delay(self, windows: _Windows, start: str, delay: int, x_best: np.ndarray) -> tuple[int, np.ndarray]:
+        """2. Climb sub-step by sub-step from the screened delay while the residual falls (within one
+        period): (the delay in sub-steps, its fit)."""
+        options = self.options
         search = windows.subset(options.search_windows)
         low, high = max(0, delay - options.substeps + 1), delay + options.substeps - 1
         tried: dict[int, tuple[float, np.ndarray]] = {}
 
         def score(d: int) -> float:
             if d not in tried:
-                tried[d] = run(start, d, search, x_best, options.screening_evaluations)[:2]
+                tried[d] = self.run(start, d, search, x_best, options.screening_evaluations)[:2]
             return tried[d][0]
 
         score(delay)
@@ -459,24 +509,7 @@ def identify(
             if step is None or score(step) >= score(delay):
                 break
             delay = step
-        x_best = tried[delay][1]
-    # 3. The final fit at that delay on up to max_windows windows.
-    final = windows.subset(options.max_windows)
-    rms, x, fit = run(start, delay, final, x_best, options.max_evaluations)
-    friction_nm, dead_zone_v = fit.actuator(x)
-    covered = np.unique((final.starts[:, None] + np.arange(options.horizon_steps + 1)[None, :]).ravel())
-    return Identification(
-        params=fit.params(x),
-        start_profile=start,
-        coulomb_friction_nm=friction_nm,
-        dead_zone_v=dead_zone_v,
-        transport_delay_s=delay * float(sample_time_s) / options.substeps,
-        rms_counts=rms,
-        windows=len(final.starts),
-        samples=int(len(covered)),
-        wall_s=time.perf_counter() - started,
-        candidates=tuple(candidates),
-    )
+        return delay, tried[delay][1]
 
 
 def identify_dataset(dataset: Any, options: IdentificationOptions | None = None) -> Identification:

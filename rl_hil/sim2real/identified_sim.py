@@ -36,7 +36,7 @@ import copy
 import math
 import pickle
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -131,13 +131,60 @@ def finetune_in_simulation(
     """Continue the agent of ``checkpoint`` in a simulation of the rig ``dataset`` was logged on
     (module docstring); ``env_config`` (an env config to merge instead of identifying) or
     ``identification`` (an :class:`rl_hil.sim2real.identification.Identification` already made) skip step 1."""
-    from rl_hil.agents.options import train_config_from_mapping
-    from rl_hil.sim2real.identification import IdentificationError, identify_dataset
-    from rl_hil.training.deploy import agent_from_checkpoint
-    from rl_hil.training.trainer import Trainer, resolved_env_config
-
     options = from_mapping(SimFinetuneOptions, options or {})
     checkpoint, out_dir = Path(checkpoint), Path(out_dir)
+    payload = _load_qube_checkpoint(checkpoint, dataset)
+    started = time.perf_counter()
+    env_config, identified = _simulated_rig(dataset, env_config, identification)
+    raw, train_config, resolved = _training_config(checkpoint, payload, env_config, options)
+
+    import shutil
+    import tempfile
+
+    from rl_hil.training.trainer import Trainer
+
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.train.", dir=out_dir.parent))
+    try:
+        # Full checkpoints only at the end (the trainer always saves the last one): the best agent
+        # is kept in memory, and the scratch directory goes away.
+        trainer = Trainer(train_config, raw, scratch / "sim_training", progress=progress, checkpoint_every=10**9)
+        prefilled = _start_agent(trainer, payload, dataset, options)
+        first_episode = trainer.episode
+        result, best = _train_keeping_best(trainer, options)
+        records = [r for r in trainer.manager.records if r.episode > first_episode]  # this run's episodes
+        summary = {
+            "method": "identified_simulation",
+            "checkpoint_in": str(checkpoint),
+            "options": asdict(options),
+            "env_config": env_config,
+            "identified": identified,
+            "logged_transitions": _transitions(dataset),
+            "prefilled_transitions": prefilled,
+            "episodes": result.episodes - first_episode,
+            "env_steps": result.total_steps - int(payload["total_steps"]),
+            "status": result.status,
+            "evaluations": best.evaluations,
+            "best_episode": best.episode,
+            "best_evaluation": best.value,
+            "kept_start_agent": best.episode == first_episode,
+            "episode_rewards": [r.EpisodeReward for r in records],
+            "wall_time_s": time.perf_counter() - started,
+            "bags": [str(p) for p in getattr(dataset, "bag_paths", ()) or ()],
+        }
+        kept_steps = int(payload["total_steps"]) + sum(r.EpisodeSteps for r in records[: best.episode - first_episode])
+        new_payload = _finetuned_payload(payload, raw, resolved, trainer.agent, best, kept_steps, summary)
+        written = write_outputs(new_payload, summary, out_dir, plot=plot_sim_report)
+        _keep_training_log(scratch / "sim_training", out_dir / "sim_training")
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return written
+
+
+def _load_qube_checkpoint(checkpoint: Path, dataset: Any) -> dict[str, Any]:
+    """The checkpoint's payload, refused unless it is a QUBE agent ``dataset`` fits and has transitions."""
+    from rl_hil.training.deploy import agent_from_checkpoint
+
     try:
         _, config, env, payload = agent_from_checkpoint(checkpoint)
     except (OSError, ValueError, KeyError, RuntimeError, pickle.UnpicklingError) as error:
@@ -149,16 +196,34 @@ def finetune_in_simulation(
     check_dataset_fits(dataset, config, env)
     if _transitions(dataset) == 0:
         raise FinetuneError("the dataset holds no transitions: nothing to identify the rig from or to replay")
+    return payload
 
-    started = time.perf_counter()
-    identified: dict[str, Any] | None = None
-    if env_config is None:
-        try:
-            identification = identification or identify_dataset(dataset)
-        except IdentificationError as error:
-            raise FinetuneError(f"cannot identify the rig from the logs: {error}") from None
-        env_config = identification.env_config()
-        identified = {k: v for k, v in identification.as_dict().items() if k != "candidates"}
+
+def _simulated_rig(
+    dataset: Any, env_config: dict[str, Any] | None, identification: Any
+) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """Step 1: (the env config of the identified rig, the identification without its candidates);
+    a given ``env_config`` is taken as it is (nothing identified: None)."""
+    from rl_hil.sim2real.identification import IdentificationError, identify_dataset
+
+    if env_config is not None:
+        return env_config, None
+    try:
+        identification = identification or identify_dataset(dataset)
+    except IdentificationError as error:
+        raise FinetuneError(f"cannot identify the rig from the logs: {error}") from None
+    identified = {k: v for k, v in identification.as_dict().items() if k != "candidates"}
+    return identification.env_config(), identified
+
+
+def _training_config(
+    checkpoint: Path, payload: dict[str, Any], env_config: dict[str, Any], options: SimFinetuneOptions
+) -> tuple[dict[str, Any], Any, dict[str, Any]]:
+    """(the raw training config of the run, its TrainConfig, the resolved env config): the checkpoint's
+    config in the identified rig's simulation, for ``options.episodes`` more episodes."""
+    from rl_hil.agents.options import train_config_from_mapping
+    from rl_hil.training.trainer import resolved_env_config
+
     raw = copy.deepcopy(payload["config"])
     raw["env_config"] = {**(raw.get("env_config") or {}), **env_config}
     raw["seed"] = options.seed
@@ -181,110 +246,112 @@ def finetune_in_simulation(
         raise FinetuneError(f"the identified simulation's training config is invalid: {error}") from None
     if train_config.evaluator is None:
         raise FinetuneError(f"{checkpoint}: its config has no evaluator, so there is no best agent to keep")
+    return raw, train_config, resolved
 
+
+def _start_agent(trainer: Any, payload: dict[str, Any], dataset: Any, options: SimFinetuneOptions) -> int:
+    """Steps 2 and 3's start: the trainer's agent and counters from the checkpoint, its replay memory
+    holding the logged transitions only, exploration and learn rates from ``options``. Returns the
+    number of transitions prefilled."""
+    agent = trainer.agent
+    agent.load_state_dict({**payload["agent_state"], "buffer": None})
+    trainer.episode, trainer.total_steps = int(payload["episode"]), int(payload["total_steps"])
+    agent.buffer.clear()  # the checkpoint's experience is of another plant
+    prefilled = _prefill(agent, dataset) if options.prefill_logged else 0
+    noise = getattr(agent, "noise", None)
+    if options.exploration_std > 0.0 and noise is not None and hasattr(noise, "std"):
+        noise.std = float(options.exploration_std)
+    _set_learn_rate(agent.optimizers["actor"], options.actor_learn_rate)
+    for name, optimizer in agent.optimizers.items():
+        if name.startswith("critic"):
+            _set_learn_rate(optimizer, options.critic_learn_rate)
+    return prefilled
+
+
+@dataclass
+class _Best:
+    """The best-evaluated agent so far (step 4) and every evaluation seen."""
+
+    value: float = -math.inf
+    episode: int | None = None
+    state: dict[str, Any] | None = None
+    evaluations: list[dict[str, float]] = field(default_factory=list)
+
+    def consider(self, agent: Any, evaluation: float | None, episode: int) -> None:
+        if evaluation is None:
+            return
+        self.evaluations.append({"episode": episode, "evaluation": float(evaluation)})
+        if evaluation > self.value:
+            self.value, self.episode = float(evaluation), episode
+            self.state = agent.state_dict(include_buffer=False)
+
+
+def _train_keeping_best(trainer: Any, options: SimFinetuneOptions) -> tuple[Any, _Best]:
+    """Steps 3 and 4: train, the actor frozen over the critic's warm-up; the agent left is the best
+    evaluated one (the start agent first, then every evaluation, then the last agent)."""
+    agent, first_episode = trainer.agent, trainer.episode
+    actor_groups = agent.optimizers["actor"].optimizer.param_groups
+    actor_rate = actor_groups[0]["lr"]
+    if options.critic_warmup_episodes:
+        for group in actor_groups:
+            group["lr"] = 0.0
+    best = _Best()
+    # The start agent's own evaluation in the identified simulation: fine-tuning keeps it unless
+    # an agent trained there scores higher.
+    best.consider(agent, trainer.evaluate(), first_episode)
+
+    def on_episode(record: Any) -> None:
+        if record.episode == first_episode + options.critic_warmup_episodes:
+            for group in actor_groups:
+                group["lr"] = actor_rate  # the warm-up is over: the actor learns from here on
+        best.consider(agent, record.EvaluationStatistic, record.episode)
+
+    result = trainer.run(on_episode=on_episode)
+    if best.evaluations[-1]["episode"] != trainer.episode:  # the last agent is a candidate too
+        best.consider(agent, trainer.evaluate(), trainer.episode)
+    agent.load_state_dict(best.state)
+    return result, best
+
+
+def _finetuned_payload(
+    payload: dict[str, Any],
+    raw: dict[str, Any],
+    resolved: dict[str, Any],
+    agent: Any,
+    best: _Best,
+    kept_steps: int,
+    summary: dict[str, Any],
+) -> dict[str, Any]:
+    """The checkpoint of the kept agent, its provenance appended to the checkpoint's."""
+    provenance = {
+        "from_checkpoint": summary["checkpoint_in"],
+        "method": "identified_simulation",
+        "env_config": summary["env_config"],
+        "episodes": summary["episodes"],
+        "best_episode": best.episode,
+        "logged_transitions": summary["logged_transitions"],
+        "bags": summary["bags"],
+    }
+    return {
+        **{k: v for k, v in payload.items() if k != "agent_state"},
+        "config": raw,
+        "env_config_resolved": resolved,
+        "agent_state": agent.state_dict(include_buffer=False),
+        "episode": int(best.episode),
+        "total_steps": kept_steps,
+        "finetuned": list(payload.get("finetuned", [])) + [provenance],
+    }
+
+
+def _keep_training_log(scratch_log: Path, log_dir: Path) -> None:
+    """Move the trainer's log (episodes, figure) to ``log_dir``, without its last checkpoint."""
     import shutil
-    import tempfile
 
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    scratch = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.train.", dir=out_dir.parent))
-    try:
-        # Full checkpoints only at the end (the trainer always saves the last one): the best agent
-        # is kept in memory, and the scratch directory goes away.
-        trainer = Trainer(train_config, raw, scratch / "sim_training", progress=progress, checkpoint_every=10**9)
-        agent = trainer.agent
-        agent.load_state_dict({**payload["agent_state"], "buffer": None})
-        trainer.episode, trainer.total_steps = int(payload["episode"]), int(payload["total_steps"])
-        agent.buffer.clear()  # the checkpoint's experience is of another plant
-        prefilled = _prefill(agent, dataset) if options.prefill_logged else 0
-        noise = getattr(agent, "noise", None)
-        if options.exploration_std > 0.0 and noise is not None and hasattr(noise, "std"):
-            noise.std = float(options.exploration_std)
-        actor_optimizer = agent.optimizers["actor"]
-        _set_learn_rate(actor_optimizer, options.actor_learn_rate)
-        actor_rate = actor_optimizer.optimizer.param_groups[0]["lr"]
-        for name, optimizer in agent.optimizers.items():
-            if name.startswith("critic"):
-                _set_learn_rate(optimizer, options.critic_learn_rate)
-        if options.critic_warmup_episodes:
-            for group in actor_optimizer.optimizer.param_groups:
-                group["lr"] = 0.0
-
-        first_episode = trainer.episode
-        best: dict[str, Any] = {"value": -math.inf, "episode": None, "state": None}
-        evaluations: list[dict[str, float]] = []
-
-        def consider(evaluation: float | None, episode: int) -> None:
-            if evaluation is None:
-                return
-            evaluations.append({"episode": episode, "evaluation": float(evaluation)})
-            if evaluation > best["value"]:
-                best.update(value=float(evaluation), episode=episode, state=agent.state_dict(include_buffer=False))
-
-        # The start agent's own evaluation in the identified simulation: fine-tuning keeps it unless
-        # an agent trained there scores higher.
-        consider(trainer.evaluate(), first_episode)
-
-        def on_episode(record: Any) -> None:
-            if record.episode == first_episode + options.critic_warmup_episodes:
-                for group in actor_optimizer.optimizer.param_groups:
-                    group["lr"] = actor_rate  # the warm-up is over: the actor learns from here on
-            consider(record.EvaluationStatistic, record.episode)
-
-        result = trainer.run(on_episode=on_episode)
-        if evaluations[-1]["episode"] != trainer.episode:  # the last agent is a candidate too
-            consider(trainer.evaluate(), trainer.episode)
-        agent.load_state_dict(best["state"])
-        records = [r for r in trainer.manager.records if r.episode > first_episode]  # this run's episodes
-        kept_steps = int(payload["total_steps"]) + sum(
-            r.EpisodeSteps for r in records[: best["episode"] - first_episode]
-        )
-        summary = {
-            "method": "identified_simulation",
-            "checkpoint_in": str(checkpoint),
-            "options": asdict(options),
-            "env_config": env_config,
-            "identified": identified,
-            "logged_transitions": _transitions(dataset),
-            "prefilled_transitions": prefilled,
-            "episodes": result.episodes - first_episode,
-            "env_steps": result.total_steps - int(payload["total_steps"]),
-            "status": result.status,
-            "evaluations": evaluations,
-            "best_episode": best["episode"],
-            "best_evaluation": best["value"],
-            "kept_start_agent": best["episode"] == first_episode,
-            "episode_rewards": [r.EpisodeReward for r in records],
-            "wall_time_s": time.perf_counter() - started,
-            "bags": [str(p) for p in getattr(dataset, "bag_paths", ()) or ()],
-        }
-        provenance = {
-            "from_checkpoint": str(checkpoint),
-            "method": "identified_simulation",
-            "env_config": env_config,
-            "episodes": summary["episodes"],
-            "best_episode": best["episode"],
-            "logged_transitions": _transitions(dataset),
-            "bags": summary["bags"],
-        }
-        new_payload = {
-            **{k: v for k, v in payload.items() if k != "agent_state"},
-            "config": raw,
-            "env_config_resolved": resolved,
-            "agent_state": agent.state_dict(include_buffer=False),
-            "episode": int(best["episode"]),
-            "total_steps": kept_steps,
-            "finetuned": list(payload.get("finetuned", [])) + [provenance],
-        }
-        written = write_outputs(new_payload, summary, out_dir, plot=plot_sim_report)
-        log_dir = out_dir / "sim_training"
-        if log_dir.exists():
-            shutil.rmtree(log_dir)
-        shutil.move(str(scratch / "sim_training"), str(log_dir))
-        # the trainer's own last checkpoint (replay memory and all) is not the agent kept: drop it
-        (log_dir / "checkpoint.pt").unlink(missing_ok=True)
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
-    return written
+    if log_dir.exists():
+        shutil.rmtree(log_dir)
+    shutil.move(str(scratch_log), str(log_dir))
+    # the trainer's own last checkpoint (replay memory and all) is not the agent kept: drop it
+    (log_dir / "checkpoint.pt").unlink(missing_ok=True)
 
 
 def plot_sim_report(summary: dict, out: Path) -> Path:

@@ -287,6 +287,17 @@ class TD3BC:
         info.update(self.last_actor_info)
         return info
 
+    def networks(self) -> list[Any]:
+        """Every network whose first layer sees observations: actor, critics and their targets."""
+        return [self.actor, self.actor_target, *self.critics, *self.critic_targets]
+
+    def copy_targets_to(self, agent: Any) -> None:
+        """Load this run's target networks into the agent's own target copies."""
+        agent.actor_target.load_state_dict(self.actor_target.state_dict())
+        agent.critic_target.load_state_dict(self.critic_targets[0].state_dict())
+        if len(self.critic_targets) > 1:
+            agent.critic_2_target.load_state_dict(self.critic_targets[1].state_dict())
+
 
 class _Sampler:
     """Mini-batches from logged transitions, a ``sim_fraction`` share from simulated replay."""
@@ -360,36 +371,11 @@ def finetune(
     """
     import torch
 
-    from rl_hil.agents.base import flush_denormal
-    from rl_hil.training.deploy import agent_from_checkpoint
-
     options = from_mapping(FinetuneOptions, options or {})
     checkpoint = Path(checkpoint)
     out_dir = Path(out_dir)
-    try:
-        agent, config, env, payload = agent_from_checkpoint(checkpoint)
-    except (OSError, ValueError, KeyError, RuntimeError, pickle.UnpicklingError) as error:
-        raise FinetuneError(f"{checkpoint}: cannot load the agent to fine-tune ({error})") from None
-    if config.agent not in ("ddpg", "td3"):
-        raise FinetuneError(
-            f"{checkpoint}: fine-tuning needs a deterministic actor-critic (ddpg, td3), not {config.agent}"
-        )
-    check_dataset_fits(dataset, config, env)
-    logged = Transitions.from_dataset(dataset, agent.gamma)
-    logged.check(agent.obs_dim, agent.action_dim, "logged dataset")
-    if options.sim_replay_fraction > 0 and sim_replay is None:
-        state = payload["agent_state"].get("buffer")
-        if not state or not state.get("size"):
-            raise FinetuneError(
-                f"sim_replay_fraction {options.sim_replay_fraction} needs simulated replay, and {checkpoint} holds no replay "
-                "memory (a saved agent): pass a training checkpoint or sim_replay_fraction 0"
-            )
-        sim_replay = Transitions.from_replay_state(state)
-    if sim_replay is not None:
-        sim_replay.check(agent.obs_dim, agent.action_dim, "simulated replay")
-    if options.sim_replay_fraction == 0:
-        sim_replay = None
-
+    agent, payload, logged = _load_actor_critic(checkpoint, dataset)
+    sim_replay = _simulated_replay(checkpoint, agent, payload, sim_replay, options)
     norm = (
         StateNormalization.from_observations(logged.observations)
         if options.normalize_states
@@ -402,7 +388,7 @@ def finetune(
     logged_observations = torch.from_numpy(logged.observations)
     with torch.no_grad():
         actions_before = learner.actor(logged_observations).numpy().copy()
-    for net in [learner.actor, learner.actor_target, *learner.critics, *learner.critic_targets]:
+    for net in learner.networks():
         fold_normalization(first_linear(net), norm)
     sampler = _Sampler(
         _normalized(logged, norm),
@@ -411,32 +397,12 @@ def finetune(
         batch,
         rng,
     )
-    history: list[dict[str, float]] = []
     started = time.perf_counter()
-    with flush_denormal():
-        for step in range(1, options.updates + 1):
-            info = learner.update(*sampler.sample())
-            if not all(math.isfinite(v) for v in info.values()):
-                raise FinetuneError(f"update {step} diverged: {info}")
-            if step % log_every == 0 or step == options.updates:
-                history.append({"update": step, **info})
-                if progress is not None:
-                    progress(step, options.updates, info)
+    history = _run_updates(learner, sampler, options.updates, log_every, progress)
     wall_s = time.perf_counter() - started
-    for net in [learner.actor, learner.actor_target, *learner.critics, *learner.critic_targets]:
+    for net in learner.networks():
         unfold_normalization(first_linear(net), norm)
-    # The agent's own target copies continue from the fine-tuned ones (a later online run starts here).
-    agent.actor_target.load_state_dict(learner.actor_target.state_dict())
-    agent.critic_target.load_state_dict(learner.critic_targets[0].state_dict())
-    if len(learner.critic_targets) > 1:
-        agent.critic_2_target.load_state_dict(learner.critic_targets[1].state_dict())
-
-    with torch.no_grad():
-        actions_after = learner.actor(logged_observations).numpy()
-        q_logged = learner.critics[0](logged_observations, torch.from_numpy(logged.actions)).numpy()
-        q_policy = learner.critics[0](logged_observations, learner.actor(logged_observations)).numpy()
-    shift = np.abs(actions_after - actions_before)[:, 0]
-    logged_gap = np.abs(actions_after - logged.actions)[:, 0]
+    learner.copy_targets_to(agent)  # a later online run continues from the fine-tuned targets
     summary = {
         "checkpoint_in": str(checkpoint),
         "options": asdict(options),
@@ -445,18 +411,10 @@ def finetune(
         "mini_batch_size": batch,
         "wall_time_s": wall_s,
         "state_normalization": {"mean": norm.mean.tolist(), "std": norm.std.tolist()},
-        "action_shift_vs_original_policy": {
-            "mean": float(shift.mean()),
-            "p95": float(np.percentile(shift, 95)),
-            "max": float(shift.max()),
-        },
-        "action_gap_to_logged": {"mean": float(logged_gap.mean()), "p95": float(np.percentile(logged_gap, 95))},
-        "q_logged_actions_mean": float(q_logged.mean()),
-        "q_policy_actions_mean": float(q_policy.mean()),
+        **_action_statistics(learner, logged, actions_before),
         "history": history,
         "bags": [str(p) for p in getattr(dataset, "bag_paths", ()) or ()],
     }
-
     provenance = {
         "from_checkpoint": str(checkpoint),
         "updates": options.updates,
@@ -469,6 +427,85 @@ def finetune(
         "finetuned": list(payload.get("finetuned", [])) + [provenance],
     }
     return write_outputs(new_payload, summary, out_dir, plot=plot_report)
+
+
+def _load_actor_critic(checkpoint: Path, dataset: Any) -> tuple[Any, dict[str, Any], Transitions]:
+    """(the checkpoint's agent, its payload, the dataset's transitions checked against the agent);
+    refused unless the agent is a deterministic actor–critic the dataset fits."""
+    from rl_hil.training.deploy import agent_from_checkpoint
+
+    try:
+        agent, config, env, payload = agent_from_checkpoint(checkpoint)
+    except (OSError, ValueError, KeyError, RuntimeError, pickle.UnpicklingError) as error:
+        raise FinetuneError(f"{checkpoint}: cannot load the agent to fine-tune ({error})") from None
+    if config.agent not in ("ddpg", "td3"):
+        raise FinetuneError(
+            f"{checkpoint}: fine-tuning needs a deterministic actor-critic (ddpg, td3), not {config.agent}"
+        )
+    check_dataset_fits(dataset, config, env)
+    logged = Transitions.from_dataset(dataset, agent.gamma)
+    logged.check(agent.obs_dim, agent.action_dim, "logged dataset")
+    return agent, payload, logged
+
+
+def _simulated_replay(
+    checkpoint: Path, agent: Any, payload: dict[str, Any], sim_replay: Transitions | None, options: FinetuneOptions
+) -> Transitions | None:
+    """The simulated transitions to mix in: ``sim_replay``, else the checkpoint's replay memory when
+    ``sim_replay_fraction`` > 0; checked either way, None when the fraction is 0."""
+    if options.sim_replay_fraction > 0 and sim_replay is None:
+        state = payload["agent_state"].get("buffer")
+        if not state or not state.get("size"):
+            raise FinetuneError(
+                f"sim_replay_fraction {options.sim_replay_fraction} needs simulated replay, and {checkpoint} holds no replay "
+                "memory (a saved agent): pass a training checkpoint or sim_replay_fraction 0"
+            )
+        sim_replay = Transitions.from_replay_state(state)
+    if sim_replay is not None:
+        sim_replay.check(agent.obs_dim, agent.action_dim, "simulated replay")
+    return None if options.sim_replay_fraction == 0 else sim_replay
+
+
+def _run_updates(learner: TD3BC, sampler: _Sampler, updates: int, log_every: int, progress: Any) -> list[dict]:
+    """``updates`` TD3+BC steps; the diagnostics of every ``log_every``-th and the last
+    (``progress(step, updates, info)`` with each). FinetuneError on a non-finite loss."""
+    from rl_hil.agents.base import flush_denormal
+
+    history: list[dict[str, float]] = []
+    with flush_denormal():
+        for step in range(1, updates + 1):
+            info = learner.update(*sampler.sample())
+            if not all(math.isfinite(v) for v in info.values()):
+                raise FinetuneError(f"update {step} diverged: {info}")
+            if step % log_every == 0 or step == updates:
+                history.append({"update": step, **info})
+                if progress is not None:
+                    progress(step, updates, info)
+    return history
+
+
+def _action_statistics(learner: TD3BC, logged: Transitions, actions_before: np.ndarray) -> dict[str, Any]:
+    """How far the fine-tuned actor moved from the original and from the logged actions, and the
+    critic's values of both, on the logged observations."""
+    import torch
+
+    observations = torch.from_numpy(logged.observations)
+    with torch.no_grad():
+        actions_after = learner.actor(observations).numpy()
+        q_logged = learner.critics[0](observations, torch.from_numpy(logged.actions)).numpy()
+        q_policy = learner.critics[0](observations, learner.actor(observations)).numpy()
+    shift = np.abs(actions_after - actions_before)[:, 0]
+    logged_gap = np.abs(actions_after - logged.actions)[:, 0]
+    return {
+        "action_shift_vs_original_policy": {
+            "mean": float(shift.mean()),
+            "p95": float(np.percentile(shift, 95)),
+            "max": float(shift.max()),
+        },
+        "action_gap_to_logged": {"mean": float(logged_gap.mean()), "p95": float(np.percentile(logged_gap, 95))},
+        "q_logged_actions_mean": float(q_logged.mean()),
+        "q_policy_actions_mean": float(q_policy.mean()),
+    }
 
 
 OUTPUT_FILES = ("checkpoint.pt", "policy.npz", "finetune_report.json", "finetune.png")
