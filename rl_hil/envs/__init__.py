@@ -10,13 +10,20 @@
 ``gymnasium.make("rl_hil.envs:rl_hil/QubeSwingUp-v0")``, which imports it). ``config`` takes the
 env's config dataclass or a mapping of its fields. The envs truncate their own episodes
 (``episode_steps``), so no TimeLimit wrapper is registered.
+
+Each env class declares its observation once, as ``observation_spec`` (an
+:class:`~rl_hil.envs.observation.ObservationSpec`: layout, units, the function that builds it, the
+scales, the action → volts map); :func:`observation_spec` finds it by env id.
 """
 
 from __future__ import annotations
 
+import importlib
+
 import gymnasium as gym
 
 from rl_hil.envs.motor import DCMotorDQNEnv, DCMotorTrackingEnv, MotorEnvConfig
+from rl_hil.envs.observation import ObservationSpec
 from rl_hil.envs.qube import QubeEnvConfig, QubeSwingUpEnv, QubeSwingUpVectorEnv
 
 ENV_IDS = {
@@ -33,6 +40,15 @@ def register_envs() -> None:
             gym.register(id=env_id, entry_point=entry_point)
 
 
+def observation_spec(env_id: str) -> ObservationSpec:
+    """The :class:`~rl_hil.envs.observation.ObservationSpec` the env ``env_id`` declares
+    (``KeyError`` naming the known ids for another)."""
+    if env_id not in ENV_IDS:
+        raise KeyError(f"{env_id!r} is not an rl_hil env id; known: {sorted(ENV_IDS)}")
+    module_name, class_name = ENV_IDS[env_id].split(":")
+    return getattr(importlib.import_module(module_name), class_name).observation_spec
+
+
 register_envs()
 
 __all__ = [
@@ -40,8 +56,10 @@ __all__ = [
     "DCMotorDQNEnv",
     "DCMotorTrackingEnv",
     "MotorEnvConfig",
+    "ObservationSpec",
     "QubeEnvConfig",
     "QubeSwingUpEnv",
     "QubeSwingUpVectorEnv",
+    "observation_spec",
     "register_envs",
 ]
