@@ -16,11 +16,10 @@ from pathlib import Path
 from typing import Any
 
 from rl_hil.cli.arguments import PROFILE_NAMES, add_out, add_profile, add_seed, fail
+from rl_hil.plants.qube import ARM_TRAVEL_DEG  # a swing-up past it would hit the stop on a rig
 
 BASELINES = ("motor-lqt", "qube-lqr", "qube-swingup")
 BASELINE_SEED = 1
-ARM_LIMIT_DEG = 150.0
-"""The QUBE arm's hardware limit: a swing-up that passes it would hit the stop on a rig."""
 
 
 def target(text: str) -> str | Path:
@@ -67,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         failed = [
             name
             for name, metrics in payload["runs"].items()
-            if not (metrics["held_to_end"] and metrics["max_abs_theta_deg"] < ARM_LIMIT_DEG)
+            if not (metrics["held_to_end"] and metrics["max_abs_theta_deg"] < ARM_TRAVEL_DEG)
         ]
         if failed:
             print(f"swing-up did not reach and hold upright within the arm limit on: {', '.join(failed)}")

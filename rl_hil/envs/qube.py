@@ -83,7 +83,16 @@ from rl_hil.config.checks import (
 from rl_hil.envs.normalization import MinMax
 from rl_hil.envs.observation import JOINT_STATE, ObservationSpec
 from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone
-from rl_hil.plants.qube import PROFILES, QubeParameters, integrate, integrate_batch, profile, rk4_step, wrap_angle
+from rl_hil.plants.qube import (
+    ARM_TRAVEL_DEG,
+    PROFILES,
+    QubeParameters,
+    integrate,
+    integrate_batch,
+    profile,
+    rk4_step,
+    wrap_angle,
+)
 
 
 @dataclass(frozen=True)
@@ -101,7 +110,7 @@ class QubeRewardWeights:
     upright_band_rad: float = math.radians(10.0)
     """|α| below this earns the flag."""
     flag: float = 1.0
-    arm_limit_rad: float = math.radians(150.0)
+    arm_limit_rad: float = math.radians(ARM_TRAVEL_DEG)
     """|θ| beyond this costs ``arm_penalty`` per step (the rig's cutoff, :attr:`QubeParameters.arm_limit_rad`)."""
     arm_penalty: float = 1.0
     energy: float = 0.0

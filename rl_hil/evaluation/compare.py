@@ -31,6 +31,7 @@ from rl_hil.control.motor_lqt import MotorLQT
 from rl_hil.control.qube_baselines import EnergySwingUp
 from rl_hil.envs.qube import QubeSwingUpEnv
 from rl_hil.evaluation.response import pendulum_metrics, plot_motor, plot_qube, simulate, tracking_metrics
+from rl_hil.plants.qube import ARM_TRAVEL_DEG
 
 UPRIGHT_WITHIN_S = 5.0
 
@@ -83,7 +84,7 @@ def is_success(metrics: dict[str, Any], upright_within_s: float = UPRIGHT_WITHIN
     """A QUBE run succeeds: upright within ``upright_within_s``, held to the end, |θ| < 150° throughout."""
     return bool(
         metrics["held_to_end"]
-        and metrics["max_abs_theta_deg"] < 150.0
+        and metrics["max_abs_theta_deg"] < ARM_TRAVEL_DEG
         and metrics["time_to_upright_s"] <= upright_within_s
     )
 

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from rl_hil.plants.qube import wrap_angle
+from rl_hil.plants.qube import ARM_TRAVEL_DEG, wrap_angle
 
 UPRIGHT_ANGLE_RAD = math.radians(10.0)
 
@@ -255,8 +255,8 @@ def plot_qube(runs: dict[str, Trajectory], path: Path, title: str = "QUBE-Servo 
         axes[2].step(traj.time_s[1:], traj.voltages, where="pre", lw=0.8, label=name)
     axes[0].axhspan(-10, 10, color="g", alpha=0.12, label="upright ±10°")
     axes[0].set_ylabel("α [deg] (0 upright)")
-    axes[1].axhline(150, color="r", ls=":", lw=1)
-    axes[1].axhline(-150, color="r", ls=":", lw=1, label="arm limit")
+    axes[1].axhline(ARM_TRAVEL_DEG, color="r", ls=":", lw=1)
+    axes[1].axhline(-ARM_TRAVEL_DEG, color="r", ls=":", lw=1, label="arm limit")
     axes[1].set_ylabel("θ [deg]")
     axes[2].set_ylabel("V [V]")
     axes[2].set_xlabel("time [s]")

@@ -88,7 +88,7 @@ from rl_hil.envs.qube import QubeRewardWeights, qube_reward
 from rl_hil.hal.device import DeviceConfig, create_device
 from rl_hil.hal.errors import HalError
 from rl_hil.hal.sample import DeviceSample
-from rl_hil.plants.qube import wrap_angle
+from rl_hil.plants.qube import ARM_TRAVEL_DEG, wrap_angle
 from rl_hil.runtime.exploration import ExplorationNoise, ExplorationOptions
 from rl_hil.runtime.policy_runtime import PolicyRuntime
 from rl_hil.runtime.policy_step import StepOutcome, policy_step
@@ -176,7 +176,7 @@ def episode_metrics(
     *,
     cutoff: str | None = None,
     reward: QubeRewardWeights | None = None,
-    arm_limit_rad: float = math.radians(150.0),
+    arm_limit_rad: float = math.radians(ARM_TRAVEL_DEG),
     hold_s: float = HOLD_S,
 ) -> EpisodeResult:
     """The metrics of one episode from arrays: ``time_s`` (N,) sample times [s] (any origin: counted

@@ -57,6 +57,10 @@ from rl_hil.config.checks import (
 )
 from rl_hil.wire.protocol import VOLTAGE_LIMIT_V
 
+ARM_TRAVEL_DEG = 150.0
+"""The QUBE-Servo 2's arm travel, |θ| ≤ this [deg]: its hardware limit, and the default of every arm
+limit derived from it (the plant's, the reward's, the safety cutoff's, a run's success)."""
+
 
 @dataclass(frozen=True)
 class QubeParameters:
@@ -100,7 +104,7 @@ class QubeParameters:
     """[g] m/s²."""
     voltage_limit_v: float = VOLTAGE_LIMIT_V
     """Amplifier saturation: |V| ≤ this, V."""
-    arm_limit_rad: float = math.radians(150.0)
+    arm_limit_rad: float = math.radians(ARM_TRAVEL_DEG)
     """Hardware arm travel limit |θ| ≤ this, rad (±150°)."""
     encoder_counts_per_rev: int = 2048
     """Both encoders' resolution, counts per revolution."""

@@ -61,6 +61,7 @@ from dataclasses import dataclass
 
 from rl_hil.config.checks import ConfigError
 from rl_hil.config.parameters import check_range, parameter
+from rl_hil.plants.qube import ARM_TRAVEL_DEG
 from rl_hil.wire.protocol import VOLTAGE_LIMIT_V
 
 CUTOFF_REASONS = (
@@ -99,7 +100,7 @@ class SafetyLimits:
     same names (docs/parameters.md)."""
 
     arm_limit_deg: float = parameter(
-        150.0, "|arm angle θ| beyond this cuts off (the QUBE's travel is ±150°)", unit="deg", low=1.0, high=180.0
+        ARM_TRAVEL_DEG, "|arm angle θ| beyond this cuts off (default: the QUBE's travel)", unit="deg", low=1.0, high=180.0
     )
     voltage_band_v: float = parameter(
         VOLTAGE_LIMIT_V, "|actor's requested V| beyond this cuts off (exploration noise excluded)", unit="V", low=0.1, high=24.0
