@@ -18,8 +18,10 @@ from test_loop_bag import POLICY, lockstep_bag, message_stamp_ns, policy_copy, r
 from rl_hil.agents.export import load_policy
 from rl_hil.bag import SplitBagWriter
 from rl_hil.cli import main
-from rl_hil.data.dataset import DatasetError, TransitionDataset, build_dataset, format_summary, summarize
+from rl_hil.data.dataset import build_dataset
 from rl_hil.data.loop_bag import read_loop_bag
+from rl_hil.data.summary import format_summary, summarize
+from rl_hil.data.transitions import DatasetError, TransitionDataset
 from rl_hil.envs.qube import QubeSwingUpEnv, qube_observation, qube_reward
 from rl_hil.plants.qube import wrap_angle
 from rl_hil.safety.cutoffs import SafetyLimits, cutoff_code

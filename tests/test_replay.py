@@ -17,8 +17,8 @@ import pytest
 from test_loop_bag import POLICY, REPO, lockstep_bag, message_stamp_ns, policy_copy, rewrite_bag
 
 from rl_hil.cli import main
-from rl_hil.data.dataset import DatasetError
 from rl_hil.data.loop_bag import read_loop_bag
+from rl_hil.data.transitions import DatasetError
 from rl_hil.safety.cutoffs import SafetyLimits, cutoff_code
 from rl_hil.sim2real.replay import REPORT_JSON, REPORT_PNG, ReplayError, replay
 

@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     import pickle
 
     from rl_hil.config.checks import ConfigError
-    from rl_hil.data.dataset import DatasetError
+    from rl_hil.data.transitions import DatasetError
     from rl_hil.sim2real.td3bc import FinetuneError
 
     try:

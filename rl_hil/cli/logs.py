@@ -22,7 +22,9 @@ def add_dataset_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_dataset(args: argparse.Namespace) -> int:
     """``rl-hil dataset``: summary table of the transitions in the bags; the JSON and .npz under --out."""
-    from rl_hil.data.dataset import DatasetError, build_dataset, format_summary, summarize, write_json
+    from rl_hil.data.dataset import build_dataset
+    from rl_hil.data.summary import format_summary, summarize, write_json
+    from rl_hil.data.transitions import DatasetError
 
     try:
         dataset, report = build_dataset(args.bags, args.policy)
@@ -50,7 +52,9 @@ def add_identify_arguments(parser: argparse.ArgumentParser) -> None:
 def run_identify(args: argparse.Namespace) -> int:
     """``rl-hil identify``: fit the QUBE's parameters, friction, dead zone and delay to the bags' samples."""
     from rl_hil.config.checks import ConfigError
-    from rl_hil.data.dataset import DatasetError, build_dataset, write_json
+    from rl_hil.data.dataset import build_dataset
+    from rl_hil.data.summary import write_json
+    from rl_hil.data.transitions import DatasetError
     from rl_hil.sim2real.identification import (
         IdentificationError,
         IdentificationOptions,
@@ -95,7 +99,7 @@ def run_replay(args: argparse.Namespace) -> int:
         return fail("replay", "--speed applies to --live only")
     if args.policy is None:
         return fail("replay", "--policy EXPORT is required (the candidate to replay), unless --live")
-    from rl_hil.data.dataset import DatasetError
+    from rl_hil.data.transitions import DatasetError
     from rl_hil.sim2real.replay import ReplayError, format_replay_summary, replay
 
     try:

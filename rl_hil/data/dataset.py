@@ -61,8 +61,7 @@ import numpy as np
 from rl_hil.agents.export import load_policy
 from rl_hil.data.loop_bag import LoopBagError, LoopLog, read_loop_bag
 from rl_hil.data.loop_topics import POLICY_DETAIL_TOPIC, VOLTAGE_COMMAND_TOPIC
-from rl_hil.data.summary import COVERAGE_BINS, format_summary, summarize, write_json
-from rl_hil.data.transitions import ARRAYS, DatasetError, EpisodeSpan, TransitionDataset
+from rl_hil.data.transitions import ARRAYS, DatasetError, TransitionDataset
 from rl_hil.envs.qube import qube_reward
 from rl_hil.runtime.policy_runtime import PolicyRuntime
 from rl_hil.safety.cutoffs import CUTOFF_REASONS
@@ -387,17 +386,10 @@ def build_dataset(
 
 
 __all__ = [
-    "COVERAGE_BINS",
     "SAMPLE_STEP_RTOL",
-    "DatasetError",
     "DropReport",
-    "EpisodeSpan",
-    "TransitionDataset",
     "build_dataset",
     "cutoff_reason",
-    "format_summary",
     "load_runtime",
     "read_bag",
-    "summarize",
-    "write_json",
 ]

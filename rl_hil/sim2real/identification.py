@@ -393,7 +393,7 @@ def identify(
     ``states`` (N, ≥2) holds [θ, α, …] of consecutive samples [rad] (only the angles are used);
     ``command_v`` (N,) the voltage commanded at each sample [V]; ``episode_ids`` (N,) marks runs of
     consecutive samples (a window never crosses from one to the next). A
-    :class:`rl_hil.data.dataset.TransitionDataset` provides all three.
+    :class:`rl_hil.data.transitions.TransitionDataset` provides all three.
 
     Raises :class:`IdentificationError` for non-finite or mismatched arrays and for logs with no
     window of ``horizon_steps`` + the longest delay consecutive samples.
@@ -513,7 +513,7 @@ class _Fits:
 
 
 def identify_dataset(dataset: Any, options: IdentificationOptions | None = None) -> Identification:
-    """:func:`identify` on a :class:`rl_hil.data.dataset.TransitionDataset` (its states, commands, episodes)."""
+    """:func:`identify` on a :class:`rl_hil.data.transitions.TransitionDataset` (its states, commands, episodes)."""
     if len(dataset) == 0:
         raise IdentificationError("the dataset holds no transitions")
     return identify(dataset.states, dataset.command_v, dataset.episode_ids, dataset.sample_time_s, options)

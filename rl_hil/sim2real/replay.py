@@ -37,7 +37,7 @@ The logged value of a sample is its detail (and its ``voltage_command``); a stam
 twice takes the second detail and command with that stamp for its second occurrence. Samples the
 logged policy did not answer have NaN logged values and code −1.
 
-Bad bags and policy files raise :class:`rl_hil.data.dataset.DatasetError` (the dataset's checks);
+Bad bags and policy files raise :class:`rl_hil.data.transitions.DatasetError` (the dataset's checks);
 a checkpoint that cannot score the actions raises :class:`ReplayError`. :meth:`ReplayReport.write`
 writes ``replay.json`` (summary, cutoff events) and ``replay.png`` (angles, voltages, cutoffs, Q)
 into a directory, each atomically (temporary file, then rename).
@@ -56,8 +56,10 @@ from typing import Any
 import numpy as np
 
 from rl_hil.atomic_file import write_atomically
-from rl_hil.data.dataset import DatasetError, cutoff_reason, load_runtime, read_bag, write_json
+from rl_hil.data.dataset import cutoff_reason, load_runtime, read_bag
 from rl_hil.data.loop_bag import LoopLog
+from rl_hil.data.summary import write_json
+from rl_hil.data.transitions import DatasetError
 from rl_hil.plants.qube import wrap_angle
 from rl_hil.runtime.exploration import ExplorationNoise
 from rl_hil.runtime.policy_runtime import PolicyRuntime

@@ -119,7 +119,7 @@ class Transitions:
 
     @classmethod
     def from_dataset(cls, dataset: Any, gamma: float) -> Transitions:
-        """From a :class:`rl_hil.data.dataset.TransitionDataset` (terminated → discount 0)."""
+        """From a :class:`rl_hil.data.transitions.TransitionDataset` (terminated → discount 0)."""
         terminated = np.asarray(dataset.terminated, dtype=bool)
         return cls(
             observations=np.asarray(dataset.observations, dtype=np.float32),
