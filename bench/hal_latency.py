@@ -34,6 +34,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from collections.abc import Sequence
@@ -42,9 +43,11 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: bench._harness; rl_hil without an install
 
+import can
 import yaml
 
 from bench._harness import all_passed, check_lines, checks_json, machine_info, machine_line, percentiles, write_json
+from rl_hil.board.slcan_pty import SlcanPtyAdapter
 from rl_hil.board.virtual_qube import VirtualQube
 from rl_hil.hal.device import create_device
 from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS
@@ -209,6 +212,76 @@ def check_targets(rows: list[dict[str, Any]]) -> list[tuple[str, bool]]:
     return results
 
 
+# -- the adapter alone, in this process ------------------------------------------------------------
+
+
+def adapter_round_trip(duration_s: float = 2.0, rate_hz: float = 1000.0) -> dict[str, Any]:
+    """Host → adapter → host latency through python-can's slcan Bus and the emulated adapter alone.
+
+    The host sends at ``rate_hz`` for ``duration_s`` (at most 10 s) a frame carrying its send time; an
+    echo thread on the adapter records the one-way time and sends the frame back stamped with its own
+    send time. Returns :func:`percentiles` [ms] of the round trip and of each direction, and the frames
+    sent and lost.
+    Both ends run in this process (threads sharing one GIL), so this is a pessimistic figure.
+    """
+    duration_s = min(duration_s, 10.0)
+    n_frames = max(1, int(duration_s * rate_hz))
+    period = 1.0 / rate_hz
+    host_to_device_ns: list[int] = []
+    with SlcanPtyAdapter() as adapter:
+        stop = threading.Event()
+
+        def echo() -> None:
+            while not stop.is_set():
+                frame = adapter.recv(timeout=0.05)
+                if frame is None:
+                    continue
+                now = time.perf_counter_ns()
+                host_to_device_ns.append(now - int.from_bytes(frame.data, "little"))
+                adapter.send(0x101, time.perf_counter_ns().to_bytes(8, "little"))
+
+        echo_thread = threading.Thread(target=echo, name="slcan-echo", daemon=True)
+        echo_thread.start()
+        bus = can.Bus(interface="slcan", channel=adapter.port_path, **SLCAN_BUS_KWARGS)
+        round_trip_ns: list[int] = []
+        device_to_host_ns: list[int] = []
+        lost = 0
+        try:
+            # Let the adapter answer the open sequence, and drain its acks, before timing anything.
+            end_open = time.monotonic() + 1.0
+            while not adapter.is_open and time.monotonic() < end_open:
+                time.sleep(0.001)
+            while bus.recv(timeout=0.01) is not None:
+                pass
+            next_tick = time.perf_counter()
+            for _ in range(n_frames):
+                t0 = time.perf_counter_ns()
+                bus.send(can.Message(arbitration_id=0x100, data=t0.to_bytes(8, "little"), is_extended_id=False))
+                reply = bus.recv(timeout=0.1)
+                t1 = time.perf_counter_ns()
+                if reply is None:
+                    lost += 1
+                else:
+                    round_trip_ns.append(t1 - t0)
+                    device_to_host_ns.append(t1 - int.from_bytes(reply.data, "little"))
+                next_tick += period
+                pause = next_tick - time.perf_counter()
+                if pause > 0:
+                    time.sleep(pause)
+        finally:
+            bus.shutdown()
+            stop.set()
+            echo_thread.join(timeout=1.0)
+
+    return {
+        "frames": n_frames,
+        "lost": lost,
+        "round_trip": percentiles([ns * 1e-9 for ns in round_trip_ns]),
+        "host_to_device": percentiles([ns * 1e-9 for ns in host_to_device_ns]),
+        "device_to_host": percentiles([ns * 1e-9 for ns in device_to_host_ns]),
+    }
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=30.0)
@@ -218,9 +291,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--device-priority", type=int, default=10, help="SCHED_FIFO priority of the device loop (0: off)"
     )
     parser.add_argument("--json", type=Path, default=DEFAULT_JSON)
+    parser.add_argument(
+        "--adapter-only", action="store_true", help="only the emulated slcan adapter, both ends in this process"
+    )
     args = parser.parse_args(argv)
     if not 0 < args.seconds <= 600:
         parser.error("--seconds must be in (0, 600]")
+    if args.adapter_only:
+        result = adapter_round_trip(min(args.seconds, 10.0), max(args.rates))
+        for name in ("round_trip", "host_to_device", "device_to_host"):
+            figures = result[name]
+            print(f"{name:>16}: p50 {figures['p50_ms']:.3f} ms  p99 {figures['p99_ms']:.3f} ms  max {figures['max_ms']:.3f} ms")
+        print(f"frames {result['frames']}, lost {result['lost']}")
+        return 0 if result["lost"] == 0 else 1
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # no DDS here, but keep the rule
     prepare_process()  # switch interval and a frozen heap, for the host loop and the in-process device
     rows = []

@@ -59,10 +59,6 @@ def stamp_nanoseconds(stamp: Time) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def seconds_from_stamp(stamp: Time) -> float:
-    return stamp_nanoseconds(stamp) * 1e-9
-
-
 def joint_state_from_sample(sample: DeviceSample, names: tuple[str, str] = JOINT_NAMES) -> JointState:
     """``joint_states`` message of one HAL sample (positions rad, velocities rad/s, effort = [A, 0])."""
     msg = JointState()

@@ -49,6 +49,24 @@ def test_node_yaml_sets_only_declared_parameters_in_range(node):
             assert type(values[p.name]) is (list if p.item_type is not None else p.type), p.name
 
 
+NODE_FILE_OVERRIDES = {"policy_node": {"policy_file"}}
+"""Entries of config/<node>.yaml that set something other than the declared default."""
+
+
+@pytest.mark.parametrize("node", sorted(NODE_FILES))
+def test_node_yaml_repeats_no_default_of_its_own(node):
+    """The files are templates of the declarations: a default changed in the dataclass must not be
+    silently overridden by a stale copy in the YAML bringup passes first."""
+    values = yaml.safe_load(NODE_FILES[node].read_text())[node]["ros__parameters"]
+    declared_defaults = defaults(NODE_PARAMETERS[node])
+    differing = {
+        name
+        for name, value in values.items()
+        if (tuple(value) if isinstance(value, list) else value) != declared_defaults[name]
+    }
+    assert differing == NODE_FILE_OVERRIDES.get(node, set())
+
+
 def test_bringup_yaml_node_overrides_are_declared_parameters():
     spec = yaml.safe_load((REPO / "config" / "bringup.yaml").read_text())
     for node, parameters in NODE_PARAMETERS.items():

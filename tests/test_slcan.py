@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rl_hil.board.slcan_pty import SlcanPtyAdapter
-from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS, measure_round_trip
+from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS
 from rl_hil.wire.slcan import (
     EXTENDED_ID_MAX,
     STANDARD_ID_MAX,
@@ -373,12 +373,6 @@ def test_bus_shutdown_and_reopen_against_same_adapter(served_adapter) -> None:
     assert adapter.port_path == path
     assert [f.arbitration_id for f in received] == [0x10, 0x11, 0x12]
     assert adapter.dropped_closed == 3
-
-
-def test_measure_round_trip_smoke() -> None:
-    result = measure_round_trip(duration_s=0.05, rate_hz=1000.0)
-    assert result["lost"] == 0
-    assert result["round_trip_p50_us"] > 0
 
 
 def test_send_frames_writes_them_in_one_go_in_order(adapter_and_raw_host) -> None:

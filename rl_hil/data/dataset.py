@@ -50,18 +50,16 @@ from __future__ import annotations
 
 import math
 import os
-from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from rl_hil.agents.export import load_policy
 from rl_hil.data.loop_bag import LoopBagError, LoopLog, read_loop_bag
 from rl_hil.data.loop_topics import POLICY_DETAIL_TOPIC, VOLTAGE_COMMAND_TOPIC
-from rl_hil.data.transitions import ARRAYS, DatasetError, TransitionDataset
+from rl_hil.data.transitions import ARRAYS, DatasetError, DropReport, TransitionDataset
 from rl_hil.envs.qube import qube_reward
 from rl_hil.runtime.policy_runtime import PolicyRuntime
 from rl_hil.safety.cutoffs import CUTOFF_REASONS
@@ -104,61 +102,6 @@ def read_bag(path: str | os.PathLike, runtime: PolicyRuntime) -> LoopLog:
                 f"{runtime.sample_time_s * 1e3:.3f} ms"
             )
     return log
-
-
-@dataclass
-class DropReport:
-    """What went into the transitions and what did not, counted by reason (module docstring)."""
-
-    bags: list[str] = field(default_factory=list)
-    samples_read: int = 0
-    """``joint_states`` messages in the bags."""
-    samples_kept: int = 0
-    """Samples left after the drops (controlled or not)."""
-    dropped: Counter = field(default_factory=Counter)
-    """Messages removed before pairing: samples (malformed_*, undecodable, non_finite_state,
-    duplicate_stamp, out_of_order_stamp, before_first_command), commands and details
-    (malformed_command, malformed_detail, duplicate_command, duplicate_detail,
-    command_without_sample, detail_without_sample)."""
-    not_controlled: Counter = field(default_factory=Counter)
-    """Kept samples the policy's action did not drive: no_command, no_detail, non_finite_command,
-    cutoff_<reason> (while latched)."""
-    cutoff_events: Counter = field(default_factory=Counter)
-    """Latch events in the details by reason (cutoff code 0 → reason; one per latch)."""
-    episode_ends: Counter = field(default_factory=Counter)
-    """Why episodes ended: arm_limit (terminated), cutoff_<reason>, no_command, no_detail,
-    non_finite_command, gap, end_of_bag."""
-    notes: Counter = field(default_factory=Counter)
-    """Not errors: controlled_without_next_sample (a controlled sample whose next sample is missing
-    or not consecutive: no transition), command_differs_from_detail (the voltage_command and the
-    detail's command_v differ)."""
-
-    @property
-    def dropped_total(self) -> int:
-        return sum(self.dropped.values())
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "bags": list(self.bags),
-            "samples_read": self.samples_read,
-            "samples_kept": self.samples_kept,
-            "dropped": dict(sorted(self.dropped.items())),
-            "not_controlled": dict(sorted(self.not_controlled.items())),
-            "cutoff_events": dict(sorted(self.cutoff_events.items())),
-            "episode_ends": dict(sorted(self.episode_ends.items())),
-            "notes": dict(sorted(self.notes.items())),
-        }
-
-    def describe(self) -> str:
-        """One paragraph: what was read and where it went (the empty-dataset error uses it)."""
-
-        def listing(counts: Counter) -> str:
-            return ", ".join(f"{reason} {count}" for reason, count in sorted(counts.items())) or "none"
-
-        return (
-            f"{self.samples_read} samples read, {self.samples_kept} kept; dropped: {listing(self.dropped)}; "
-            f"not controlled: {listing(self.not_controlled)}; cutoffs: {listing(self.cutoff_events)}"
-        )
 
 
 # -- building ---------------------------------------------------------------------------------------

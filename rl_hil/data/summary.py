@@ -12,17 +12,14 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from rl_hil.atomic_file import write_atomically
-from rl_hil.data.transitions import TransitionDataset
+from rl_hil.data.transitions import DropReport, TransitionDataset
 from rl_hil.envs.qube import QUBE_OBSERVATION
 from rl_hil.plants.qube import wrap_angle
-
-if TYPE_CHECKING:
-    from rl_hil.data.dataset import DropReport
 
 COVERAGE_BINS = 20
 """Bins per axis of the state-coverage grids in :func:`summarize`."""

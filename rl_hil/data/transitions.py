@@ -1,6 +1,6 @@
 """The transitions of logged runs as arrays, and their ``.npz`` file (``rl-hil dataset --out``).
 
-A :class:`TransitionDataset` holds one row per transition, episodes contiguous (how the rows are
+A :class:`TransitionDataset` holds one row per transition (and :class:`DropReport` what did not make one), episodes contiguous (how the rows are
 rebuilt from loop bags: :mod:`rl_hil.data.dataset`). :meth:`TransitionDataset.save` writes the arrays
 of :data:`ARRAYS` and a JSON header (format, version, bags, env id, observation layout, policy file,
 sample time, voltage limit, the policy's resolved env config); :meth:`TransitionDataset.load` reads
@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections import Counter
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -176,3 +177,58 @@ class TransitionDataset:
 
 
 __all__ = ["ARRAYS", "DATASET_FORMAT", "DATASET_FORMAT_VERSION", "DatasetError", "EpisodeSpan", "TransitionDataset"]
+
+
+@dataclass
+class DropReport:
+    """What went into the transitions and what did not, counted by reason (module docstring)."""
+
+    bags: list[str] = field(default_factory=list)
+    samples_read: int = 0
+    """``joint_states`` messages in the bags."""
+    samples_kept: int = 0
+    """Samples left after the drops (controlled or not)."""
+    dropped: Counter = field(default_factory=Counter)
+    """Messages removed before pairing: samples (malformed_*, undecodable, non_finite_state,
+    duplicate_stamp, out_of_order_stamp, before_first_command), commands and details
+    (malformed_command, malformed_detail, duplicate_command, duplicate_detail,
+    command_without_sample, detail_without_sample)."""
+    not_controlled: Counter = field(default_factory=Counter)
+    """Kept samples the policy's action did not drive: no_command, no_detail, non_finite_command,
+    cutoff_<reason> (while latched)."""
+    cutoff_events: Counter = field(default_factory=Counter)
+    """Latch events in the details by reason (cutoff code 0 → reason; one per latch)."""
+    episode_ends: Counter = field(default_factory=Counter)
+    """Why episodes ended: arm_limit (terminated), cutoff_<reason>, no_command, no_detail,
+    non_finite_command, gap, end_of_bag."""
+    notes: Counter = field(default_factory=Counter)
+    """Not errors: controlled_without_next_sample (a controlled sample whose next sample is missing
+    or not consecutive: no transition), command_differs_from_detail (the voltage_command and the
+    detail's command_v differ)."""
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "bags": list(self.bags),
+            "samples_read": self.samples_read,
+            "samples_kept": self.samples_kept,
+            "dropped": dict(sorted(self.dropped.items())),
+            "not_controlled": dict(sorted(self.not_controlled.items())),
+            "cutoff_events": dict(sorted(self.cutoff_events.items())),
+            "episode_ends": dict(sorted(self.episode_ends.items())),
+            "notes": dict(sorted(self.notes.items())),
+        }
+
+    def describe(self) -> str:
+        """One paragraph: what was read and where it went (the empty-dataset error uses it)."""
+
+        def listing(counts: Counter) -> str:
+            return ", ".join(f"{reason} {count}" for reason, count in sorted(counts.items())) or "none"
+
+        return (
+            f"{self.samples_read} samples read, {self.samples_kept} kept; dropped: {listing(self.dropped)}; "
+            f"not controlled: {listing(self.not_controlled)}; cutoffs: {listing(self.cutoff_events)}"
+        )

@@ -37,8 +37,3 @@ class MinMax:
     @classmethod
     def symmetric(cls, limit: float) -> MinMax:
         return cls(-limit, limit)
-
-
-def clip_unit(x):
-    """Clip to [−1, 1] (scalar or array)."""
-    return np.clip(x, -1.0, 1.0)

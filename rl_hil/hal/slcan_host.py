@@ -39,8 +39,6 @@ import math
 import os
 import re
 import select
-import statistics
-import threading
 import time
 from typing import Any
 
@@ -168,85 +166,3 @@ class ChunkedSlcanBus(slcanBus):
             if deadline is not None and time.monotonic() >= deadline:
                 return None
         return None
-
-
-# -- latency check ---------------------------------------------------------------------------------
-
-
-def measure_round_trip(duration_s: float = 2.0, rate_hz: float = 1000.0) -> dict[str, float]:
-    """Host → adapter → host latency through python-can's slcan Bus and this adapter, in microseconds.
-
-    The host sends at ``rate_hz`` for ``duration_s`` (at most 10 s) a frame carrying its send time; an
-    echo thread on the adapter records the one-way time and sends the frame back stamped with its own
-    send time. Returns p50/p99/max of the round trip and of each direction, plus counts of lost frames.
-    Both ends run in this process (threads sharing one GIL), so this is a pessimistic figure.
-    """
-    from rl_hil.board.slcan_pty import SlcanPtyAdapter  # the emulated adapter, only for this check
-
-    duration_s = min(duration_s, 10.0)
-    n_frames = max(1, int(duration_s * rate_hz))
-    period = 1.0 / rate_hz
-    host_to_device_ns: list[int] = []
-    with SlcanPtyAdapter() as adapter:
-        stop = threading.Event()
-
-        def echo() -> None:
-            while not stop.is_set():
-                frame = adapter.recv(timeout=0.05)
-                if frame is None:
-                    continue
-                now = time.perf_counter_ns()
-                host_to_device_ns.append(now - int.from_bytes(frame.data, "little"))
-                adapter.send(0x101, time.perf_counter_ns().to_bytes(8, "little"))
-
-        echo_thread = threading.Thread(target=echo, name="slcan-echo", daemon=True)
-        echo_thread.start()
-        bus = can.Bus(interface="slcan", channel=adapter.port_path, **SLCAN_BUS_KWARGS)
-        round_trip_ns: list[int] = []
-        device_to_host_ns: list[int] = []
-        lost = 0
-        try:
-            # Let the adapter answer the open sequence, and drain its acks, before timing anything.
-            end_open = time.monotonic() + 1.0
-            while not adapter.is_open and time.monotonic() < end_open:
-                time.sleep(0.001)
-            while bus.recv(timeout=0.01) is not None:
-                pass
-            next_tick = time.perf_counter()
-            for _ in range(n_frames):
-                t0 = time.perf_counter_ns()
-                bus.send(can.Message(arbitration_id=0x100, data=t0.to_bytes(8, "little"), is_extended_id=False))
-                reply = bus.recv(timeout=0.1)
-                t1 = time.perf_counter_ns()
-                if reply is None:
-                    lost += 1
-                else:
-                    round_trip_ns.append(t1 - t0)
-                    device_to_host_ns.append(t1 - int.from_bytes(reply.data, "little"))
-                next_tick += period
-                pause = next_tick - time.perf_counter()
-                if pause > 0:
-                    time.sleep(pause)
-        finally:
-            bus.shutdown()
-            stop.set()
-            echo_thread.join(timeout=1.0)
-
-    result: dict[str, float] = {"frames": float(n_frames), "lost": float(lost)}
-    for name, samples in (
-        ("round_trip", round_trip_ns),
-        ("host_to_device", host_to_device_ns),
-        ("device_to_host", device_to_host_ns),
-    ):
-        if not samples:
-            continue
-        us = sorted(s / 1000.0 for s in samples)
-        result[f"{name}_p50_us"] = statistics.median(us)
-        result[f"{name}_p99_us"] = us[min(len(us) - 1, int(0.99 * len(us)))]
-        result[f"{name}_max_us"] = us[-1]
-    return result
-
-
-if __name__ == "__main__":
-    for key, value in measure_round_trip().items():
-        print(f"{key:>24}: {value:10.1f}")

@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass
 
 from rl_hil.bag.limits import RecordLimitOptions
-from rl_hil.config.parameters import Parameter, declared, markdown_table, parameter, union
+from rl_hil.config.parameters import Parameter, check_range, declared, markdown_table, parameter, union
 from rl_hil.data.loop_topics import JOINT_NAMES, LOOP_TOPIC_SPECS
 from rl_hil.hal.device import CanConfig, DeviceConfig
 from rl_hil.plants.qube import PROFILES
@@ -73,6 +73,9 @@ class PlantNodeOptions:
         "", "JSON file of every voltage the device thread wrote, written at deactivate/cleanup; empty: none"
     )
 
+    def __post_init__(self) -> None:
+        check_range(self)
+
 
 @dataclass(frozen=True)
 class PolicyNodeOptions:
@@ -89,6 +92,9 @@ class PolicyNodeOptions:
         "", "the run's command key file (mode 0600): commands are signed for the plant; empty: unsigned"
     )
     diagnostics_period_s: float = parameter(1.0, "period of the diagnostics message", unit="s", low=0.01, high=60.0)
+
+    def __post_init__(self) -> None:
+        check_range(self)
 
 
 @dataclass(frozen=True)
@@ -116,6 +122,9 @@ class RecorderOptions:
     flush_interval_s: float = parameter(
         0.5, "the open split is flushed this often: a received message is on disk within 1.25 × this", unit="s", low=0.01, high=1.0
     )
+
+    def __post_init__(self) -> None:
+        check_range(self)
 
 
 PLANT_NODE_PARAMETERS: tuple[Parameter, ...] = union(
@@ -149,7 +158,8 @@ def parameters_markdown() -> str:
         "Generated from the declarations (`python -m rl_hil.loop.node_parameters > docs/parameters.md`;",
         "a test holds this file to them): do not edit by hand. Each parameter is a field of the dataclass",
         "that uses it (`rl_hil.config.parameters.parameter`); ranges are closed and rclpy refuses a value",
-        "outside them. A YAML file under `config/` lists only what it changes from these defaults.\n",
+        "outside them. The node files `config/<node>.yaml` list the parameters with these defaults, as a",
+        "template to copy (a test holds every entry to its default; `policy_node.yaml` sets `policy_file`).\n",
     ]
     for node, command, when in _SECTIONS:
         parts.append(f"## {node}\n")
