@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -71,3 +72,55 @@ def test_importing_the_library_does_not_load_rclpy(tmp_path: Path) -> None:
     result = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60, env=env)
     assert result.returncode == 0, result.stdout + result.stderr
     assert result.stdout.strip() == "[]"
+
+
+# -- the rooms' order ------------------------------------------------------------------------------
+
+ROOM_ROW = re.compile(r"^\| `rl_hil/(\w+)(?:/|\.py)` \|.*\|\s*([^|]*?)\s*\|$")
+
+
+def _documented_rooms() -> list[tuple[str, set[str]]]:
+    """(room, rooms it may import) of each row of docs/contributing.md's layout table, in order."""
+    rows = []
+    for line in (REPO / "docs" / "contributing.md").read_text(encoding="utf-8").splitlines():
+        match = ROOM_ROW.match(line)
+        if match:
+            listed = re.sub(r"\([^)]*\)", "", match.group(2)).replace("nothing of rl_hil", "")
+            rows.append((match.group(1), {name.strip() for name in listed.split(",") if name.strip()}))
+    return rows
+
+
+def _room_imports() -> dict[str, set[str]]:
+    """Room → the other rooms of rl_hil its modules import (lazy imports inside functions too)."""
+    rooms = {p.name for p in LIBRARY.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
+    rooms |= {p.stem for p in LIBRARY.glob("*.py") if p.stem != "__init__"}
+    found: dict[str, set[str]] = {room: set() for room in rooms}
+    for path in LIBRARY_FILES:
+        parts = path.relative_to(LIBRARY).parts
+        if parts == ("__init__.py",):
+            continue
+        room = parts[0] if len(parts) > 1 else path.stem
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            modules = []
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                modules = [node.module, *(f"{node.module}.{alias.name}" for alias in node.names)]
+            elif isinstance(node, ast.Import):
+                modules = [alias.name for alias in node.names]
+            for module in modules:
+                head, _, rest = module.partition(".")
+                target = rest.split(".")[0]
+                if head == "rl_hil" and target in rooms and target != room:
+                    found[room].add(target)
+    return found
+
+
+def test_every_room_imports_only_the_rooms_above_it_that_its_row_lists() -> None:
+    rows = _documented_rooms()
+    imports = _room_imports()
+    assert sorted(room for room, _ in rows) == sorted(imports), "a room of rl_hil without its row, or a stale row"
+    above: set[str] = set()
+    for room, listed in rows:
+        actual = imports[room] - {"config"}  # config/ is the floor every room may use
+        assert actual <= above, f"rl_hil/{room} imports {sorted(actual - above)}, which are not above it"
+        assert actual == listed, f"rl_hil/{room}: the table lists {sorted(listed)}, the code imports {sorted(actual)}"
+        above.add(room)
