@@ -15,6 +15,7 @@ from rl_hil.config.parameters import (
     from_values,
     markdown_table,
     parameter,
+    sections,
     union,
 )
 
@@ -103,3 +104,54 @@ def test_union_merges_repeats_and_refuses_two_different_declarations():
 def test_from_values_takes_only_the_dataclass_own_parameters():
     limits = from_values(Limits, {"gap_s": 0.5, "joints": ["a", "b"], "mode": "slow"})
     assert limits == Limits(gap_s=0.5, mode="slow")
+
+
+@dataclass(frozen=True)
+class Timing:
+    rate_hz: float = parameter(100.0, "a rate: > 0", unit="Hz", low=0.0, low_open=True)
+    after_s: float = parameter(float("inf"), "from this time on; inf: never", unit="s", low=0.0, allow_inf=True)
+    gain: float = parameter(1.0, "any finite gain", low=0.0)
+    times_s: tuple[float, ...] = parameter((0.0, float("inf")), "times, inf: never", unit="s", low=0.0, allow_inf=True)
+    limits: Limits = dataclasses.field(default_factory=Limits)  # a nested section, not a parameter
+
+    def __post_init__(self) -> None:
+        check_range(self)
+
+
+def test_an_open_low_end_refuses_the_end_itself():
+    assert Timing(rate_hz=1e-9).rate_hz == 1e-9
+    with pytest.raises(ConfigError, match=r"Timing.rate_hz must lie in \(0, inf\), got 0.0"):
+        Timing(rate_hz=0)
+    with pytest.raises(ConfigError, match="Timing.rate_hz must be finite"):
+        Timing(rate_hz=float("inf"))
+    with pytest.raises(TypeError, match="low_open needs a low end"):
+        parameter(1.0, "no low end", low_open=True)
+
+
+def test_allow_inf_takes_inf_within_the_range_and_never_nan():
+    assert Timing().after_s == float("inf") and Timing(after_s=2).after_s == 2.0
+    assert Timing(times_s=[1, float("inf")]).times_s == (1.0, float("inf"))
+    with pytest.raises(ConfigError, match=r"Timing.after_s must lie in \[0, inf\], got -inf"):
+        Timing(after_s=float("-inf"))
+    with pytest.raises(ConfigError, match="Timing.after_s must be a number or inf, got nan"):
+        Timing(after_s=float("nan"))
+    with pytest.raises(ConfigError, match=r"Timing.times_s\[0\] must be a number or inf"):
+        Timing(times_s=[float("nan")])
+    with pytest.raises(ConfigError, match="Timing.gain must be finite"):
+        Timing(gain=float("inf"))
+    with pytest.raises(TypeError, match="allow_inf is for a float parameter"):
+        parameter(3, "an int cannot be inf", allow_inf=True)
+
+
+def test_the_docs_table_shows_an_open_end_and_inf():
+    rows = markdown_table(declared(Timing)).splitlines()[2:]
+    assert rows[0] == "| `rate_hz` | float | 100 | (0, inf) | Hz | a rate: > 0 |"
+    assert rows[1] == "| `after_s` | float | inf | [0, inf] | s | from this time on; inf: never |"
+    assert rows[2] == "| `gain` | float | 1 | [0, inf) |  | any finite gain |"
+    assert rows[3] == "| `times_s` | float[] | [0, inf] | [0, inf] | s | times, inf: never |"
+
+
+def test_sections_are_the_nested_dataclass_fields_and_not_parameters():
+    assert sections(Timing) == {"limits": Limits}
+    assert sections(Limits) == {}
+    assert [p.name for p in declared(Timing)] == ["rate_hz", "after_s", "gain", "times_s"]

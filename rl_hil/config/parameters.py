@@ -14,7 +14,10 @@ From that one declaration follow:
 - the checks of a YAML file's values (:func:`check_values`: unknown names, wrong types, out of range);
 - the tables in the docs (:func:`markdown_table`), which a test holds against the files.
 
-The range is closed, ``[low, high]``; ``None`` leaves a side open. The dataclass's own ``__post_init__``
+The range is closed, ``[low, high]``; ``None`` leaves a side open. ``low_open`` excludes the low end,
+``(low, high]``, for a rate or a period that must be > 0 (a node's rclpy range is closed: there the
+dataclass refuses ``low`` itself). A float must be finite unless ``allow_inf``: ``inf`` meaning
+"never", as a fault's start time (NaN is refused always). The dataclass's own ``__post_init__``
 still checks relations between fields (``hard_deadline_s >= deadline_s``); :func:`check_range` is the
 one range check a ``__post_init__`` calls for every declared field.
 """
@@ -48,6 +51,10 @@ class Parameter:
     low: float | None = None
     high: float | None = None
     choices: tuple[str, ...] = ()
+    low_open: bool = False
+    """The range excludes ``low``: ``(low, high]``."""
+    allow_inf: bool = False
+    """A float may be ``inf`` or ``-inf`` (still within the range); NaN never."""
 
     @property
     def type(self) -> type:
@@ -91,23 +98,31 @@ class Parameter:
             return value
         if not isinstance(value, kind):
             raise ConfigError(f"{where} must be a {kind.__name__}, got {value!r}")
-        if kind is float and not math.isfinite(value):
-            raise ConfigError(f"{where} must be finite, got {value!r}")
-        if self.low is not None and value < self.low or self.high is not None and value > self.high:
+        if kind is float and not math.isfinite(value) and not (self.allow_inf and math.isinf(value)):
+            raise ConfigError(f"{where} must be {'a number or inf' if self.allow_inf else 'finite'}, got {value!r}")
+        below = self.low is not None and (value <= self.low if self.low_open else value < self.low)
+        if below or self.high is not None and value > self.high:
             raise ConfigError(f"{where} must lie in {self.range_text()}, got {value!r}")
         if self.choices and value not in self.choices:
             raise ConfigError(f"{where} must be one of {', '.join(self.choices)}; got {value!r}")
         return value
 
     def range_text(self) -> str:
-        """``[low, high]`` with ``-inf``/``inf`` for an open side; the choices for a string."""
+        """``[low, high]``; an open side is ``(-inf`` or ``inf)``, or ``[-inf`` / ``inf]`` where
+        ``allow_inf`` takes it; ``(low`` when ``low_open``. The choices for a string."""
         if self.choices:
             return " / ".join(self.choices)
         if self.low is None and self.high is None:
             return ""
-        low = "-inf" if self.low is None else _number_text(self.low)
-        high = "inf" if self.high is None else _number_text(self.high)
-        return f"[{low}, {high}]"
+        if self.low is None:
+            low = "[-inf" if self.allow_inf else "(-inf"
+        else:
+            low = ("(" if self.low_open else "[") + _number_text(self.low)
+        if self.high is None:
+            high = "inf]" if self.allow_inf else "inf)"
+        else:
+            high = _number_text(self.high) + "]"
+        return f"{low}, {high}"
 
 
 def parameter(
@@ -118,15 +133,21 @@ def parameter(
     low: float | None = None,
     high: float | None = None,
     choices: tuple[str, ...] = (),
+    low_open: bool = False,
+    allow_inf: bool = False,
 ) -> Any:
     """A dataclass field with ``default`` that declares a user-settable parameter (see the module)."""
+    if low_open and low is None:
+        raise TypeError("low_open needs a low end")
     if isinstance(default, tuple):
         kinds = {type(item) for item in default}
         if len(kinds) > 1 or not kinds <= set(_ARRAY_ITEM_TYPES):
             raise TypeError(f"an array parameter's default must be a tuple of floats or of strs, got {default!r}")
     elif type(default) not in _TYPES:
         raise TypeError(f"a parameter's default must be bool, int, float, str or a tuple, got {default!r}")
-    info = Parameter("", default, description, unit, low, high, tuple(choices))
+    info = Parameter("", default, description, unit, low, high, tuple(choices), low_open, allow_inf)
+    if allow_inf and float not in (info.type, info.item_type):
+        raise TypeError(f"allow_inf is for a float parameter, got the default {default!r}")
     return dataclasses.field(default=default, metadata={METADATA_KEY: info})
 
 
@@ -138,6 +159,16 @@ def declared(cls: Any) -> tuple[Parameter, ...]:
         if info is not None:
             found.append(dataclasses.replace(info, name=f.name))
     return tuple(found)
+
+
+def sections(cls: Any) -> dict[str, type]:
+    """The nested dataclass fields of a dataclass (a YAML file's nested mappings, such as a board's
+    ``faults:``), ``{field name: dataclass}``, in field order; a nested section is not a parameter."""
+    return {
+        f.name: f.default_factory  # type: ignore[misc]
+        for f in dataclasses.fields(cls)
+        if METADATA_KEY not in f.metadata and isinstance(f.default_factory, type) and dataclasses.is_dataclass(f.default_factory)
+    }
 
 
 def check_range(owner: Any) -> None:
