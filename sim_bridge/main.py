@@ -64,8 +64,6 @@ def load_config(path: Path | None, start_real_style: bool) -> VirtualQubeConfig:
     values = yaml.safe_load(path.read_text()) or {}
     if not isinstance(values, dict):
         raise ConfigError(f"{path}: expected a mapping of VirtualQubeConfig fields, got {type(values).__name__}")
-    if "initial_state" in values:
-        values["initial_state"] = tuple(values["initial_state"])
     return from_mapping(VirtualQubeConfig, values, base)
 
 

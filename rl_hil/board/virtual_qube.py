@@ -5,11 +5,11 @@ hardware. Pure: the caller passes the device clock in, so the same model runs in
 What it models
 | feature              | behaviour                                                                   |
 | -------------------- | --------------------------------------------------------------------------- |
-| physics              | RK4 at ``physics_rate_hz`` (1 kHz) with the latched voltage held (ZOH)      |
+| physics              | RK4 at ``physics_rate_hz`` with the latched voltage held (ZOH)              |
 | encoders             | floor(angle · N / 2π), N = 2048; pendulum zero hanging (power-up position)  |
 | voltage              | 1 mV wire quantization, clamped to ±``voltage_limit_v``, 0 unless the amplifier is on |
 | amplifier gate       | on only by an enabling command; any disabling command turns it off          |
-| watchdog             | no valid command for ``watchdog_timeout_s`` (50 ms) of the board's running time: amplifier off, ``watchdog_tripped`` set (see "Own stalls") |
+| watchdog             | no valid command for ``watchdog_timeout_s`` of the board's running time: amplifier off, ``watchdog_tripped`` set (see "Own stalls") |
 | re-enable            | after a trip only by an explicit edge: a disabling command, then an enabling one |
 | stall                | ``stall_voltage_v`` or more applied for ``stall_time_s`` without the arm encoder moving: amplifier off, ``stall`` set (a stalled motor, or a stuck encoder) |
 | command checks       | checksum, length, id, rolling counter: repeated and older commands rejected and counted |
@@ -32,6 +32,9 @@ Real-style profile (``RealStyleConfig``, :func:`real_style`): the mismatches tha
 policies — the courseware parameter set instead of the tutorial's, Coulomb friction on the arm, a
 voltage dead-zone, encoder noise, and a transport delay between a command's arrival and its effect.
 
+The settings (:class:`VirtualQubeConfig`, its ``real_style:`` and ``faults:``) are declared once
+below; their defaults and ranges are in docs/parameters.md, "Device configs".
+
 What it does not model: electrical dynamics of the amplifier (current limit, PWM), encoder index
 pulses, CAN arbitration and bit timing (frames are delivered whole by the transport), temperature.
 The current signal spans the QUBE board's ±2.047 A; the tutorial's DC motor (R = 1 Ω) draws more at
@@ -48,119 +51,151 @@ from typing import Any
 import numpy as np
 
 from rl_hil.board.watchdog import BoardWatchdog, Verdict
-from rl_hil.config.checks import (
-    ConfigError,
-    from_mapping,
-    require_choice,
-    require_in_range,
-    require_int,
-    require_non_negative,
-    require_positive,
-)
+from rl_hil.config.checks import ConfigError, from_mapping
+from rl_hil.config.parameters import check_range, parameter
 from rl_hil.plants.actuator import FRICTION_SMOOTHING_RAD_S, coulomb_friction_volts, dead_zone
 from rl_hil.plants.dc_motor import DCMotorParameters
 from rl_hil.plants.dc_motor import continuous_model as motor_model
-from rl_hil.plants.qube import integrate, motor_current, profile
+from rl_hil.plants.qube import PROFILES, integrate, motor_current, profile
 from rl_hil.wire import protocol
 from rl_hil.wire.errors import ProtocolError
 
 PLANTS = ("pendulum", "motor")
 
 
-def _require_profile(owner: object) -> None:
-    try:
-        profile(owner.profile)  # type: ignore[attr-defined]
-    except ConfigError as error:
-        raise ConfigError(f"{type(owner).__name__}.profile: {error}") from None
-
-
 @dataclass(frozen=True)
 class RealStyleConfig:
-    """Mismatches between the simulation a policy trained on and a real rig."""
+    """Mismatches between the simulation a policy trained on and a real rig (the YAML's ``real_style:``)."""
 
-    enabled: bool = False
-    profile: str = "courseware"
-    """Parameter set of the 'real' plant (pendulum)."""
-    coulomb_friction_nm: float = 0.002
-    """Arm Coulomb friction torque [N·m] (:func:`rl_hil.plants.actuator.coulomb_friction_volts`)."""
-    dead_zone_v: float = 0.3
-    """|V| below this does nothing; above it the voltage is reduced by it [V] (:func:`rl_hil.plants.actuator.dead_zone`)."""
-    encoder_noise_counts: float = 0.5
-    """Standard deviation of Gaussian noise on both encoder readings [counts]."""
-    transport_delay_s: float = 0.02
-    """Delay from a command's arrival to its effect on the plant [s]: 1–3 control periods at 100 Hz."""
+    enabled: bool = parameter(False, "apply the mismatches below (and the profile instead of the board's)")
+    profile: str = parameter(
+        "courseware",
+        "QUBE parameter set of the 'real' pendulum plant, in place of the board's profile",
+        choices=tuple(PROFILES),
+    )
+    coulomb_friction_nm: float = parameter(
+        0.002, "arm Coulomb friction torque (rl_hil.plants.actuator.coulomb_friction_volts)", unit="N·m", low=0.0
+    )
+    dead_zone_v: float = parameter(
+        0.3,
+        "|V| below this does nothing; above it the voltage is reduced by it (rl_hil.plants.actuator.dead_zone)",
+        unit="V",
+        low=0.0,
+    )
+    encoder_noise_counts: float = parameter(
+        0.5, "standard deviation of Gaussian noise on both encoder readings", unit="counts", low=0.0
+    )
+    transport_delay_s: float = parameter(
+        0.02,
+        "delay from a command's arrival to its effect on the plant: 1–3 control periods at 100 Hz",
+        unit="s",
+        low=0.0,
+    )
 
     def __post_init__(self) -> None:
-        require_non_negative(self, "coulomb_friction_nm", "dead_zone_v", "encoder_noise_counts", "transport_delay_s")
-        _require_profile(self)
+        check_range(self)
 
 
 @dataclass(frozen=True)
 class FaultConfig:
-    """Faults injected on the device side; all off by default."""
+    """Faults injected on the device side, all off by default (the YAML's ``faults:``); times are device time."""
 
-    drop_probability: float = 0.0
-    """Each outgoing frame is lost with this probability."""
-    corrupt_probability: float = 0.0
-    """Each outgoing frame has one random bit flipped with this probability."""
-    delay_s: float = 0.0
-    """Every outgoing frame queued from ``delay_after_s`` on leaves this much later [s]."""
-    delay_after_s: float = 0.0
-    stuck_encoder_after_s: float = math.inf
-    """From this device time on the arm encoder reading freezes [s]."""
-    bus_off_after_s: float = math.inf
-    """From this device time on the board neither sends nor receives [s]."""
-    command_drop_probability: float = 0.0
-    """Each incoming frame is lost before the board sees it with this probability."""
+    drop_probability: float = parameter(0.0, "each outgoing frame is lost with this probability", low=0.0, high=1.0)
+    corrupt_probability: float = parameter(
+        0.0, "each outgoing frame has one random bit flipped with this probability", low=0.0, high=1.0
+    )
+    delay_s: float = parameter(
+        0.0, "every outgoing frame queued from delay_after_s on leaves this much later", unit="s", low=0.0
+    )
+    delay_after_s: float = parameter(
+        0.0, "device time from which outgoing frames are delayed by delay_s", unit="s", low=0.0
+    )
+    stuck_encoder_after_s: float = parameter(
+        math.inf,
+        "from this device time on the arm encoder reading freezes; inf: never",
+        unit="s",
+        low=0.0,
+        allow_inf=True,
+    )
+    bus_off_after_s: float = parameter(
+        math.inf,
+        "from this device time on the board neither sends nor receives; inf: never",
+        unit="s",
+        low=0.0,
+        allow_inf=True,
+    )
+    command_drop_probability: float = parameter(
+        0.0, "each incoming frame is lost before the board sees it with this probability", low=0.0, high=1.0
+    )
 
     def __post_init__(self) -> None:
-        require_in_range(self, "drop_probability", 0.0, 1.0)
-        require_in_range(self, "corrupt_probability", 0.0, 1.0)
-        require_in_range(self, "command_drop_probability", 0.0, 1.0)
-        require_non_negative(self, "delay_s", "delay_after_s")
-        for name in ("stuck_encoder_after_s", "bus_off_after_s"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or value < 0:
-                raise ConfigError(f"FaultConfig.{name} must be a time >= 0 or inf, got {value!r}")
+        check_range(self)
 
 
 @dataclass(frozen=True)
 class VirtualQubeConfig:
-    plant: str = "pendulum"
-    """``pendulum`` (QUBE rotary pendulum) or ``motor`` (the DC-motor speed loop; arm encoder = shaft)."""
-    profile: str = "tutorial"
-    """QUBE parameter profile of the pendulum plant (``real_style`` may override it)."""
-    physics_rate_hz: float = 1000.0
-    state_rate_hz: float = 1000.0
-    """Samples sent per second; must divide the physics rate."""
-    heartbeat_period_s: float = 0.1
-    watchdog_timeout_s: float = 0.05
-    voltage_limit_v: float = protocol.VOLTAGE_LIMIT_V
-    stall_voltage_v: float = 1.0
-    """At or above this applied voltage the arm encoder must move within ``stall_time_s``."""
-    stall_time_s: float = 0.3
-    initial_state: tuple[float, float, float, float] = (0.0, math.pi, 0.0, 0.0)
-    """[θ, α, θ̇, α̇] at start (pendulum); for the motor only θ̇ (the speed) is used."""
-    seed: int = 0
+    """The board: its plant, rates, watchdog, limits and start (``real_style`` and ``faults`` nested)."""
+
+    plant: str = parameter(
+        "pendulum",
+        "pendulum (QUBE rotary pendulum) or motor (the DC-motor speed loop; arm encoder = shaft)",
+        choices=PLANTS,
+    )
+    profile: str = parameter(
+        "tutorial",
+        "QUBE parameter profile of the pendulum plant (an enabled real_style overrides it)",
+        choices=tuple(PROFILES),
+    )
+    physics_rate_hz: float = parameter(
+        1000.0, "RK4 steps per second, the latched voltage held", unit="Hz", low=0.0, low_open=True
+    )
+    state_rate_hz: float = parameter(
+        1000.0, "samples sent per second; must divide physics_rate_hz", unit="Hz", low=0.0, low_open=True
+    )
+    heartbeat_period_s: float = parameter(
+        0.1, "period of the heartbeat (uptime, overruns, rejected commands)", unit="s", low=0.0, low_open=True
+    )
+    watchdog_timeout_s: float = parameter(
+        0.05,
+        "no valid command for this long of the board's running time: amplifier off, watchdog_tripped set",
+        unit="s",
+        low=0.0,
+        low_open=True,
+    )
+    voltage_limit_v: float = parameter(
+        protocol.VOLTAGE_LIMIT_V,
+        "applied voltage clamped to ±this (at most the wire protocol's)",
+        unit="V",
+        low=0.0,
+        high=protocol.VOLTAGE_LIMIT_V,
+    )
+    stall_voltage_v: float = parameter(
+        1.0, "at or above this applied voltage the arm encoder must move within stall_time_s", unit="V", low=0.0
+    )
+    stall_time_s: float = parameter(
+        0.3,
+        "stall_voltage_v or more this long without the arm encoder moving: amplifier off, stall set",
+        unit="s",
+        low=0.0,
+        low_open=True,
+    )
+    initial_state: tuple[float, float, float, float] = parameter(
+        (0.0, math.pi, 0.0, 0.0),
+        "[θ, α, θ̇, α̇] at start, α = π hanging; the motor uses θ and θ̇ (the speed)",
+        unit="rad, rad/s",
+    )
+    seed: int = parameter(0, "seed of the board's random numbers (faults, encoder noise)", low=0)
     real_style: RealStyleConfig = field(default_factory=RealStyleConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
 
     def __post_init__(self) -> None:
-        require_choice(self, "plant", PLANTS)
-        _require_profile(self)
-        require_positive(
-            self, "physics_rate_hz", "state_rate_hz", "heartbeat_period_s", "watchdog_timeout_s", "stall_time_s"
-        )
-        require_in_range(self, "voltage_limit_v", 0.0, protocol.VOLTAGE_LIMIT_V)
-        require_non_negative(self, "stall_voltage_v")
-        require_int(self, "seed", minimum=0)
+        check_range(self)  # initial_state: a list becomes a tuple
         ratio = self.physics_rate_hz / self.state_rate_hz
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ConfigError(
                 f"VirtualQubeConfig.state_rate_hz ({self.state_rate_hz}) must divide physics_rate_hz ({self.physics_rate_hz})"
             )
-        state = tuple(self.initial_state)
-        if len(state) != 4 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in state):
+        if len(self.initial_state) != 4:
             raise ConfigError(f"VirtualQubeConfig.initial_state must be 4 finite numbers, got {self.initial_state!r}")
         for name, cls in (("real_style", RealStyleConfig), ("faults", FaultConfig)):
             if not isinstance(getattr(self, name), cls):
@@ -177,7 +212,8 @@ def _rk4_linear(A: np.ndarray, B: np.ndarray, x: np.ndarray, u: float, dt: float
 
 
 def real_style(**overrides: Any) -> VirtualQubeConfig:
-    """The real-style device: courseware plant, friction, dead-zone, noise, 20 ms transport delay."""
+    """The real-style device: :class:`RealStyleConfig` enabled at its defaults (the courseware plant,
+    friction, dead zone, encoder noise, a transport delay), ``overrides`` applied on top."""
     base = VirtualQubeConfig(real_style=RealStyleConfig(enabled=True))
     return from_mapping(VirtualQubeConfig, overrides, base)
 
