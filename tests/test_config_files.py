@@ -13,7 +13,8 @@ import yaml
 import rl_hil.envs  # noqa: F401  (registers the ids)
 from rl_hil.config.checks import ConfigError
 from rl_hil.config.parameters import check_values, defaults
-from rl_hil.loop.node_parameters import NODE_PARAMETERS, parameters_markdown
+from rl_hil.loop.node_parameters import NODE_PARAMETERS
+from rl_hil.loop.parameters_doc import COMMAND, parameters_markdown
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config" / "envs"
 
@@ -64,7 +65,7 @@ def test_a_yaml_typo_or_out_of_range_value_is_refused():
 
 def test_docs_parameters_md_is_generated_from_the_declarations():
     text = (REPO / "docs" / "parameters.md").read_text()
-    assert text == parameters_markdown(), "regenerate: python -m rl_hil.loop.node_parameters > docs/parameters.md"
+    assert text == parameters_markdown(), f"regenerate: {COMMAND}"
 
 
 def test_every_node_parameter_has_a_meaning_and_builds_its_dataclass_defaults():

@@ -10,9 +10,7 @@ own (files, rates, periods: what only the node uses):
 | ``recorder`` | :class:`RecorderOptions`, :class:`~rl_hil.bag.limits.RecordLimitOptions` |
 
 The nodes declare these (``rl_hil_nodes.parameters.declare``), the YAML files under ``config/`` are
-checked against them, and ``docs/parameters.md`` is what this module prints::
-
-    python -m rl_hil.loop.node_parameters > docs/parameters.md
+checked against them, and ``docs/parameters.md`` tabulates them (:mod:`rl_hil.loop.parameters_doc`).
 """
 
 from __future__ import annotations
@@ -21,7 +19,7 @@ import math
 from dataclasses import dataclass
 
 from rl_hil.bag.limits import RecordLimitOptions
-from rl_hil.config.parameters import Parameter, declared, markdown_table, parameter, union
+from rl_hil.config.parameters import Parameter, declared, parameter, union
 from rl_hil.data.loop_topics import JOINT_NAMES, LOOP_TOPIC_SPECS
 from rl_hil.hal.device import CanConfig, DeviceConfig
 from rl_hil.plants.qube import PROFILES
@@ -134,29 +132,3 @@ NODE_PARAMETERS: dict[str, tuple[Parameter, ...]] = {
     "recorder": RECORDER_PARAMETERS,
 }
 """Every node's parameters by node name (the YAML files' top-level key)."""
-
-_SECTIONS = (
-    ("plant_node", "rl-hil-plant-node", "read at configure; refused while the node is configured"),
-    ("policy_node", "rl-hil-policy-node", "read at configure; a change takes effect at the next configure"),
-    ("recorder", "rl-hil-recorder", "read once at start; a bad value stops the node with a message naming it"),
-)
-
-
-def parameters_markdown() -> str:
-    """``docs/parameters.md``: one section per node, its table generated from the declarations."""
-    parts = [
-        "# Node parameters\n",
-        "Generated from the declarations (`python -m rl_hil.loop.node_parameters > docs/parameters.md`;",
-        "a test holds this file to them): do not edit by hand. Each parameter is a field of the dataclass",
-        "that uses it (`rl_hil.config.parameters.parameter`); ranges are closed and rclpy refuses a value",
-        "outside them. A YAML file under `config/` lists only what it changes from these defaults.\n",
-    ]
-    for node, command, when in _SECTIONS:
-        parts.append(f"## {node}\n")
-        parts.append(f"`{command}` (nodes/{node}.py), parameters file `config/{node}.yaml`; {when}.\n")
-        parts.append(markdown_table(NODE_PARAMETERS[node]))
-    return "\n".join(parts)
-
-
-if __name__ == "__main__":
-    print(parameters_markdown(), end="")
