@@ -1,9 +1,6 @@
-# Fault injection on the board side (all off by default); times in device seconds.
-plant: pendulum
+# Fault injection on the board side: 1 % of the outgoing frames lost, 1 % corrupted (one flipped bit).
+# Every other fault stays off; all of them, with their defaults and meaning: docs/parameters.md,
+# "Device configs" (FaultConfig, the faults: section).
 faults:
-  drop_probability: 0.01        # each outgoing frame lost with this probability
-  corrupt_probability: 0.01     # each outgoing frame gets one flipped bit
-  delay_s: 0.0                  # outgoing frames held back this long ...
-  delay_after_s: 0.0            # ... from this device time on
-  stuck_encoder_after_s: .inf   # arm encoder freezes from this time on
-  bus_off_after_s: .inf         # board stops sending and receiving from this time on
+  drop_probability: 0.01
+  corrupt_probability: 0.01
