@@ -8,6 +8,9 @@ STAMP := $(VENV)/.installed
 OUT := out
 PYTEST_ARGS ?=
 BENCH_PEER_ARGS ?=
+# A package index to take torch's CPU build from where pip finds none (PyPI's default is the CUDA
+# build): make venv TORCH_INDEX=https://download.pytorch.org/whl/cpu
+TORCH_INDEX ?=
 
 .PHONY: venv run test test-realtime bench bench-peer clean
 
@@ -22,7 +25,7 @@ $(STAMP): pyproject.toml $(CONSTRAINTS)
 	  echo "creating $(VENV) with $$py ($$($$py --version))"; \
 	  $$py -m venv $(VENV); \
 	fi
-	$(PIP) install -c $(CONSTRAINTS) torch==2.13.0 "ros-jazzy-rclpy[fastrtps]" ros-jazzy-common-interfaces
+	$(PIP) install -c $(CONSTRAINTS) $(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX)) torch==2.13.0 "ros-jazzy-rclpy[fastrtps]" ros-jazzy-common-interfaces
 	$(PIP) install -c $(CONSTRAINTS) -e ".[test]"
 	@# editable installs skip data-files (pypa/setuptools#3399): the ament index entry, package.xml,
 	@# node parameters and lib/rl_hil/<node> launchers are copied into the venv prefix here

@@ -42,7 +42,6 @@ command gate's and the HAL's).
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import time
@@ -60,7 +59,6 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from rl_hil import __version__
 from rl_hil.config.checks import ConfigError
 from rl_hil.config.parameters import from_values
 from rl_hil.hal.device import CanConfig, Device, DeviceConfig, create_device
@@ -79,6 +77,7 @@ from rl_hil.safety.command_auth import read_key_file
 from rl_hil.safety.command_gate import CommandGate, CommandGateConfig
 from rl_hil.wire.protocol import VOLTAGE_LIMIT_V
 from rl_hil_nodes import nogil_publish
+from rl_hil_nodes.command_line import parse_node_command_line
 from rl_hil_nodes.direct_subscription import DirectSubscription
 from rl_hil_nodes.messages import (
     ARM_JOINT,
@@ -517,19 +516,6 @@ class PlantNode(LifecycleNode):
         return msg
 
 
-def _parse_command_line(argv: list[str]) -> None:
-    """``--help`` and ``--version`` (outside ``--ros-args``) answer without starting ROS."""
-    from rclpy.utilities import remove_ros_args
-
-    parser = argparse.ArgumentParser(
-        prog=NODE_NAME,
-        description="rl_hil plant node (lifecycle): the QUBE behind the HAL, joint_states out, voltage_command in. "
-        "ROS arguments follow --ros-args (e.g. --params-file config/plant_node.yaml, -p backend:=slcan).",
-    )
-    parser.add_argument("--version", action="version", version=f"rl_hil {__version__} {NODE_NAME}")
-    parser.parse_args(remove_ros_args(args=argv)[1:])
-
-
 def main(args: list[str] | None = None) -> int:
     """``rl-hil-plant-node [--version] [--ros-args ...]``; ``args`` is a full argv (default sys.argv).
 
@@ -537,7 +523,12 @@ def main(args: list[str] | None = None) -> int:
     closed (0 V, amplifier off) whatever state the node is in.
     """
     argv = list(sys.argv if args is None else args)
-    _parse_command_line(argv)
+    parse_node_command_line(
+        argv,
+        NODE_NAME,
+        "rl_hil plant node (lifecycle): the QUBE behind the HAL, joint_states out, voltage_command in.",
+        "rl-hil-plant-node --ros-args --params-file config/plant_node.yaml -p backend:=slcan -p slcan_port:=/dev/ttyACM0",
+    )
     # A busy pure-Python thread otherwise holds the GIL for 5 ms, far beyond a 1 kHz period.
     sys.setswitchinterval(0.0005)
     # Before rclpy.init: every thread made from here on (DDS's receivers, the device thread) starts

@@ -61,6 +61,7 @@ from rl_hil.runtime.policy_runtime import PolicyRuntime
 from rl_hil.runtime.policy_step import policy_step
 from rl_hil.safety.command_auth import FLAG_CUTOFF, CommandSigner, read_key_file, unsigned_tag
 from rl_hil.safety.cutoffs import Decision, SafetyLimits, SafetyMonitor, check_saturation, cutoff_code
+from rl_hil_nodes.command_line import parse_node_command_line
 from rl_hil_nodes.messages import (
     DIAGNOSTICS_TOPIC,
     JOINT_NAMES,
@@ -415,6 +416,13 @@ def main(args: list[str] | None = None) -> int:
 
 
 def _run(args: list[str] | None) -> int:
+    args = list(sys.argv if args is None else args)
+    parse_node_command_line(
+        args,
+        NODE_NAME,
+        "rl_hil policy node (lifecycle): joint_states in, the exported actor behind the safety cutoffs, voltage_command out.",
+        "rl-hil-policy-node --ros-args --params-file config/policy_node.yaml -p policy_file:=models/ddpg_qube/policy.npz",
+    )
     # A busy pure-Python thread otherwise holds the GIL for 5 ms, far beyond a 1 kHz period.
     sys.setswitchinterval(0.0005)
     # Before rclpy.init, as in the plant node: every thread made from here on starts with

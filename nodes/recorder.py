@@ -50,6 +50,7 @@ from rl_hil.bag import RecordLimiter, SplitBagWriter, TopicSpec, TopicSpecError,
 from rl_hil.bag.limits import RecordLimitOptions
 from rl_hil.config.parameters import from_values
 from rl_hil.loop.node_parameters import RECORDER_PARAMETERS, RecorderOptions
+from rl_hil_nodes.command_line import parse_node_command_line
 from rl_hil_nodes.messages import (
     DIAGNOSTICS_TOPIC,
     JOINT_STATES_TOPIC,
@@ -313,6 +314,13 @@ def _drain(executor, node: RecorderNode) -> None:
 
 def main(args: list[str] | None = None) -> int:
     """Entry point (``rl-hil-recorder``); returns the exit status: 0 after a clean stop, 2 on bad parameters."""
+    args = list(sys.argv if args is None else args)
+    parse_node_command_line(
+        args,
+        NODE_NAME,
+        "rl_hil recorder: the loop's topics into a rosbag2 (MCAP) bag, flushed every 0.5 s, closed on SIGINT/SIGTERM.",
+        "rl-hil-recorder --ros-args --params-file config/recorder.yaml -p bag_path:=out/run1/bag",
+    )
     stop = threading.Event()
     # Our own handlers instead of rclpy's: rclpy's shut the context down at once, which would drop
     # what is still queued; here a signal only ends the spin loop and the bag is closed after it.

@@ -159,3 +159,14 @@ def test_launchers_are_posix_shell_scripts_that_exec(node):
     text = (SOURCE_ROOT / "resource/lib" / node).read_text()
     assert text.startswith("#!/bin/sh\n") and "exec " in text
     assert os.access(SOURCE_ROOT / "resource/lib" / node, os.X_OK)
+
+
+@pytest.mark.parametrize("node", ["plant_node", "policy_node", "recorder"])
+def test_a_node_answers_help_without_starting_and_refuses_an_unknown_option(node: str, tmp_path) -> None:
+    """``--help`` prints an example and exits 0 before ROS starts (no bag, no node); a typo exits 2."""
+    command = [sys.executable, "-m", f"rl_hil_nodes.{node}"]
+    shown = subprocess.run([*command, "--help"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert shown.returncode == 0 and "example:" in shown.stdout and "--ros-args" in shown.stdout
+    refused = subprocess.run([*command, "--bogus"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert refused.returncode == 2 and "unrecognized arguments: --bogus" in refused.stderr
+    assert list(tmp_path.iterdir()) == []  # the recorder made no bags/ folder
