@@ -42,10 +42,8 @@ command gate's and the HAL's).
 
 from __future__ import annotations
 
-import math
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -60,22 +58,20 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from rl_hil.config.checks import ConfigError
-from rl_hil.config.parameters import from_values
-from rl_hil.hal.device import CanConfig, Device, DeviceConfig, create_device
+from rl_hil.hal.device import Device
 from rl_hil.hal.errors import HalError
 from rl_hil.hal.sample import DeviceSample
-from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS
 from rl_hil.loop.command_intake import CommandIntake
 from rl_hil.loop.command_log import CommandLog
 from rl_hil.loop.device_session import enable_fresh, open_checked, wait_for_port_file
-from rl_hil.loop.node_parameters import PLANT_BACKENDS, PLANT_NODE_PARAMETERS, PlantNodeOptions
+from rl_hil.loop.node_parameters import PLANT_NODE_PARAMETERS, PlantNodeOptions
 from rl_hil.loop.plant_health import PlantStatus, describe_error, plant_health, plant_status, prefixed
 from rl_hil.loop.plant_loop import PlantLoop
+from rl_hil.loop.plant_settings import PlantSettings, settings_from_parameters
 from rl_hil.loop.realtime import freeze_heap, request_realtime
 from rl_hil.loop.startup_timing import StartupTimeline
 from rl_hil.safety.command_auth import read_key_file
-from rl_hil.safety.command_gate import CommandGate, CommandGateConfig
-from rl_hil.wire.protocol import VOLTAGE_LIMIT_V
+from rl_hil.safety.command_gate import CommandGate
 from rl_hil_nodes import nogil_publish
 from rl_hil_nodes.command_line import parse_node_command_line
 from rl_hil_nodes.direct_subscription import DirectSubscription
@@ -95,95 +91,8 @@ from rl_hil_nodes.parameters import values as parameter_values
 from rl_hil_nodes.spinning import spin_until, wait_for_matches
 
 NODE_NAME = "plant_node"
-BACKENDS = PLANT_BACKENDS
 SUPERVISE_PERIOD_S = 0.05
 """How often the executor looks for a fault to act on and for a status change to report [s]."""
-
-
-@dataclass(frozen=True)
-class PlantSettings:
-    """The checked parameters: what configure opens and how the loop runs."""
-
-    device: DeviceConfig
-    gate: CommandGateConfig
-    control_rate_hz: float
-    joint_names: tuple[str, str]
-    hardware_id: str
-    open_timeout_s: float
-    diagnostics_period_s: float
-    slcan_port_file: str = ""
-    command_log_file: str = ""
-    command_key_file: str = ""
-
-    @property
-    def period_s(self) -> float:
-        return 1.0 / self.control_rate_hz
-
-
-def settings_from_parameters(values: dict[str, Any], slcan_port: str = "") -> PlantSettings:
-    """Check the parameter values and build the device and gate configurations. Raises ConfigError
-    naming the parameter. For backend slcan the port is ``slcan_port`` (the argument: what the
-    caller read from ``slcan_port_file``), else the parameter ``slcan_port``."""
-    backend = values["backend"]
-    if backend not in BACKENDS:
-        raise ConfigError(f"parameter backend must be one of {BACKENDS}, got {backend!r}")
-    names = tuple(values["joint_names"])
-    if len(names) != 2 or not all(isinstance(n, str) and n for n in names) or names[0] == names[1]:
-        raise ConfigError(f"parameter joint_names must be two distinct names [arm, pendulum], got {list(names)!r}")
-    rate = float(values["control_rate_hz"])
-    common = {
-        "voltage_limit_v": values["voltage_limit_v"],
-        "read_timeout_s": values["read_timeout_s"],
-        "max_sample_age_s": values["max_sample_age_s"],
-    }
-    if not values["voltage_limit_v"] > 0.0:
-        raise ConfigError(f"parameter voltage_limit_v must be > 0 V, got {values['voltage_limit_v']!r}")
-    try:
-        if backend == "sim":
-            state = list(values["sim_initial_state"])
-            if len(state) != 4 or not all(math.isfinite(x) for x in state):
-                raise ConfigError(f"parameter sim_initial_state must be 4 finite numbers, got {state!r}")
-            sim = {
-                "step_s": 1.0 / rate,
-                "state_rate_hz": rate,
-                "initial_state": tuple(state),
-                "profile": values["sim_profile"],
-                "voltage_limit_v": VOLTAGE_LIMIT_V,
-                "real_style": {"enabled": bool(values["sim_real_style"])},
-            }
-            device = DeviceConfig(backend="sim", sim=sim, **common)
-            hardware_id = "sim"
-        elif backend == "can":
-            can = CanConfig(interface=values["can_interface"], channel=values["can_channel"])
-            device = DeviceConfig(backend="can", can=can, **common)
-            hardware_id = f"can:{can.interface}:{can.channel}"
-        else:
-            port = slcan_port or values["slcan_port"]
-            if not port and not values["slcan_port_file"]:
-                raise ConfigError("backend slcan needs parameter slcan_port or slcan_port_file")
-            # Until the port file appears the port is unknown; the other checks still run now.
-            port = port or "(from slcan_port_file)"
-            can = CanConfig(interface="slcan", channel=port, options=dict(SLCAN_BUS_KWARGS))
-            device = DeviceConfig(backend="can", can=can, **common)
-            hardware_id = f"slcan:{port}"
-        # The sim backend checks its plant options when made, not when opened.
-        if backend == "sim":
-            create_device(device)
-        gate = from_values(CommandGateConfig, values)
-    except ConfigError as error:
-        raise ConfigError(f"bad parameters for backend {backend}: {error}") from None
-    return PlantSettings(
-        device=device,
-        gate=gate,
-        control_rate_hz=rate,
-        joint_names=names,  # type: ignore[arg-type]
-        hardware_id=hardware_id,
-        open_timeout_s=float(values["device_open_timeout_s"]),
-        diagnostics_period_s=float(values["diagnostics_period_s"]),
-        slcan_port_file=values["slcan_port_file"] if backend == "slcan" else "",
-        command_log_file=str(values.get("command_log_file", "")),
-        command_key_file=str(values.get("command_key_file", "")),
-    )
 
 
 EXECUTOR_PRIORITY = 16

@@ -227,7 +227,10 @@ def test_commands_answering_the_latest_sample_are_applied_on_the_device(harness)
     h.wait_samples(10)
     counts = gate_counts(h)
     assert counts["accepted"] >= 5 and counts["rejected"] == 0
-    assert board(h).amplifier_on and h.node.commands_written >= counts["accepted"]
+    # The gate counts a command when it accepts it; the device thread counts it when the write
+    # returns, a moment later: every accepted command is written, the last one just after.
+    wait_for(lambda: h.node.commands_written >= counts["accepted"], 1.0, "the accepted commands to be written")
+    assert board(h).amplifier_on
 
 
 @pytest.mark.parametrize(
