@@ -111,10 +111,12 @@ class RunPaths:
 
     @property
     def key_file(self) -> Path:
+        """The run's command key (mode 0600), written before any node starts, deleted at the report."""
         return self.run_dir / "command.key"
 
     @property
     def device_yaml(self) -> Path:
+        """The board's configuration (``VirtualQubeConfig`` fields) the board process is started with."""
         return self.run_dir / "device.yaml"
 
     @property
@@ -124,6 +126,7 @@ class RunPaths:
 
     @property
     def bag(self) -> Path:
+        """The recorder's rosbag2 bag of the run."""
         return self.run_dir / "bag"
 
 

@@ -41,8 +41,11 @@ class CommandIntake:
         self.pre_enable_stamp_ns = -1
         """Stamp [ns] of the joint state published just before enable: an answer to it is ignored."""
         self.received = 0
+        """Command messages taken from the subscription, whatever became of them."""
         self.ignored_inactive = 0
+        """Commands that arrived while the plant was not active (dropped before the gate)."""
         self.unauthenticated = 0
+        """Commands whose proof of sender failed (since the last configure); never reach the gate."""
 
     def configure(self, key: bytes | None) -> None:
         """A device just opened with the command key ``key`` (None: take unsigned commands). The
