@@ -53,6 +53,7 @@ import numpy as np
 from rl_hil.config.checks import ConfigError, from_mapping, require_int, require_non_negative, require_positive
 from rl_hil.envs.normalization import MinMax
 from rl_hil.envs.observation import ObservationSpec
+from rl_hil.envs.render import MOTOR_FRAME_PX, MotorDrawing, Picture, check_render_mode, render_metadata
 from rl_hil.envs.signals import ReferenceConfig, build_reference
 from rl_hil.plants.dc_motor import DCMotorParameters, DCMotorPlant
 
@@ -218,13 +219,18 @@ scales; the action a ↦ MinMax(V_min, V_max)(a) volts."""
 class _MotorEnv(gym.Env):
     """Shared machinery of both motor tasks: plant, reference, noise, reward, episode bookkeeping."""
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: dict[str, Any] = render_metadata(MotorEnvConfig.sample_time_s)
+    """Class-level for gymnasium's registry; an instance's ``render_fps`` is 1 / its ``sample_time_s``."""
     default_config = staticmethod(dqn_default_config)
 
     def __init__(self, config: MotorEnvConfig | dict[str, Any] | None = None, render_mode: str | None = None):
-        if render_mode is not None:
-            raise ValueError("motor envs do not render; plot with rl_hil.evaluation.response instead")
+        self.render_mode = check_render_mode(type(self).__name__, render_mode)
         self.config = from_mapping(MotorEnvConfig, config, self.default_config())
+        self.metadata = {**self.metadata, **render_metadata(self.config.sample_time_s)}
+        self._drawing: MotorDrawing | None = None  # made at the first frame (rl_hil.envs.render)
+        # What the picture shows: the rotor angle integrated from the speed [rad], speed and
+        # reference [rad/s], the voltage applied over the last step [V].
+        self._shown = (0.0, 0.0, 0.0, 0.0)
         self.plant = DCMotorPlant(self.config.motor, self.config.sample_time_s)
         self._weights = self.config.reward
         self._reference_values: list[float] = []
@@ -252,6 +258,9 @@ class _MotorEnv(gym.Env):
         self._step = 0
         self._speed_prev = speed0
         r0 = self._reference_values[0]
+        self._shown = (0.0, speed0, r0, 0.0)
+        if self.render_mode == "human":
+            self.render()
         return self._observation(speed0, r0, 0.0, 0.0), {"speed_rad_s": speed0, "reference_rad_s": r0}
 
     def step(self, action: Any):
@@ -267,6 +276,7 @@ class _MotorEnv(gym.Env):
         reference = self._reference_values[self._step]
         speed_rate = (speed - self._speed_prev) / ts
         reference_rate = (reference - self._reference_values[self._step - 1]) / ts
+        self._shown = (self._shown[0] + 0.5 * (speed + self._speed_prev) * ts, speed, reference, voltage)
         self._speed_prev = speed
         error = reference - speed
         error_rate = reference_rate - speed_rate
@@ -280,7 +290,28 @@ class _MotorEnv(gym.Env):
             "cost": float(motor_cost(error, error_rate, voltage, self._weights)),
             "action_out_of_band": out_of_band,
         }
+        if self.render_mode == "human":
+            self.render()
         return self._observation(speed, reference, speed_rate, reference_rate), reward, terminated, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        """The picture of the current state (:mod:`rl_hil.envs.render`): an RGB uint8 (300, 600, 3)
+        array under ``"rgb_array"``; drawn in a window under ``"human"`` (None); None without a mode."""
+        if self.render_mode is None:
+            return None
+        if self._drawing is None:
+            picture = Picture(self.render_mode, *MOTOR_FRAME_PX)
+            self._drawing = MotorDrawing(picture, self.config.motor.max_speed_rad_s)
+        self._drawing.draw(*self._shown)
+        if self.render_mode == "rgb_array":
+            return self._drawing.picture.frame()
+        self._drawing.picture.show()
+        return None
+
+    def close(self) -> None:
+        if self._drawing is not None:
+            self._drawing.picture.close()
+            self._drawing = None
 
 
 class DCMotorDQNEnv(_MotorEnv):

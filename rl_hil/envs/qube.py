@@ -82,6 +82,14 @@ from rl_hil.config.checks import (
 )
 from rl_hil.envs.normalization import MinMax
 from rl_hil.envs.observation import JOINT_STATE, ObservationSpec
+from rl_hil.envs.render import (
+    QUBE_FRAME_PX,
+    VECTOR_RENDER_MODES,
+    Picture,
+    QubeDrawing,
+    check_render_mode,
+    render_metadata,
+)
 from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone
 from rl_hil.plants.qube import (
     ARM_TRAVEL_DEG,
@@ -365,12 +373,15 @@ class QubeSwingUpEnv(gym.Env):
     observation_spec = QUBE_OBSERVATION
     observation_names = QUBE_OBSERVATION.names
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: dict[str, Any] = render_metadata(QubeEnvConfig.sample_time_s)
+    """Class-level for gymnasium's registry; an instance's ``render_fps`` is 1 / its ``sample_time_s``."""
 
     def __init__(self, config: QubeEnvConfig | dict[str, Any] | None = None, render_mode: str | None = None):
-        if render_mode is not None:
-            raise ValueError("QubeSwingUpEnv does not render; plot with rl_hil.evaluation.response instead")
+        self.render_mode = check_render_mode(type(self).__name__, render_mode)
         self.config = from_mapping(QubeEnvConfig, config)
+        self.metadata = {**self.metadata, **render_metadata(self.config.sample_time_s)}
+        self._drawing: QubeDrawing | None = None  # made at the first frame (rl_hil.envs.render)
+        self._voltage_v = 0.0  # the voltage applied over the last step, for the picture
         self.params = self.config.parameters
         self.action_space, self.observation_space = _action_spaces()
         self.action_map = QUBE_OBSERVATION.action_map(self.config)
@@ -399,6 +410,9 @@ class QubeSwingUpEnv(gym.Env):
         self._step = 0
         if self._actuator is not None:
             self._actuator.reset()
+        self._voltage_v = 0.0
+        if self.render_mode == "human":
+            self.render()
         return qube_observation(*state, cfg.observation), {"state": np.array(state)}
 
     def step(self, action: Any):
@@ -428,7 +442,28 @@ class QubeSwingUpEnv(gym.Env):
             "cost": float(qube_cost(th, al, td, ad, voltage, cfg.reward)),
             "action_out_of_band": out_of_band,
         }
+        self._voltage_v = voltage
+        if self.render_mode == "human":
+            self.render()
         return qube_observation(th, al, td, ad, cfg.observation), reward, terminated, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        """The picture of the current state (:mod:`rl_hil.envs.render`): an RGB uint8 (400, 800, 3)
+        array under ``"rgb_array"``; drawn in a window under ``"human"`` (None); None without a mode."""
+        if self.render_mode is None:
+            return None
+        if self._drawing is None:
+            self._drawing = QubeDrawing(Picture(self.render_mode, *QUBE_FRAME_PX), self.params)
+        self._drawing.draw(self.state, self._voltage_v)
+        if self.render_mode == "rgb_array":
+            return self._drawing.picture.frame()
+        self._drawing.picture.show()
+        return None
+
+    def close(self) -> None:
+        if self._drawing is not None:
+            self._drawing.picture.close()
+            self._drawing = None
 
 
 class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
@@ -436,16 +471,29 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
 
     Sub-envs that end are reset in the same step (``autoreset_mode`` SAME_STEP): the returned
     observation is the new episode's first, and ``info["final_obs"]`` holds the last one.
+
+    ``render_mode`` is ``None`` or ``"rgb_array"`` (no ``"human"``: a window per sub-env is not a
+    picture anyone watches); ``render()`` then returns a tuple of ``num_envs`` frames, each the
+    :class:`QubeSwingUpEnv` picture of one sub-env, drawn one after another on one figure.
     """
 
-    metadata: dict[str, Any] = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+    metadata: dict[str, Any] = {
+        "autoreset_mode": gym.vector.AutoresetMode.SAME_STEP,
+        **render_metadata(QubeEnvConfig.sample_time_s, VECTOR_RENDER_MODES),
+    }
     observation_spec = QUBE_OBSERVATION
 
-    def __init__(self, num_envs: int, config: QubeEnvConfig | dict[str, Any] | None = None):
+    def __init__(
+        self, num_envs: int, config: QubeEnvConfig | dict[str, Any] | None = None, render_mode: str | None = None
+    ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        self.render_mode = check_render_mode(type(self).__name__, render_mode, VECTOR_RENDER_MODES)
         self.num_envs = num_envs
         self.config = from_mapping(QubeEnvConfig, config)
+        self.metadata = {**self.metadata, **render_metadata(self.config.sample_time_s, VECTOR_RENDER_MODES)}
+        self._drawing: QubeDrawing | None = None
+        self._voltage_v = np.zeros(num_envs)
         self.params = self.config.parameters
         self.single_action_space, self.single_observation_space = _action_spaces()
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
@@ -475,6 +523,7 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
         self.steps[:] = 0
         if self._actuator is not None:
             self._actuator.reset()
+        self._voltage_v = np.zeros(self.num_envs)
         return self._observe(self.state), {}
 
     def step(self, actions: np.ndarray):
@@ -493,6 +542,7 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
         else:
             self.state = np.stack(self._actuator.advance(tuple(self.state), voltage, np.sin, np.cos))
         self.steps += 1
+        self._voltage_v = voltage
         th, al, td, ad = self.state
         reward = qube_reward(th, al, td, ad, voltage, cfg.reward)
         if cfg.terminate_on_safety_limits:
@@ -512,4 +562,22 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
             if self._actuator is not None:
                 self._actuator.reset(done)
             obs[done] = self._observe(self.state[:, done])
+            self._voltage_v = np.where(done, 0.0, voltage)
         return obs, reward, terminated, truncated, info
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """One RGB uint8 (400, 800, 3) frame per sub-env under ``"rgb_array"``; None without a mode."""
+        if self.render_mode is None:
+            return None
+        if self._drawing is None:
+            self._drawing = QubeDrawing(Picture(self.render_mode, *QUBE_FRAME_PX), self.params)
+        frames = []
+        for i in range(self.num_envs):
+            self._drawing.draw(self.state[:, i], float(self._voltage_v[i]))
+            frames.append(self._drawing.picture.frame())
+        return tuple(frames)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        if self._drawing is not None:
+            self._drawing.picture.close()
+            self._drawing = None
