@@ -151,9 +151,9 @@ def test_config_mapping_overrides_only_the_named_fields() -> None:
 
 
 @pytest.mark.parametrize("cls", [DCMotorDQNEnv, DCMotorTrackingEnv, QubeSwingUpEnv])
-def test_render_mode_is_refused(cls: type) -> None:
-    with pytest.raises(ValueError, match="render"):
-        cls(render_mode="human")
+def test_unknown_render_mode_is_refused(cls: type) -> None:
+    with pytest.raises(ValueError, match="render_mode must be one of None, 'rgb_array', 'human'"):
+        cls(render_mode="ansi")
 
 
 # --- observations and actions ----------------------------------------------------------------------
