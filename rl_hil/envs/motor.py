@@ -2,6 +2,8 @@
 
 Both envs step :class:`rl_hil.plants.dc_motor.DCMotorPlant` at Ts = 0.01 s with the voltage held
 over the sample (ZOH) and follow a reference from :mod:`rl_hil.envs.signals`.
+``render_mode`` None, ``"rgb_array"`` or ``"human"``: the rotor disc and the speed against the
+reference (:mod:`rl_hil.envs.render`), at ``render_fps`` = 1 / Ts.
 
 ``rl_hil/DCMotorDQN-v0`` (tutorial §4)
 | obs | signal             | unit  | range          |
@@ -303,10 +305,7 @@ class _MotorEnv(gym.Env):
             picture = Picture(self.render_mode, *MOTOR_FRAME_PX)
             self._drawing = MotorDrawing(picture, self.config.motor.max_speed_rad_s)
         self._drawing.draw(*self._shown)
-        if self.render_mode == "rgb_array":
-            return self._drawing.picture.frame()
-        self._drawing.picture.show()
-        return None
+        return self._drawing.picture.present()
 
     def close(self) -> None:
         if self._drawing is not None:

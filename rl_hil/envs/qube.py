@@ -4,6 +4,10 @@
 at Ts = 0.01 s with 10 RK4 sub-steps, the voltage held over the period. ``QubeSwingUpVectorEnv``
 steps a batch of them together with numpy arrays, same code.
 
+``render_mode`` None, ``"rgb_array"`` or ``"human"`` (the vector env: None or ``"rgb_array"``): the
+arm and pendulum from above and from the side with the applied voltage, drawn by
+:mod:`rl_hil.envs.render` at ``render_fps`` = 1 / Ts; rendering never changes stepping.
+
 Observation (6 signals, float32, every entry in [−1, 1])
 | obs | signal           | why                                                                  |
 | --- | ---------------- | -------------------------------------------------------------------- |
@@ -455,10 +459,7 @@ class QubeSwingUpEnv(gym.Env):
         if self._drawing is None:
             self._drawing = QubeDrawing(Picture(self.render_mode, *QUBE_FRAME_PX), self.params)
         self._drawing.draw(self.state, self._voltage_v)
-        if self.render_mode == "rgb_array":
-            return self._drawing.picture.frame()
-        self._drawing.picture.show()
-        return None
+        return self._drawing.picture.present()
 
     def close(self) -> None:
         if self._drawing is not None:

@@ -94,6 +94,7 @@ class Picture:
         from matplotlib.figure import Figure
 
         size = (width_px / _DPI, height_px / _DPI)
+        self.render_mode = render_mode
         self._window = render_mode == "human" and _backend_is_interactive()
         self._animated: list[Any] = []
         self._background: Any = None
@@ -126,6 +127,14 @@ class Picture:
             for artist in self._animated:
                 self.figure.draw_artist(artist)
         return np.array(canvas.buffer_rgba())[..., :3]
+
+    def present(self) -> np.ndarray | None:
+        """What an env's ``render()`` returns: :meth:`frame` under ``"rgb_array"``; under ``"human"``
+        the figure is shown (:meth:`show`) and None returned."""
+        if self.render_mode == "rgb_array":
+            return self.frame()
+        self.show()
+        return None
 
     def show(self) -> None:
         """Draw the figure; in a window, let the GUI show it."""
