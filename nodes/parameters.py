@@ -8,6 +8,7 @@ out-of-range ``--ros-args -p`` or ``ros2 param set`` at the edge, and the datacl
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Iterable
 from typing import Any
@@ -34,12 +35,17 @@ def descriptor(parameter: Parameter) -> ParameterDescriptor:
     kwargs: dict[str, Any] = {"type": kind, "description": parameter.description + unit}
     scalar = item or parameter.type
     if parameter.low is not None or parameter.high is not None:
+        # rclpy's ranges are closed: an open low end is the next value above it, and an open side
+        # reaches inf only where the declaration takes inf.
+        unbounded = math.inf if parameter.allow_inf else sys.float_info.max
         if scalar is float:
-            low = -sys.float_info.max if parameter.low is None else float(parameter.low)
-            high = sys.float_info.max if parameter.high is None else float(parameter.high)
+            low = -unbounded if parameter.low is None else float(parameter.low)
+            if parameter.low_open and parameter.low is not None:
+                low = math.nextafter(low, math.inf)
+            high = unbounded if parameter.high is None else float(parameter.high)
             kwargs["floating_point_range"] = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
         elif scalar is int:
-            low = -(2**63) if parameter.low is None else int(parameter.low)
+            low = -(2**63) if parameter.low is None else int(parameter.low) + int(parameter.low_open)
             high = 2**63 - 1 if parameter.high is None else int(parameter.high)
             kwargs["integer_range"] = [IntegerRange(from_value=low, to_value=high, step=1)]
     if parameter.choices:

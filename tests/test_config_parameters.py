@@ -155,3 +155,21 @@ def test_sections_are_the_nested_dataclass_fields_and_not_parameters():
     assert sections(Timing) == {"limits": Limits}
     assert sections(Limits) == {}
     assert [p.name for p in declared(Timing)] == ["rate_hz", "after_s", "gain", "times_s"]
+
+
+def test_a_node_descriptor_carries_the_declared_range_open_ends_included():
+    """rclpy's ranges are closed: (0, 10] becomes [the next float above 0, 10], and a side that takes
+    inf reaches inf, so rclpy refuses at the edge what the dataclass would refuse at configure."""
+    import math
+
+    from rl_hil.config.parameters import Parameter
+    from rl_hil_nodes.parameters import descriptor
+
+    closed = descriptor(Parameter("gap_s", 0.05, "gap", unit="s", low=0.001, high=10.0)).floating_point_range[0]
+    assert (closed.from_value, closed.to_value) == (0.001, 10.0)
+    opened = descriptor(Parameter("rate_hz", 100.0, "rate", low=0.0, high=10.0, low_open=True)).floating_point_range[0]
+    assert 0.0 < opened.from_value < 1e-300 and opened.to_value == 10.0
+    forever = descriptor(Parameter("after_s", math.inf, "from", low=0.0, allow_inf=True)).floating_point_range[0]
+    assert forever.to_value == math.inf
+    count = descriptor(Parameter("count", 3, "count", low=0, high=5, low_open=True)).integer_range[0]
+    assert (count.from_value, count.to_value) == (1, 5)

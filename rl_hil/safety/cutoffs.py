@@ -58,6 +58,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from functools import cached_property
 
 from rl_hil.config.checks import ConfigError
 from rl_hil.config.parameters import check_range, parameter
@@ -140,9 +141,9 @@ class SafetyLimits:
                 f"SafetyLimits.hard_deadline_s ({self.hard_deadline_s} s) must be >= deadline_s ({self.deadline_s} s)"
             )
 
-    @property
+    @cached_property
     def arm_limit_rad(self) -> float:
-        """|θ| beyond this cuts off [rad] (``arm_limit_deg`` in radians)."""
+        """|θ| beyond this cuts off [rad] (``arm_limit_deg`` in radians; computed once, not per sample)."""
         return math.radians(self.arm_limit_deg)
 
 
