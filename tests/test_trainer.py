@@ -197,6 +197,14 @@ def test_resume_cuts_a_log_that_ran_ahead_of_its_checkpoint(tmp_path):
     assert len((tmp_path / "episodes.csv").read_text().splitlines()) == 5
 
 
+def test_a_new_run_into_a_used_directory_replaces_its_log(tmp_path):
+    train(tiny(tmp_path, episodes=3), tmp_path)
+    _, result = train(tiny(tmp_path, episodes=2), tmp_path)  # not resumed: a run of its own
+    episodes = [json.loads(line)["episode"] for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    assert episodes == [1, 2] and result.episodes == 2
+    assert len((tmp_path / "episodes.csv").read_text().splitlines()) == 3
+
+
 def test_agent_sample_time_must_match_the_env(tmp_path):
     from rl_hil.config.checks import ConfigError
 

@@ -235,6 +235,7 @@ class Trainer:
         self.total_steps = 0
         self.wall_offset_s = 0.0
         self._interrupt = False
+        self._resumed = False
         self._last_evaluation: float | None = None
         self.last_trials: dict[str, Any] | None = None
         """The last SwingUpSuccesses evaluation's figures (rl_hil.evaluation.swingup_trials.TrialReport.summary)."""
@@ -261,11 +262,16 @@ class Trainer:
         # The log may run ahead of the checkpoint (full checkpoints come every few episodes): cut it back.
         self.manager.load_existing()
         self.manager.rewrite(self.manager.records[: self.episode])
+        self._resumed = True
 
     def run(self, on_episode: Callable[[EpisodeRecord], None] | None = None) -> TrainResult:
         """Train until a stop criterion, MaxEpisodes, max_wall_time_s or Ctrl-C; subnormal floats flushed meanwhile."""
         from rl_hil.agents.base import flush_denormal
 
+        if not self._resumed:
+            # A new run into a directory that holds an earlier run's log replaces that log: appended
+            # to it, the episodes of two runs would read as one (episode numbers restarting at 1).
+            self.manager.rewrite([])
         with flush_denormal():
             if self.vectorized:
                 from rl_hil.training.vector_training import run_vector
