@@ -667,6 +667,39 @@ def test_qube_exploring_rates_draw_the_pendulum_rate_as_well_and_nothing_else_ch
         QubeSwingUpEnv({"exploring_rate_rad_s": -1.0})
 
 
+def test_qube_exploring_arm_starts_draw_the_arm_angle_and_rate_after_the_pendulum() -> None:
+    arm, arm_rate = 2.0, 5.0
+    config = {"exploring_starts": True, "exploring_rate_rad_s": 30.0}
+    pendulum_only = QubeSwingUpEnv(config)
+    with_arm = QubeSwingUpEnv({**config, "exploring_arm_rad": arm, "exploring_arm_rate_rad_s": arm_rate})
+    starts = []
+    for seed in range(200):
+        _, a = pendulum_only.reset(seed=seed)
+        _, b = with_arm.reset(seed=seed)
+        np.testing.assert_array_equal(b["state"][[1, 3]], a["state"][[1, 3]])  # α, α̇: the same draws
+        starts.append(b["state"])
+    theta, theta_dot = np.array(starts)[:, 0], np.array(starts)[:, 2]
+    assert np.all(np.abs(theta) <= arm) and theta.std() > arm / 3
+    assert np.all(np.abs(theta_dot) <= arm_rate) and theta_dot.std() > arm_rate / 3
+    vec_config = {**config, "exploring_arm_rad": arm, "exploring_arm_rate_rad_s": arm_rate}
+    vec = QubeSwingUpVectorEnv(num_envs=500, config=vec_config)
+    plain = QubeSwingUpVectorEnv(num_envs=500, config=config)
+    vec.reset(seed=4)
+    plain.reset(seed=4)
+    np.testing.assert_array_equal(vec.state[[1, 3]], plain.state[[1, 3]])
+    assert np.all(np.abs(vec.state[0]) <= arm) and vec.state[0].std() > arm / 3
+    assert np.all(np.abs(vec.state[2]) <= arm_rate) and vec.state[2].std() > arm_rate / 3
+    # without exploring starts the options draw nothing: the hanging start of every run
+    np.testing.assert_array_equal(
+        QubeSwingUpEnv({"exploring_arm_rad": arm, "exploring_arm_rate_rad_s": arm_rate}).reset(seed=1)[1]["state"],
+        QubeSwingUpEnv().reset(seed=1)[1]["state"],
+    )
+    with pytest.raises(ConfigError, match="exploring_arm_rate_rad_s"):
+        QubeSwingUpEnv({"exploring_arm_rate_rad_s": -1.0})
+    with pytest.raises(ConfigError, match="below the arm limit"):  # a start beyond the limit is a run already over
+        QubeSwingUpEnv({"exploring_arm_rad": 2.7})
+
+
 # --- vector env ------------------------------------------------------------------------------------
 
 

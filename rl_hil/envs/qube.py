@@ -316,12 +316,18 @@ class QubeSwingUpEnv(gym.Env):
             noise = self.np_random.uniform(-cfg.initial_noise, cfg.initial_noise, size=4)
             alpha = cfg.initial_alpha_rad + float(noise[1])
             alpha_dot = float(noise[3])
+            theta, theta_dot = float(noise[0]), float(noise[2])
             if cfg.exploring_starts:  # drawn after the noise, so runs without it draw what they always drew
                 alpha = float(self.np_random.uniform(-math.pi, math.pi))
                 if cfg.exploring_rate_rad_s > 0.0:
                     rate = cfg.exploring_rate_rad_s
                     alpha_dot = float(self.np_random.uniform(-rate, rate))
-            state = (float(noise[0]), alpha, float(noise[2]), alpha_dot)
+                if cfg.exploring_arm_rad > 0.0:
+                    theta = float(self.np_random.uniform(-cfg.exploring_arm_rad, cfg.exploring_arm_rad))
+                if cfg.exploring_arm_rate_rad_s > 0.0:
+                    rate = cfg.exploring_arm_rate_rad_s
+                    theta_dot = float(self.np_random.uniform(-rate, rate))
+            state = (theta, alpha, theta_dot, alpha_dot)
         self.state = state  # type: ignore[assignment]
         self._step = 0
         if self._actuator is not None:
@@ -445,6 +451,11 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
             if cfg.exploring_rate_rad_s > 0.0:
                 rate = cfg.exploring_rate_rad_s
                 states[3] = self._rng.uniform(-rate, rate, size=count)
+            if cfg.exploring_arm_rad > 0.0:
+                states[0] = self._rng.uniform(-cfg.exploring_arm_rad, cfg.exploring_arm_rad, size=count)
+            if cfg.exploring_arm_rate_rad_s > 0.0:
+                rate = cfg.exploring_arm_rate_rad_s
+                states[2] = self._rng.uniform(-rate, rate, size=count)
         return states
 
     def _observe(self, state: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:

@@ -94,6 +94,14 @@ class QubeEnvConfig:
     """With ``exploring_starts``: α̇ drawn uniformly from ±this [rad/s] as well (0: ±``initial_noise``
     as without), so training also starts on the fast swings a swing-up passes through, not only
     from rest; drawn after α, so a config without it draws what it always drew."""
+    exploring_arm_rad: float = 0.0
+    """With ``exploring_starts``: θ drawn uniformly from ±this [rad] as well (0: ±``initial_noise``), so
+    training also starts with the arm out towards its travel limit and learns to bring it back (from
+    θ ≈ 0 alone a 5 s episode never meets the slow drift that ends a 20 s balance at the limit);
+    below ``reward.arm_limit_rad``. Drawn after α̇, so a config without it draws what it always drew."""
+    exploring_arm_rate_rad_s: float = 0.0
+    """With ``exploring_starts``: θ̇ drawn uniformly from ±this [rad/s] as well (0: ±``initial_noise``),
+    drawn after θ."""
     actuator_noise_std_v: float = 0.0
     transport_delay_s: float = 0.0
     """Delay from a command to its effect on the plant [s], a whole number of sub-steps
@@ -143,7 +151,7 @@ class QubeEnvConfig:
         require_finite(self, "initial_alpha_rad")
         require_non_negative(
             self, "initial_noise", "actuator_noise_std_v", "transport_delay_s", "dead_zone_v", "coulomb_friction_nm",
-            "exploring_rate_rad_s",
+            "exploring_rate_rad_s", "exploring_arm_rad", "exploring_arm_rate_rad_s",
         )  # fmt: skip
         substep_s = self.sample_time_s / self.substeps
         if abs(self.transport_delay_s / substep_s - round(self.transport_delay_s / substep_s)) > 1e-6:
@@ -161,6 +169,11 @@ class QubeEnvConfig:
         ):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"QubeEnvConfig.{name} must be a {cls.__name__}")
+        if self.exploring_arm_rad >= self.reward.arm_limit_rad:
+            raise ConfigError(
+                f"QubeEnvConfig.exploring_arm_rad ({self.exploring_arm_rad!r}) must be below the arm limit "
+                f"reward.arm_limit_rad ({self.reward.arm_limit_rad:.4g} rad): a start beyond it is a run already over"
+            )
         if self.randomization.transport_delay_s is not None:
             delay_grid(self.randomization.transport_delay_s, substep_s)  # raises if no whole sub-step is in it
 
