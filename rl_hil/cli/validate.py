@@ -100,8 +100,13 @@ def run_policy(path: Path, out: Path, upright_within_s: float) -> int:
             policy, env_id = numpy_policy, numpy_policy.env_id
             env_config = dict(numpy_policy.metadata.get("env_config") or {})
         else:
+            import torch
+
             from rl_hil.training.deploy import agent_from_checkpoint, greedy_policy
 
+            # One thread, as the trainer runs: for a network this small threads only add hand-offs, and
+            # with the cores busy each 4x64 layer took 6 ms (1,000x its idle time) waiting for them.
+            torch.set_num_threads(1)
             agent, config, _, _ = agent_from_checkpoint(path)
             policy, env_id, env_config = greedy_policy(agent), config.env_id, dict(config.env_config)
     except (ValueError, OSError) as error:
