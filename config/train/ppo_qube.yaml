@@ -9,8 +9,11 @@ env_config:
   plant: tutorial
   # Training aids, off in evaluation and validation (which start hanging, run 20 s and never end early):
   exploring_starts: true       # episodes start with the pendulum at any angle (the critic meets upright states at once)
+  exploring_rate_rad_s: 30.0   # ... and any rate within +-30 rad/s (2 omega_p ~ 21 rad/s swings through upright): the states a swing-up passes through
   episode_steps: 500           # 5 s training episodes: more starts per env step
-  reward: {energy: 0.5, alpha: 0.1}   # + q_E e² (the pendulum's energy error: a dense signal towards the swing-up), q_alpha 10x (a balance held near alpha = 0, not anywhere in the 10 deg band)
+  reward: {energy: 2.0, alpha: 0.1, theta: 0.003}   # + q_E e² (the pendulum's energy error: a dense signal towards the swing-up);
+                               # q_alpha 10x (a balance held near alpha = 0, not anywhere in the 10 deg band); q_theta 3x (a balance
+                               # that holds the arm: at 1e-3 a policy balanced while the arm drifted round, past 150 deg after 5 s)
   terminate_on_safety_limits: true   # the rig's isDone: the arm beyond 150 deg ends the episode (-100), so the
                                       # policy learns to stay inside it (sin/cos theta cannot tell theta from theta - 360 deg)
 agent: ppo
