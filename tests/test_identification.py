@@ -35,10 +35,12 @@ from rl_hil.sim2real.identification import (
 REAL_STYLE = RealStyleConfig(enabled=True)  # courseware plant, 2 mN·m friction, 0.3 V dead zone, 0.5-count noise, 20 ms
 FAST = IdentificationOptions(
     delay_steps=(0, 1, 2, 3), refine_delay=False, start_profiles=("tutorial",),
-    max_windows=100, screening_windows=30, search_windows=40, screening_evaluations=25, max_evaluations=40,
+    max_windows=100, screening_windows=30, search_windows=40, screening_evaluations=15, max_evaluations=40,
 )  # fmt: skip
-"""Fewer windows, delays and starts than the defaults, to keep the tests short: every fit starts from the
-tutorial profile, also the one of the courseware-based board (the harder start)."""
+"""Fewer windows, delays, starts and evaluations than the defaults, to keep the tests short: every fit
+starts from the tutorial profile, also the one of the courseware-based board (the harder start). The
+screening fits stop after 15 evaluations: enough to tell the right delay from the others, and the final
+fit takes it from there (with 25 the fitted values were the same within 0.1 %)."""
 HALF_PERIOD = RealStyleConfig(enabled=True, transport_delay_s=0.015)
 """A delay between two whole periods: only the sub-step search finds it."""
 
@@ -49,23 +51,20 @@ def _per_gravity(params: QubeParameters) -> dict[str, float]:
     return {name: getattr(k, name) / k.gravity_torque for name in k._fields}
 
 
+def _log_explored_runs(path: Path, real_style: RealStyleConfig) -> Path:
+    """One minute of explored runs on a board (6 episodes of 10 s, exploration σ = 1 V) into ``path``."""
+    lockstep_bag(
+        path, episodes=6, episode_s=10.0, seed=3, exploration_std_v=1.0, device=VirtualQubeConfig(real_style=real_style)
+    )
+    return path
+
+
 @pytest.fixture(scope="module")
 def logged(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """One minute of explored runs on each board (6 episodes of 10 s, exploration σ = 1 V)."""
+    """The logs of the real-style and the plain board, shared by the module's fits."""
     root = tmp_path_factory.mktemp("identify")
-    bags = {}
-    for name, real_style in (("real_style", REAL_STYLE), ("plain", RealStyleConfig()), ("half_period", HALF_PERIOD)):
-        path = root / name
-        lockstep_bag(
-            path,
-            episodes=6,
-            episode_s=10.0,
-            seed=3,
-            exploration_std_v=1.0,
-            device=VirtualQubeConfig(real_style=real_style),
-        )
-        bags[name] = path
-    return bags
+    return {name: _log_explored_runs(root / name, real_style) for name, real_style in
+            (("real_style", REAL_STYLE), ("plain", RealStyleConfig()))}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -74,8 +73,8 @@ def fits(logged: dict[str, Path]) -> dict[str, Identification]:
 
 
 @pytest.mark.slow  # its own 15 ms board's logs and fit (~40 s): out of make test, run with RUN_SLOW=1
-def test_the_sub_step_delay_search_finds_a_delay_between_whole_periods(logged: dict[str, Path]) -> None:
-    dataset, _ = build_dataset([logged["half_period"]], POLICY)
+def test_the_sub_step_delay_search_finds_a_delay_between_whole_periods(tmp_path: Path) -> None:
+    dataset, _ = build_dataset([_log_explored_runs(tmp_path / "half_period", HALF_PERIOD)], POLICY)
     options = dataclasses.replace(FAST, refine_delay=True, delay_steps=(1, 2))
     result = identify_dataset(dataset, options)
     assert result.transport_delay_s == pytest.approx(HALF_PERIOD.transport_delay_s, abs=1.01e-3)
