@@ -124,8 +124,9 @@ def test_alpha_zero_is_behaviour_cloning(tmp_path):
     data.actions = np.clip(0.5 * data.observations[:, 2:3], -1, 1).astype(
         np.float32
     )  # a simple, learnable logged policy
+    # 150 updates take the actions' mean gap from 1.02 to 0.02 (600 took it to 0.005).
     result = finetune(
-        SAVED_AGENT, data, tmp_path, {"alpha": 0.0, "updates": 600, "policy_delay": 1, "actor_learn_rate": 1e-3}
+        SAVED_AGENT, data, tmp_path, {"alpha": 0.0, "updates": 150, "policy_delay": 1, "actor_learn_rate": 1e-3}
     )
     gap = result.summary["action_gap_to_logged"]["mean"]
     policy = load_policy(result.export)
