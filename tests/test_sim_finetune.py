@@ -3,6 +3,7 @@ the replay memory, errors. Short runs (a few 50-step episodes); the full loop is
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from types import SimpleNamespace
@@ -161,10 +162,12 @@ def test_rl_hil_finetune_runs_either_method_on_a_bag(tmp_path, monkeypatch, caps
     monkeypatch.setattr(rl_hil.sim2real.identification, "identify_dataset", lambda dataset, options=None: Fit())
     _scripted_evaluations(monkeypatch, [1.0, 2.0])
     out = tmp_path / "sim"
-    argv = ["finetune", str(SAVED_AGENT), str(bag), "--method", "identified-sim", "--sim-episodes", "1"]
+    argv = ["finetune", str(SAVED_AGENT), str(bag), "--method", "identified-sim", "--sim-episodes", "1",
+            "--sim-episode-steps", "50"]  # fmt: skip
     assert main([*argv, "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "delay 20 ms" in printed and "kept the agent of episode 61" in printed
     assert load_policy(out / "policy.npz").metadata["env_config_resolved"]["transport_delay_s"] == 0.02
+    assert json.loads((out / "finetune_report.json").read_text())["env_steps"] == 50
     assert main([*argv, "--sim-exploration-std", "-1", "--out", str(tmp_path / "bad")]) == 2
     assert "exploration_std" in capsys.readouterr().err and not (tmp_path / "bad").exists()

@@ -38,6 +38,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--sim-episodes", type=int, default=60, help="identified-sim: training episodes")
     parser.add_argument(
+        "--sim-episode-steps",
+        type=int,
+        metavar="N",
+        help="identified-sim: steps per training episode (default SimFinetuneOptions.episode_steps: 10 s at 100 Hz)",
+    )
+    parser.add_argument(
         "--sim-exploration-std", type=float, default=0.3, help="identified-sim: exploration noise std at the start"
     )
 
@@ -62,8 +68,9 @@ def _finetune(args: argparse.Namespace) -> Any:
     from rl_hil.training.deploy import export_checkpoint
 
     # Both option sets are checked before the (slow) dataset is built, whichever method runs.
+    steps = {} if args.sim_episode_steps is None else {"episode_steps": args.sim_episode_steps}
     sim_options = SimFinetuneOptions(
-        episodes=args.sim_episodes, exploration_std=args.sim_exploration_std, seed=args.seed
+        episodes=args.sim_episodes, exploration_std=args.sim_exploration_std, seed=args.seed, **steps
     )
     options = FinetuneOptions(
         alpha=args.alpha,
