@@ -13,6 +13,7 @@ import yaml
 
 from rl_hil.agents.export import load_policy
 from rl_hil.cli import main
+from rl_hil.cli.validate import policy_target
 from rl_hil.training.config import train_config_from_mapping
 from rl_hil.training.deploy import agent_from_checkpoint, export_checkpoint
 from rl_hil.training.trainer import Trainer, load_checkpoint
@@ -54,6 +55,13 @@ def parameters(agent):
     return [p.detach().clone() for net in agent.networks.values() for p in net.parameters()]
 
 
+@pytest.fixture(scope="module")
+def ddpg_run(tmp_path_factory):
+    """(trainer, result) of tiny()'s DDPG run of 4 episodes, trained once for the tests that only read it."""
+    out = tmp_path_factory.mktemp("ddpg_run")
+    return train(tiny(out), out)
+
+
 @pytest.mark.parametrize("agent", ["ddpg", "dqn"])
 def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, agent):
     torch.set_num_threads(1)
@@ -70,8 +78,9 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, agent):
     assert log_a == log_b
 
 
-def test_checkpoint_holds_what_resume_and_deploy_need(tmp_path):
-    _, result = train(tiny(tmp_path), tmp_path)
+def test_checkpoint_holds_what_resume_and_deploy_need(ddpg_run):
+    _, result = ddpg_run
+    out = result.checkpoint.parent
     payload = load_checkpoint(result.checkpoint)
     assert payload["env_id"] == "rl_hil/QubeSwingUp-v0" and payload["episode"] == 4
     assert {"rl_hil", "torch", "numpy", "gymnasium", "python", "cpu", "cpu_capability", "mkl_cbwr"} <= set(
@@ -79,8 +88,8 @@ def test_checkpoint_holds_what_resume_and_deploy_need(tmp_path):
     )
     assert payload["versions"]["cpu"] and payload["versions"]["cpu_capability"]
     assert payload["agent_state"]["buffer"] is not None and payload["config"]["seed"] == 5
-    assert (tmp_path / "training.png").stat().st_size > 5_000
-    assert len((tmp_path / "episodes.csv").read_text().splitlines()) == 5
+    assert (out / "training.png").stat().st_size > 5_000
+    assert len((out / "episodes.csv").read_text().splitlines()) == 5
 
 
 def test_stop_criterion_ends_training(tmp_path):
@@ -168,20 +177,29 @@ def test_the_options_mapping_table_in_docs_is_current():
     assert options_table() in doc
 
 
-def test_cli_validate_runs_a_policy_and_its_baseline_on_every_scenario(tmp_path, capsys):
-    _, result = train(tiny(tmp_path, episodes=2), tmp_path)
-    export_checkpoint(result.checkpoint, tmp_path / "policy.npz")
-    for source in (tmp_path / "policy.npz", result.checkpoint):
-        out = tmp_path / f"sim_{source.suffix[1:]}"
-        assert main(["validate", str(source), "--out", str(out)]) == 0
-        rows = json.loads((out / "sim.json").read_text())["rows"]
-        scenarios = {r["scenario"] for r in rows}
-        assert scenarios == {"nominal", "randomized starts", "courseware profile", "actuator noise 0.2 V"}
-        assert {(r["scenario"], r["controller"]) for r in rows} == {
-            (s, c) for s in scenarios for c in ("policy", "baseline")
-        }
-        assert all("successes" in r for r in rows) and (out / "sim_nominal.png").exists()
-    assert main(["validate", str(tmp_path / "missing.npz")]) == 2
+def test_cli_validate_runs_a_policy_and_its_baseline_on_every_scenario(ddpg_run, tmp_path, capsys):
+    _, result = ddpg_run
+    export = export_checkpoint(result.checkpoint, tmp_path / "policy.npz")
+    out = tmp_path / "sim"
+    assert main(["validate", str(result.checkpoint), "--out", str(out)]) == 0
+    document = json.loads((out / "sim.json").read_text())
+    assert document["policy"] == str(result.checkpoint) and document["env_id"] == "rl_hil/QubeSwingUp-v0"
+    rows = document["rows"]
+    scenarios = {r["scenario"] for r in rows}
+    assert scenarios == {"nominal", "randomized starts", "courseware profile", "actuator noise 0.2 V"}
+    assert {(r["scenario"], r["controller"]) for r in rows} == {
+        (s, c) for s in scenarios for c in ("policy", "baseline")
+    }
+    assert all("successes" in r for r in rows) and (out / "sim_nominal.png").exists()
+    # The export is validated as the same policy on the same env: what validate runs of either file.
+    from_checkpoint, from_export = policy_target(result.checkpoint), policy_target(export)
+    assert from_export[1:] == from_checkpoint[1:] == ("rl_hil/QubeSwingUp-v0", {"episode_steps": 40})
+    observations = np.random.default_rng(0).uniform(-1, 1, (20, 6)).astype(np.float32)
+    for obs in observations:
+        np.testing.assert_allclose(from_export[0](obs), from_checkpoint[0](obs), atol=1e-5)
+    for missing in ("missing.npz", "missing.pt"):  # each suffix's loader, through the command
+        assert main(["validate", str(tmp_path / missing)]) == 2
+        assert "rl-hil validate: " in capsys.readouterr().err
 
 
 def test_resume_cuts_a_log_that_ran_ahead_of_its_checkpoint(tmp_path):
@@ -206,8 +224,8 @@ def test_agent_sample_time_must_match_the_env(tmp_path):
         Trainer(train_config_from_mapping(raw), raw, tmp_path, progress=False)
 
 
-def test_export_carries_what_a_policy_node_checks(tmp_path):
-    _, result = train(tiny(tmp_path, episodes=1), tmp_path)
+def test_export_carries_what_a_policy_node_checks(ddpg_run, tmp_path):
+    _, result = ddpg_run
     meta = load_policy(export_checkpoint(result.checkpoint, tmp_path / "p.npz")).metadata
     assert meta["observation_function"] == "rl_hil.envs.qube:qube_observation"
     resolved = meta["env_config_resolved"]
@@ -222,9 +240,8 @@ def with_evaluator(raw, **evaluator):
     return {**raw, "evaluator": {"EvaluationFrequency": 2, "NumEpisodes": 3, "RandomSeeds": 50, **evaluator}}
 
 
-def test_evaluator_runs_greedy_episodes_without_changing_training(tmp_path):
-    torch.set_num_threads(1)
-    plain, _ = train(tiny(tmp_path / "a", episodes=4), tmp_path / "a")
+def test_evaluator_runs_greedy_episodes_without_changing_training(ddpg_run, tmp_path):
+    plain, _ = ddpg_run  # the same config without the evaluator
     raw = with_evaluator(tiny(tmp_path / "b", episodes=4), EvaluationStatisticType="MinEpisodeReward",
                          max_steps_per_episode=25, env_config={"initial_noise": 0.3})  # fmt: skip
     evaluated, result = train(raw, tmp_path / "b")

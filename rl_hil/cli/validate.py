@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -87,23 +87,28 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def policy_target(path: Path) -> tuple[Callable[[Any], Any], str, dict[str, Any]]:
+    """What ``rl-hil validate PATH`` runs: (policy, env id, env config) of an export (``.npz``: the
+    numpy policy and its metadata) or a checkpoint (any other suffix: its agent's greedy actions and
+    its training config). Raises ValueError or OSError when the file does not load."""
+    if path.suffix == ".npz":
+        from rl_hil.agents.export import load_policy
+
+        numpy_policy = load_policy(path)
+        return numpy_policy, numpy_policy.env_id, dict(numpy_policy.metadata.get("env_config") or {})
+    from rl_hil.training.deploy import agent_from_checkpoint, greedy_policy
+
+    agent, config, _, _ = agent_from_checkpoint(path)
+    return greedy_policy(agent), config.env_id, dict(config.env_config)
+
+
 def run_policy(path: Path, out: Path, upright_within_s: float) -> int:
     """Every scenario for the policy and its baseline: a table, ``sim.json`` and a figure per scenario."""
     from rl_hil.evaluation.compare import format_rows, validate_policy
     from rl_hil.evaluation.response import write_metrics_json
 
     try:
-        if path.suffix == ".npz":
-            from rl_hil.agents.export import load_policy
-
-            numpy_policy = load_policy(path)
-            policy, env_id = numpy_policy, numpy_policy.env_id
-            env_config = dict(numpy_policy.metadata.get("env_config") or {})
-        else:
-            from rl_hil.training.deploy import agent_from_checkpoint, greedy_policy
-
-            agent, config, _, _ = agent_from_checkpoint(path)
-            policy, env_id, env_config = greedy_policy(agent), config.env_id, dict(config.env_config)
+        policy, env_id, env_config = policy_target(path)
     except (ValueError, OSError) as error:
         return fail("validate", error)
     rows = validate_policy(policy, env_id, env_config, out, upright_within_s)
