@@ -344,9 +344,10 @@ def test_warm_up_actions_are_uniform_over_the_action_space(kind):
 # --- learning on N envs ---------------------------------------------------------------------------
 
 BALANCE = {"initial_alpha_rad": 0.0, "initial_noise": 0.1, "episode_steps": 200}
-VECTOR_STEPS = 1000  # of 8 envs: 8000 env steps, 3504 updates (18 s on this 2-core machine, 32 s while it is shared)
+VECTOR_STEPS = 700  # of 8 envs: 5600 env steps, 2304 updates (about 9 s of CPU on this 2-core machine)
 # The untrained actor scores about 10 (the pendulum falls within half a second); this run reaches
-# about 100 with seed 0 (and 200, upright throughout, with seed 1).
+# about 150 with seed 0 (200 is upright throughout). Seeds 0-7 all gained 52-282 (τ 0.01 needed
+# 1000 steps for as much: the faster-following targets learn the balance in fewer updates).
 LEARNED_MARGIN = 40.0
 
 
@@ -369,7 +370,7 @@ def test_ddpg_on_8_qube_envs_learns_to_balance():
         "SampleTime": 0.01,
         "DiscountFactor": 0.95,
         "MiniBatchSize": 64,
-        "TargetSmoothFactor": 0.01,
+        "TargetSmoothFactor": 0.1,
         "warmup_steps": 1000,
         "gradient_steps_per_env_step": 0.5,
         "NoiseOptions": {"MeanAttractionConstant": 5.0, "StandardDeviation": 0.3},
