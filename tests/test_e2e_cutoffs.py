@@ -369,9 +369,10 @@ def test_arm_limit_cuts_off_within_two_periods_and_holds(start_run):
 
 
 def test_voltage_band_cuts_off_within_two_periods_and_holds(start_run):
-    # The swing-up's first pushes ask for 11.92-11.96 V: the band trips within the first few samples
-    # (measured: the 1st to the 4th), so the motor gets at most a few commands of voltage first.
-    run = start_run(171, **TOLERANT, policy_node={**RELAXED, "voltage_band_v": 11.95})
+    # The shipped swing-up's first pushes ask for about 11.9 V (its tanh output never quite reaches
+    # 12 V): a band of 11.5 V trips within the first few samples, so the motor gets at most a few
+    # commands of voltage first. (At 11.95 V the band was tuned to an earlier agent's 11.92-11.96 V.)
+    run = start_run(171, **TOLERANT, policy_node={**RELAXED, "voltage_band_v": 11.5})
     run.wait_for(lambda: "voltage_band" in run.cutoff_stamps, "the voltage-band cutoff")
     run.watch(OBSERVE_S)
     record = run.stop()
