@@ -286,6 +286,19 @@ def test_evaluation_statistic_stops_and_saves_only_when_an_evaluation_ran(tmp_pa
     assert sorted(p.name for p in (tmp_path / "savedAgents").iterdir()) == ["agent_episode_3.pt"]
 
 
+@pytest.mark.parametrize(("num_environments", "episodes", "every_steps", "evaluated"), [
+    (1, 8, 100, [3, 5, 8]),  # 40-step episodes end at 120, 200, 320: the first ends past 100, 200, 300
+    (4, 16, 300, [8, 16]),  # four episodes end together every 160 steps: at 320 and 640, once per round
+])  # fmt: skip
+def test_evaluation_every_steps_counts_env_steps_not_episodes(tmp_path, num_environments, episodes, every_steps,
+                                                              evaluated):  # fmt: skip
+    raw = with_evaluator(tiny(tmp_path, episodes=episodes, num_environments=num_environments),
+                         EvaluationFrequency=1, evaluation_every_steps=every_steps, NumEpisodes=1,
+                         max_steps_per_episode=5)  # fmt: skip
+    _, result = train(raw, tmp_path)
+    assert [r.episode for r in result.records if r.EvaluationStatistic is not None] == evaluated
+
+
 @pytest.mark.parametrize("num_environments", [1, 3])
 def test_max_wall_time_stops_at_the_first_episode_end_past_it(tmp_path, num_environments):
     """The single-env loop and the vector loop stop on wall time, checked when an episode ends; the

@@ -117,7 +117,7 @@ SWING_UP_ENV_ID = "rl_hil/QubeSwingUp-v0"
 class EvaluatorOptions:
     """``rlEvaluator``: greedy evaluation episodes during training.
 
-    Every ``EvaluationFrequency`` training episodes the trainer runs ``NumEpisodes`` episodes of the
+    Every ``EvaluationFrequency`` training episodes (or ``evaluation_every_steps`` env steps) the trainer runs ``NumEpisodes`` episodes of the
     greedy policy (no exploration noise, nothing stored, no update) with env seeds ``RandomSeeds``,
     ``RandomSeeds + 1``, …, and reduces their rewards to the EvaluationStatistic that the
     ``EvaluationStatistic`` criteria of the training options compare. The rl_hil fields let the
@@ -125,6 +125,13 @@ class EvaluatorOptions:
     """
 
     evaluation_frequency: int = option(100, toolbox="EvaluationFrequency", doc="training episodes between evaluations")
+    evaluation_every_steps: int | None = option(
+        None,
+        toolbox=None,
+        doc="rl_hil: env steps (of all environments together) between evaluations, at the first episode end "
+        "past each multiple; replaces EvaluationFrequency when set (with N environments and episodes that "
+        "end early, an episode count evaluates far more often than its steps suggest)",
+    )
     num_episodes: int = option(10, toolbox="NumEpisodes", doc="greedy episodes per evaluation")
     evaluation_statistic_type: str = option(
         "MeanEpisodeReward",
@@ -148,6 +155,8 @@ class EvaluatorOptions:
 
     def __post_init__(self) -> None:
         require_int(self, "evaluation_frequency", minimum=1)
+        if self.evaluation_every_steps is not None:
+            require_int(self, "evaluation_every_steps", minimum=1)
         require_int(self, "num_episodes", minimum=1)
         require_int(self, "random_seeds", minimum=0)
         if self.max_steps_per_episode is not None:

@@ -233,6 +233,7 @@ class Trainer:
         )
         self.episode = 0
         self.total_steps = 0
+        self._evaluated_at_steps = 0  # env steps at the last evaluation (evaluation_every_steps counts from it)
         self.wall_offset_s = 0.0
         self._interrupt = False
         self._resumed = False
@@ -258,6 +259,7 @@ class Trainer:
             self.agent.buffer.clear()
         self.episode = int(payload["episode"])
         self.total_steps = int(payload["total_steps"])
+        self._evaluated_at_steps = self.total_steps
         self.wall_offset_s = float(payload["wall_time_s"])
         # The log may run ahead of the checkpoint (full checkpoints come every few episodes): cut it back.
         self.manager.load_existing()
@@ -441,13 +443,21 @@ class Trainer:
         self.manager.draw()
 
     def _evaluation_due(self) -> bool:
-        return self.evaluator is not None and self.episode % self.evaluator.evaluation_frequency == 0
+        """At an episode end: the evaluator's EvaluationFrequency-th episode, or the first end past a
+        multiple of its evaluation_every_steps."""
+        if self.evaluator is None:
+            return False
+        every_steps = self.evaluator.evaluation_every_steps
+        if every_steps is None:
+            return self.episode % self.evaluator.evaluation_frequency == 0
+        return self.total_steps // every_steps > self._evaluated_at_steps // every_steps
 
     def evaluate(self) -> float:
         """The evaluator's greedy episodes (rlEvaluator): no noise, nothing stored, no update, and no
         draw from the agent's generators, so training continues exactly as without them."""
         ev, agent, env = self.evaluator, self.agent, self.eval_env
         assert ev is not None and env is not None
+        self._evaluated_at_steps = self.total_steps
         if ev.evaluation_statistic_type == "SwingUpSuccesses":
             from rl_hil.evaluation.swingup_trials import swingup_trials
 
