@@ -3,7 +3,8 @@ ours against stable-baselines3's, and our PPO's learning throughput at N = 1, 16
 
     python bench/peer_rl.py [--agents A ...] [--profiles P ...] [--seeds S ...] [--budget-s S]
                             [--eval-every-s S] [--throughput | --no-throughput] [--throughput-steps N]
-                            [--throughput-n N ...] [--sb3-denormals flushed|kept] [--json PATH]
+                            [--throughput-n N ...] [--sb3-denormals flushed|kept] [--rows-from JSON ...]
+                            [--json PATH]
 
 Success (issue 20): from each start hanging of the PPO recipe's evaluator (20 starts, seeds 1000–1019,
 20 s episodes), the greedy policy has the pendulum upright (|α| < 10°) within 2.5 s on the tutorial
@@ -51,6 +52,10 @@ so every update learns from the same 16,384 experiences; no evaluator) trains fo
 ``--throughput-steps`` env steps (default 200,000; runs stop at an episode end, so at N = 256 it is
 256,000) in a fresh subprocess per N: env steps/s from the start to the last episode end, against
 the numpy ``QubeSwingUpVectorEnv`` alone at the same N stepping random actions, and their ratio.
+
+``--rows-from`` adds the runs of earlier JSON of this bench to the table and the ratio (each marked
+with its file and time): e.g. SB3's 20-minute runs kept while our recipe is run again. Their success
+test must be this code's.
 
 The JSON is written before the exit code: 1 if a decided target fails, 0 otherwise.
 """
@@ -260,11 +265,13 @@ def run_table(rows: Sequence[dict[str, Any]]) -> str:
         "eval wall s",
         "evaluations",
         "load 1m",
+        "from",
     ]
     body = [
         [
             r["agent"], r["profile"], str(r["seed"]), r["status"], f"{r['env_steps']:,}", f"{r['train_wall_s']:,.1f}",
             f"{r['eval_wall_s']:,.1f}", str(len(r["evaluations"])), "/".join(f"{x:.1f}" for x in r["loadavg_1min"]),
+            Path(r["from_json"]).name if "from_json" in r else "this run",
         ]
         for r in rows
     ]  # fmt: skip
@@ -320,6 +327,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="environment counts of the throughput section (default 1 16 64 256)")  # fmt: skip
     p.add_argument("--sb3-denormals", choices=("flushed", "kept"), default="flushed",
                    help="SB3 with the subnormal flush our trainer sets (default) or as it ships")  # fmt: skip
+    p.add_argument("--rows-from", type=Path, nargs="+", default=[], metavar="JSON",
+                   help="JSON of earlier runs of this bench: their runs join this one's table (a run this one "
+                   "makes, same agent, profile and seed, replaces theirs); their success tests must be this one's")  # fmt: skip
     p.add_argument("--json", type=Path, default=DEFAULT_JSON, help=f"JSON output (default {DEFAULT_JSON})")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     p.add_argument("--worker-out", type=Path, help=argparse.SUPPRESS)
@@ -340,15 +350,36 @@ def peer_machine_info() -> dict[str, Any]:
                         stable_baselines3=sb3_version)  # fmt: skip
 
 
+def earlier_rows(paths: Sequence[Path], replaced: set[tuple[str, str, int]]) -> list[dict[str, Any]]:
+    """The runs of earlier JSON of this bench, each marked with its file, less those in ``replaced``
+    ((agent, profile, seed) that this run makes). A file whose success test for a profile differs from
+    this code's (another recipe evaluator, other starts or deadline) is refused: its times would not
+    be times to the same success."""
+    rows = []
+    for path in paths:
+        payload = json.loads(path.read_text())
+        if payload.get("benchmark") != "rl_hil peer_rl":
+            raise SystemExit(f"{path}: not the JSON of bench/peer_rl.py")
+        tests = payload["settings"]["success_tests"]
+        for r in payload["rows"]:
+            ours = json.loads(json.dumps(plain_json(dataclasses.asdict(SuccessTest.of_recipe(r["profile"])))))
+            if tests[r["profile"]] != ours:
+                raise SystemExit(f"{path}: its {r['profile']} success test {tests[r['profile']]} is not this one's")
+            if (r["agent"], r["profile"], r["seed"]) not in replaced:
+                rows.append({**r, "from_json": str(path), "time_utc": payload["time_utc"]})
+    return rows
+
+
 def success_section(args: argparse.Namespace) -> dict[str, Any]:
     print(f"time to success: budget {args.budget_s:g} s per run, success test every {args.eval_every_s:g} s of "
           f"training, seeds {args.seeds}, one subprocess per run, one at a time, 1 torch thread")  # fmt: skip
-    rows = []
-    for spec in run_specs(args):
+    specs = run_specs(args)
+    rows = earlier_rows(args.rows_from, {(s.agent, s.profile, s.seed) for s in specs})
+    for spec in specs:
         print(f"running {spec.agent} on {spec.profile}, seed {spec.seed} ...", flush=True)
         rows.append(run_in_subprocess("agent", dataclasses.asdict(spec)))
     summary = summarize(rows)
-    ratios = [wall_ratio(summary, profile) for profile in args.profiles]
+    ratios = [wall_ratio(summary, profile) for profile in dict.fromkeys(r["profile"] for r in rows)]
     checks = targets(ratios)
     print()
     print(success_table(summary))
@@ -395,6 +426,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "success_tests": {p: dataclasses.asdict(SuccessTest.of_recipe(p)) for p in args.profiles},
         "sb3_ppo": sb3_ppo_settings(PPO_CONFIG), "sb3_off_policy": derive_settings(DDPG_CONFIG).summary(),
         "throughput_steps": args.throughput_steps, "throughput_n": args.throughput_n,
+        "rows_from": [str(p) for p in args.rows_from],
     }  # fmt: skip
     payload = {
         "benchmark": "rl_hil peer_rl",

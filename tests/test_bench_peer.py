@@ -103,6 +103,29 @@ def test_command_line_defaults_and_subsets(peer):
             peer.parse_args(bad)
 
 
+def test_rows_from_earlier_json_join_the_table_unless_replaced_or_of_another_test(peer, tmp_path):
+    import dataclasses
+    import json
+
+    tests = {p: dataclasses.asdict(peer.SuccessTest.of_recipe(p)) for p in ("tutorial", "courseware")}
+    earlier = {"benchmark": "rl_hil peer_rl", "time_utc": "2026-12-24T23:00:00Z",
+               "settings": {"success_tests": tests},
+               "rows": [row("sb3-sac", profile="courseware"), row("ours-ppo", profile="courseware", wall=900.0)]}  # fmt: skip
+    path = tmp_path / "earlier.json"
+    path.write_text(json.dumps(earlier))
+    (kept,) = peer.earlier_rows([path], replaced={("ours-ppo", "courseware", 0)})
+    assert kept["agent"] == "sb3-sac" and kept["from_json"] == str(path) and kept["time_utc"] == earlier["time_utc"]
+    assert len(peer.earlier_rows([path], replaced=set())) == 2
+    tests["courseware"]["upright_within_s"] = 9.0  # another deadline: not times to the same success
+    path.write_text(json.dumps(earlier))
+    with pytest.raises(SystemExit, match="success test"):
+        peer.earlier_rows([path], replaced=set())
+    path.write_text(json.dumps({"benchmark": "rl_hil something else"}))
+    with pytest.raises(SystemExit, match="not the JSON"):
+        peer.earlier_rows([path], replaced=set())
+    assert peer.parse_args(["--rows-from", str(path)]).rows_from == [path]
+
+
 def test_throughput_table_shows_both_rates_and_their_ratio(peer):
     rows = [{"num_environments": 16, "experience_horizon": 1024, "learning_env_steps": 200_000,
              "learning_steps_s": 3000.0, "env_alone": {"steps_s": 6000.0}}]  # fmt: skip
