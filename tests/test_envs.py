@@ -700,6 +700,30 @@ def test_qube_exploring_arm_starts_draw_the_arm_angle_and_rate_after_the_pendulu
         QubeSwingUpEnv({"exploring_arm_rad": 2.7})
 
 
+def test_qube_exploring_fraction_starts_the_other_episodes_hanging() -> None:
+    config = {"exploring_starts": True, "exploring_rate_rad_s": 30.0}
+    noise = QubeSwingUpEnv().config.initial_noise
+    single = np.array([QubeSwingUpEnv({**config, "exploring_fraction": 0.25}).reset(seed=seed)[1]["state"]
+                       for seed in range(400)])  # fmt: skip
+    vec = QubeSwingUpVectorEnv(num_envs=400, config={**config, "exploring_fraction": 0.25})
+    vec.reset(seed=3)
+    for states in (single, vec.state.T):
+        hanging = np.all(np.abs(states - [0.0, math.pi, 0.0, 0.0]) <= noise, axis=1)
+        assert 0.65 < hanging.mean() < 0.85  # three quarters start as evaluation does
+        assert np.abs(states[~hanging, 3]).max() > 20.0  # the others explore, at the fast rates
+    # 1 (the default) draws nothing more: the exploring run of a config without the option
+    vec_all = QubeSwingUpVectorEnv(num_envs=400, config={**config, "exploring_fraction": 1.0})
+    plain = QubeSwingUpVectorEnv(num_envs=400, config=config)
+    vec_all.reset(seed=3)
+    plain.reset(seed=3)
+    np.testing.assert_array_equal(vec_all.state, plain.state)
+    np.testing.assert_array_equal(QubeSwingUpEnv({**config, "exploring_fraction": 1.0}).reset(seed=2)[1]["state"],
+                                  QubeSwingUpEnv(config).reset(seed=2)[1]["state"])  # fmt: skip
+    for bad in (-0.1, 1.5, "half"):
+        with pytest.raises(ConfigError, match="exploring_fraction"):
+            QubeSwingUpEnv({**config, "exploring_fraction": bad})
+
+
 # --- vector env ------------------------------------------------------------------------------------
 
 

@@ -317,7 +317,10 @@ class QubeSwingUpEnv(gym.Env):
             alpha = cfg.initial_alpha_rad + float(noise[1])
             alpha_dot = float(noise[3])
             theta, theta_dot = float(noise[0]), float(noise[2])
-            if cfg.exploring_starts:  # drawn after the noise, so runs without it draw what they always drew
+            exploring = cfg.exploring_starts and (
+                cfg.exploring_fraction >= 1.0 or float(self.np_random.uniform()) < cfg.exploring_fraction
+            )
+            if exploring:  # drawn after the noise, so runs without it draw what they always drew
                 alpha = float(self.np_random.uniform(-math.pi, math.pi))
                 if cfg.exploring_rate_rad_s > 0.0:
                     rate = cfg.exploring_rate_rad_s
@@ -446,16 +449,21 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
         cfg = self.config
         states = self._rng.uniform(-cfg.initial_noise, cfg.initial_noise, size=(4, count))
         states[1] += cfg.initial_alpha_rad
-        if cfg.exploring_starts:
-            states[1] = self._rng.uniform(-math.pi, math.pi, size=count)
-            if cfg.exploring_rate_rad_s > 0.0:
-                rate = cfg.exploring_rate_rad_s
-                states[3] = self._rng.uniform(-rate, rate, size=count)
-            if cfg.exploring_arm_rad > 0.0:
-                states[0] = self._rng.uniform(-cfg.exploring_arm_rad, cfg.exploring_arm_rad, size=count)
-            if cfg.exploring_arm_rate_rad_s > 0.0:
-                rate = cfg.exploring_arm_rate_rad_s
-                states[2] = self._rng.uniform(-rate, rate, size=count)
+        if not cfg.exploring_starts:
+            return states
+        resting = None if cfg.exploring_fraction >= 1.0 else self._rng.uniform(size=count) >= cfg.exploring_fraction
+        hanging = states.copy()
+        states[1] = self._rng.uniform(-math.pi, math.pi, size=count)
+        if cfg.exploring_rate_rad_s > 0.0:
+            rate = cfg.exploring_rate_rad_s
+            states[3] = self._rng.uniform(-rate, rate, size=count)
+        if cfg.exploring_arm_rad > 0.0:
+            states[0] = self._rng.uniform(-cfg.exploring_arm_rad, cfg.exploring_arm_rad, size=count)
+        if cfg.exploring_arm_rate_rad_s > 0.0:
+            rate = cfg.exploring_arm_rate_rad_s
+            states[2] = self._rng.uniform(-rate, rate, size=count)
+        if resting is not None:
+            states[:, resting] = hanging[:, resting]
         return states
 
     def _observe(self, state: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:

@@ -48,9 +48,12 @@ class QubeRewardWeights:
     constant of the reward, not read from the plant, so the reward of a logged run is the one training
     used whatever rig produced it."""
     termination_penalty: float = 100.0
-    """Charged once when an episode ends on a safety limit (only with ``terminate_on_safety_limits``):
-    worth the flag for 1/(1 − γ) steps at γ = 0.99, so ending an episode on the arm limit is never
-    better than hanging forever (−0.1 per step → −10) nor than balancing (+1 per step → +100)."""
+    """Charged once when an episode ends on a safety limit (only with ``terminate_on_safety_limits``).
+    Ending early pays when this is below the discounted cost of going on, about the cost per step /
+    (1 − γ). With these weights hanging costs about 0.1 per step (−10 at γ = 0.99), so 100 (the flag for
+    1/(1 − γ) steps) never pays; with the PPO recipe's energy and α terms hanging costs about 3 per step
+    (−300), and a policy that cannot swing up yet may end its episodes at the limit for a while (a
+    courseware run's first 300,000 steps)."""
 
     def __post_init__(self) -> None:
         require_non_negative(
@@ -102,6 +105,11 @@ class QubeEnvConfig:
     exploring_arm_rate_rad_s: float = 0.0
     """With ``exploring_starts``: θ̇ drawn uniformly from ±this [rad/s] as well (0: ±``initial_noise``),
     drawn after θ."""
+    exploring_fraction: float = 1.0
+    """With ``exploring_starts``: the share of episodes [0, 1] that start exploring; the others start as
+    without it (``initial_alpha_rad`` ± ``initial_noise``: hanging, where evaluation, validation and the
+    rig start), so training also practises the pump from rest. Decided per episode by one uniform draw
+    before the others; 1 draws nothing, as a config without it always drew."""
     actuator_noise_std_v: float = 0.0
     transport_delay_s: float = 0.0
     """Delay from a command to its effect on the plant [s], a whole number of sub-steps
@@ -149,6 +157,8 @@ class QubeEnvConfig:
         require_int(self, "substeps", minimum=1)
         require_int(self, "episode_steps", minimum=1)
         require_finite(self, "initial_alpha_rad")
+        if not (isinstance(self.exploring_fraction, int | float) and 0.0 <= self.exploring_fraction <= 1.0):
+            raise ConfigError(f"QubeEnvConfig.exploring_fraction must be in [0, 1], got {self.exploring_fraction!r}")
         require_non_negative(
             self, "initial_noise", "actuator_noise_std_v", "transport_delay_s", "dead_zone_v", "coulomb_friction_nm",
             "exploring_rate_rad_s", "exploring_arm_rad", "exploring_arm_rate_rad_s",
