@@ -39,7 +39,7 @@ agent_options:
   normalize_rewards: true
 training_options:
   num_environments: 256
-  MaxEpisodes: 40000           # 20 million env steps: a budget, not a target
+  MaxEpisodes: 100000          # up to 50 million env steps: a budget, not a target
   MaxStepsPerEpisode: 500
   ScoreAveragingWindowLength: 256
   StopTrainingCriteria: EvaluationStatistic
@@ -48,7 +48,8 @@ training_options:
   Verbose: false
   Plots: training-progress
 evaluator:
-  EvaluationFrequency: 512     # every 256,000 env steps
+  evaluation_every_steps: 256000   # about 15 s of training; counted in env steps, as episodes that end at the
+                                   # arm limit early in a run would make 512 episodes come every 30,000 steps
   NumEpisodes: 20              # 10 passed runs that then failed 1-2 of validation's 10 starts; 20 generalize
   EvaluationStatisticType: SwingUpSuccesses
   upright_within_s: 2.5        # the tutorial profile's target (issue 20); 5 s for courseware and real-style boards
