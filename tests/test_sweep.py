@@ -235,6 +235,17 @@ def test_results_are_written_as_json_and_csv(tmp_path: Path) -> None:
     assert json.loads(table[0]["overrides"]) == {"agent_options.MiniBatchSize": 64}
 
 
+def test_a_run_reports_its_first_record_its_evaluations_and_otherwise_twice_a_second() -> None:
+    from rl_hil.training.sweep import ReportThrottle
+
+    throttle = ReportThrottle(min_interval_s=0.5)
+    plain, evaluated = {"EvaluationStatistic": None}, {"EvaluationStatistic": 4.0}
+    sent = [throttle.due(record, t) for record, t in [
+        (plain, 0.0), (plain, 0.1), (plain, 0.49), (evaluated, 0.52), (plain, 0.6), (plain, 1.02), (plain, 1.1),
+    ]]  # fmt: skip
+    assert sent == [True, False, False, True, False, True, False]  # the interval counts from the last sent
+
+
 def test_progress_board_keeps_each_runs_latest_record() -> None:
     board = ProgressBoard()
     record = {"episode": 1, "TotalAgentSteps": 50, "EpisodeReward": -1.0, "AverageReward": -1.0}

@@ -396,6 +396,27 @@ class ProgressBoard:
         return dict(self.latest)
 
 
+class ReportThrottle:
+    """Which episode records a run sends to the board: the first, every one with an evaluation, and
+    otherwise at most one per ``min_interval_s`` [s]. With 256 envs episodes end at hundreds per
+    second, and a remote call each took CPU from the run it reports on; the driver shows a line
+    a second."""
+
+    def __init__(self, min_interval_s: float = 0.5) -> None:
+        self.min_interval_s = min_interval_s
+        self._sent_at: float | None = None
+
+    def due(self, record: Mapping[str, Any], now_s: float) -> bool:
+        if (
+            self._sent_at is None
+            or record.get("EvaluationStatistic") is not None
+            or now_s - self._sent_at >= self.min_interval_s
+        ):
+            self._sent_at = now_s
+            return True
+        return False
+
+
 def progress_text(record: Mapping[str, Any] | None, max_episodes: int) -> str:
     """What a run's progress line shows after an episode record (``waiting`` before its first)."""
     if record is None:
@@ -413,6 +434,7 @@ __all__ = [
     "PlannedRun",
     "ProgressBoard",
     "RESULT_COLUMNS",
+    "ReportThrottle",
     "Run",
     "apply_overrides",
     "best_run",

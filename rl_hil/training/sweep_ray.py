@@ -28,6 +28,7 @@ from typing import Any
 from rl_hil.training.sweep import (
     PlannedRun,
     ProgressBoard,
+    ReportThrottle,
     best_run_files,
     failed_result,
     progress_text,
@@ -72,9 +73,11 @@ def _train_task(planned: PlannedRun, board: Any) -> dict[str, Any]:
     import ray
 
     name = planned.run.name
+    throttle = ReportThrottle()
 
     def report(record: dict[str, Any]) -> None:
-        board.report.remote(name, record)
+        if throttle.due(record, time.monotonic()):
+            board.report.remote(name, record)
 
     return train_one(planned, report, node_id=ray.get_runtime_context().get_node_id())
 
