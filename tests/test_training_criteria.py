@@ -42,6 +42,37 @@ def record(k: int) -> EpisodeRecord:
     return EpisodeRecord(k, float(k), float(k) / 2, float(k) - 1, 10, 10.0, 10 * k, 0.5 * k)
 
 
+def test_past_a_thousand_episodes_the_figure_draws_bins_with_the_reward_s_band():
+    from rl_hil.training.episode_manager import PLOTTED_POINTS, plotted_curves
+
+    few = plotted_curves([record(k) for k in range(1, 11)])
+    assert list(few["reward"]) == [float(k) for k in range(1, 11)] and "reward_low" not in few
+    many = plotted_curves([record(k) for k in range(1, 3 * PLOTTED_POINTS + 1)])  # three episodes a bin
+    assert len(many["episode"]) == PLOTTED_POINTS
+    assert (many["episode"][0], many["reward_low"][0], many["reward_high"][0]) == (2.0, 1.0, 3.0)
+    assert many["average"][-1] == pytest.approx((2998 + 2999 + 3000) / 6) and many["q0"][-1] == 2998.0
+
+
+def test_redraws_wait_twenty_draw_times_when_drawing_is_slow(tmp_path, monkeypatch):
+    import rl_hil.training.episode_manager as episode_manager
+
+    clock = [0.0]
+    monkeypatch.setattr(episode_manager.time, "monotonic", lambda: clock[0])
+    manager = EpisodeManager(tmp_path, "test", plots=True, refresh_s=1.0)
+    drawn = []
+
+    def slow_draw():  # a draw that takes 0.2 s of the clock
+        drawn.append(clock[0])
+        manager._last_draw, manager._draw_s = clock[0] + 0.2, 0.2
+
+    monkeypatch.setattr(manager, "draw", slow_draw)
+    for k in range(1, 60):
+        clock[0] = 0.1 * k
+        manager.add(record(k))
+    # the first at once, then 4 s after each draw ended (20 x 0.2 s), not every refresh_s (1 s)
+    assert drawn == pytest.approx([0.1, 4.3])
+
+
 def test_episode_manager_writes_jsonl_csv_and_png(tmp_path):
     manager = EpisodeManager(tmp_path, "test", plots=True, refresh_s=0.0)
     for k in range(1, 6):

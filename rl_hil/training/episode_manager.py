@@ -2,9 +2,13 @@
 
 Per episode: EpisodeReward, AverageReward (running mean over ScoreAveragingWindowLength),
 EpisodeQ0 (the critic's estimate of the discounted return from the first observation), steps,
-global steps, wall time and, after the episodes that ran an evaluation, EvaluationStatistic. The figure shows the three curves the toolbox plots; it is redrawn
-every ``refresh_s`` seconds during training and once at the end, written atomically so a viewer
-never reads half a PNG.
+global steps, wall time and, after the episodes that ran an evaluation, EvaluationStatistic. The
+figure shows the three curves the toolbox plots; it is redrawn every ``refresh_s`` seconds during
+training (or, when drawing takes longer than 1/20 of that, every 20 draw times: drawing never takes
+more than 5 % of a run) and once at the end, written atomically so a viewer never reads half a PNG.
+Beyond :data:`PLOTTED_POINTS` episodes (256 envs end tens of thousands) each curve is drawn over
+that many bins of consecutive episodes: the episode reward as the band from each bin's lowest to its
+highest with its mean, the other two as their bin means; every point was 3.5 s a draw at 22,000.
 """
 
 from __future__ import annotations
@@ -16,6 +20,13 @@ import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+import numpy as np
+
+PLOTTED_POINTS = 1000
+"""Episodes drawn one by one up to this many; beyond, curves of this many bins."""
+DRAW_SHARE = 0.05
+"""At most this share of a run's wall time goes to redrawing the figure."""
 
 
 @dataclass(frozen=True)
@@ -32,6 +43,21 @@ class EpisodeRecord:
     """The evaluator's statistic of the greedy episodes run after this episode (None: none ran)."""
 
 
+def plotted_curves(records: list[EpisodeRecord]) -> dict[str, np.ndarray]:
+    """The figure's curves: ``episode``, ``reward``, ``average``, ``q0`` per record, or beyond
+    :data:`PLOTTED_POINTS` records their means over that many bins of consecutive episodes, with
+    ``reward_low`` and ``reward_high``, each bin's lowest and highest episode reward."""
+    columns = np.array([(r.episode, r.EpisodeReward, r.AverageReward, r.EpisodeQ0) for r in records], float)
+    names = ("episode", "reward", "average", "q0")
+    if len(columns) <= PLOTTED_POINTS:
+        return dict(zip(names, columns.T))
+    bins = np.array_split(columns, PLOTTED_POINTS)
+    curves = dict(zip(names, np.array([b.mean(axis=0) for b in bins]).T))
+    curves["reward_low"] = np.array([b[:, 1].min() for b in bins])
+    curves["reward_high"] = np.array([b[:, 1].max() for b in bins])
+    return curves
+
+
 class EpisodeManager:
     """Appends episode records to ``episodes.jsonl`` and ``episodes.csv`` and draws ``training.png``."""
 
@@ -43,6 +69,7 @@ class EpisodeManager:
         self.refresh_s = refresh_s
         self.records: list[EpisodeRecord] = []
         self._last_draw = -math.inf
+        self._draw_s = 0.0  # how long the last draw took [s]
         self.jsonl_path = self.directory / "episodes.jsonl"
         self.csv_path = self.directory / "episodes.csv"
         self.png_path = self.directory / "training.png"
@@ -75,7 +102,7 @@ class EpisodeManager:
             if new_csv:
                 writer.writeheader()
             writer.writerow(row)
-        if self.plots and time.monotonic() - self._last_draw >= self.refresh_s:
+        if self.plots and time.monotonic() - self._last_draw >= max(self.refresh_s, self._draw_s / DRAW_SHARE):
             self.draw()
 
     def draw(self) -> Path | None:
@@ -86,17 +113,24 @@ class EpisodeManager:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        episodes = [r.episode for r in self.records]
+        started = time.monotonic()
+        curves = plotted_curves(self.records)
+        episodes, reward, average, q0 = curves["episode"], curves["reward"], curves["average"], curves["q0"]
         fig, ax = plt.subplots(figsize=(9, 4.5))
-        ax.plot(episodes, [r.EpisodeReward for r in self.records], lw=0.8, marker=".", ms=3, label="Episode reward")
-        ax.plot(episodes, [r.AverageReward for r in self.records], lw=1.6, label="Average reward")
-        ax.plot(episodes, [r.EpisodeQ0 for r in self.records], lw=1.0, ls="--", label="Episode Q0")
+        if "reward_low" not in curves:
+            ax.plot(episodes, reward, lw=0.8, marker=".", ms=3, color="C0", label="Episode reward")
+        else:
+            low, high = curves["reward_low"], curves["reward_high"]
+            ax.fill_between(episodes, low, high, color="C0", alpha=0.25, lw=0, label="Episode reward (lowest–highest)")
+            ax.plot(episodes, reward, lw=0.8, color="C0", label="Episode reward (mean)")
+        ax.plot(episodes, average, lw=1.6, color="C1", label="Average reward")
+        ax.plot(episodes, q0, lw=1.0, ls="--", color="C2", label="Episode Q0")
         evaluated = [r for r in self.records if r.EvaluationStatistic is not None]
         if evaluated:
             ax.plot(
                 [r.episode for r in evaluated],
                 [r.EvaluationStatistic for r in evaluated],
-                ls="none", marker="D", ms=4, label="Evaluation statistic",
+                ls="none", marker="D", ms=4, color="C3", label="Evaluation statistic",
             )  # fmt: skip
         ax.set_xlabel("Episode number")
         ax.set_ylabel("Episode reward")
@@ -110,4 +144,5 @@ class EpisodeManager:
         plt.close(fig)
         os.replace(tmp, self.png_path)
         self._last_draw = time.monotonic()
+        self._draw_s = self._last_draw - started
         return self.png_path

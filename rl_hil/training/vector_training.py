@@ -8,9 +8,11 @@ their update-to-data ratio).
 
 Episodes: every sub-env runs its own; each one that ends is an Episode Manager record (reward,
 steps, the critic's Q0 at its first observation), numbered in the order they end. MaxEpisodes,
-the save and stop criteria and the checkpoints count those records as the single-env loop counts
-its episodes. An evaluation runs after a step in which the episode count reached a multiple of
-EvaluationFrequency (at most one per step, recorded on that step's last episode). The episode
+the save and stop criteria count those records as the single-env loop counts its episodes; the
+periodic checkpoint comes every ``checkpoint_every`` × N records (one every 10 of 256 envs'
+episodes took 6 % of a profiled PPO run). An evaluation runs after a step in which the episode count
+reached a multiple of EvaluationFrequency, or the env steps passed a multiple of the evaluator's
+``evaluation_every_steps`` (at most one per step, recorded on that step's last episode). The episode
 length is the env's, cut to MaxStepsPerEpisode.
 
 Environments: an env id with a numpy batch version (:data:`rl_hil.envs.VECTOR_ENTRY_POINTS`, the
@@ -107,7 +109,7 @@ def run_vector(trainer: Trainer, on_episode: Callable[[EpisodeRecord], None] | N
             if ended.size == 0:
                 continue
             first, evaluation_due = trainer.episode, False
-            every = trainer.checkpoint_every
+            every = trainer.checkpoint_every * n  # rounds of all N envs: 256 envs end ~30 episodes a second
             for count, i in enumerate(ended, start=1):
                 trainer.episode += 1
                 rewards.append(float(episode_reward[i]))
