@@ -14,6 +14,7 @@ import yaml
 from rl_hil.agents.export import load_policy
 from rl_hil.cli import main
 from rl_hil.cli.validate import policy_target
+from rl_hil.config.checks import ConfigError
 from rl_hil.training.config import train_config_from_mapping
 from rl_hil.training.deploy import agent_from_checkpoint, export_checkpoint
 from rl_hil.training.trainer import Trainer, load_checkpoint
@@ -284,6 +285,20 @@ def test_evaluation_statistic_stops_and_saves_only_when_an_evaluation_ran(tmp_pa
     _, result = train(raw, tmp_path)
     assert result.status == "stopped" and result.episodes == 3  # met at the first evaluation, not before
     assert sorted(p.name for p in (tmp_path / "savedAgents").iterdir()) == ["agent_episode_3.pt"]
+
+
+@pytest.mark.parametrize(("consecutive", "stopped_at"), [(1, 2), (2, 5), (3, 6)])
+def test_consecutive_evaluations_stop_on_a_success_that_held(tmp_path, consecutive, stopped_at):
+    raw = with_evaluator(tiny(tmp_path, episodes=8, StopTrainingCriteria="EvaluationStatistic", StopTrainingValue=20),
+                         EvaluationFrequency=1, consecutive_evaluations=consecutive)  # fmt: skip
+    trainer = Trainer(train_config_from_mapping(raw), raw, tmp_path, progress=False)
+    statistics = iter([5.0, 20.0, 18.0, 20.0, 20.0, 20.0, 20.0, 20.0])
+    trainer.evaluate = lambda: next(statistics)  # the statistics a run's evaluations returned
+    result = trainer.run()
+    assert result.status == "stopped" and result.episodes == stopped_at
+    assert [r.EvaluationStatistic for r in result.records] == [5.0, 20.0, 18.0, 20.0, 20.0, 20.0][:stopped_at]
+    with pytest.raises(ConfigError, match="consecutive_evaluations"):
+        train_config_from_mapping(with_evaluator(raw, consecutive_evaluations=0))
 
 
 @pytest.mark.parametrize(("num_environments", "episodes", "every_steps", "evaluated"), [

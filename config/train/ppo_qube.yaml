@@ -50,7 +50,9 @@ training_options:
 evaluator:
   evaluation_every_steps: 256000   # about 15 s of training; counted in env steps, as episodes that end at the
                                    # arm limit early in a run would make 512 episodes come every 30,000 steps
-  NumEpisodes: 20              # 10 passed runs that then failed 1-2 of validation's 10 starts; 20 generalize
+  NumEpisodes: 20              # 10 passed runs that then failed 1-2 of validation's 10 starts
+  consecutive_evaluations: 2   # stop when two evaluations in a row pass: runs stopped at their first pass
+                               # of 20 failed 1 of validation's 10 other starts (tutorial seeds 0 and 2)
   EvaluationStatisticType: SwingUpSuccesses
   upright_within_s: 2.5        # the tutorial profile's target (issue 20); 5 s for courseware and real-style boards
   RandomSeeds: 1000            # validation (rl-hil validate) uses seeds 100-109: evaluation is not validation

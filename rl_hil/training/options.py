@@ -133,6 +133,13 @@ class EvaluatorOptions:
         "end early, an episode count evaluates far more often than its steps suggest)",
     )
     num_episodes: int = option(10, toolbox="NumEpisodes", doc="greedy episodes per evaluation")
+    consecutive_evaluations: int = option(
+        1,
+        toolbox=None,
+        doc="rl_hil: the EvaluationStatistic criteria compare the lowest statistic of the last this-many "
+        "evaluations (1: the last one, the toolbox's rule), so training stops on a success that held, "
+        "not on one evaluation a policy passed on its way",
+    )
     evaluation_statistic_type: str = option(
         "MeanEpisodeReward",
         toolbox="EvaluationStatisticType",
@@ -158,6 +165,7 @@ class EvaluatorOptions:
         if self.evaluation_every_steps is not None:
             require_int(self, "evaluation_every_steps", minimum=1)
         require_int(self, "num_episodes", minimum=1)
+        require_int(self, "consecutive_evaluations", minimum=1)
         require_int(self, "random_seeds", minimum=0)
         if self.max_steps_per_episode is not None:
             require_int(self, "max_steps_per_episode", minimum=1)

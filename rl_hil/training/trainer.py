@@ -234,6 +234,7 @@ class Trainer:
         self.episode = 0
         self.total_steps = 0
         self._evaluated_at_steps = 0  # env steps at the last evaluation (evaluation_every_steps counts from it)
+        self._evaluations: list[float] = []  # this run's evaluation statistics (consecutive_evaluations)
         self.wall_offset_s = 0.0
         self._interrupt = False
         self._resumed = False
@@ -406,6 +407,7 @@ class Trainer:
         is met, else ``"max_wall_time"`` when ``wall`` [s] reached max_wall_time_s, else None)."""
         opts = self.config.training_options
         window = opts.score_averaging_window_length
+        evaluation = self._held_evaluation(evaluation)
         saved = None
         save_value = criterion_value(opts.save_agent_criteria, rewards, steps, window, self.total_steps, evaluation)
         if criterion_met(opts.save_agent_criteria, save_value, opts.save_agent_value):
@@ -425,6 +427,16 @@ class Trainer:
         if stop is not None or self.episode >= opts.max_episodes or periodic:
             self._save(checkpoint, wall)
         return saved, stop
+
+    def _held_evaluation(self, evaluation: float | None) -> float | None:
+        """What the EvaluationStatistic criteria compare after an episode: None when no evaluation ran,
+        else the lowest of the last ``consecutive_evaluations`` statistics (−∞ before there are that
+        many; counted from this run's start or resume)."""
+        if evaluation is None or self.evaluator is None:
+            return evaluation
+        self._evaluations.append(float(evaluation))
+        needed = self.evaluator.consecutive_evaluations
+        return min(self._evaluations[-needed:]) if len(self._evaluations) >= needed else -math.inf
 
     def _save(self, path: Path, wall: float, include_buffer: bool = True) -> Path:
         return save_checkpoint(
