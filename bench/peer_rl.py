@@ -55,7 +55,8 @@ the numpy ``QubeSwingUpVectorEnv`` alone at the same N stepping random actions, 
 
 ``--rows-from`` adds the runs of earlier JSON of this bench to the table and the ratio (each marked
 with its file and time): e.g. SB3's 20-minute runs kept while our recipe is run again. Their success
-test must be this code's.
+test must be this code's, or, for a run that never reached success, the same on a subset of its
+starts (it then failed this one's at every test too).
 
 The JSON is written before the exit code: 1 if a decided target fails, 0 otherwise.
 """
@@ -350,6 +351,16 @@ def peer_machine_info() -> dict[str, Any]:
                         stable_baselines3=sb3_version)  # fmt: skip
 
 
+def same_or_implied_failure(theirs: dict[str, Any], ours: dict[str, Any], reached: bool) -> bool:
+    """Whether a run judged by ``theirs`` counts under ``ours``: the same test, or (for a run that never
+    reached success) one with the same deadline and episode on a subset of our starts — failing some
+    of a subset at every test is failing ours at every test."""
+    if theirs == ours:
+        return True
+    same_rest = {k: v for k, v in theirs.items() if k != "seeds"} == {k: v for k, v in ours.items() if k != "seeds"}
+    return not reached and same_rest and set(theirs["seeds"]) <= set(ours["seeds"])
+
+
 def earlier_rows(paths: Sequence[Path], replaced: set[tuple[str, str, int]]) -> list[dict[str, Any]]:
     """The runs of earlier JSON of this bench, each marked with its file, less those in ``replaced``
     ((agent, profile, seed) that this run makes). A file whose success test for a profile differs from
@@ -362,11 +373,12 @@ def earlier_rows(paths: Sequence[Path], replaced: set[tuple[str, str, int]]) -> 
             raise SystemExit(f"{path}: not the JSON of bench/peer_rl.py")
         tests = payload["settings"]["success_tests"]
         for r in payload["rows"]:
+            if (r["agent"], r["profile"], r["seed"]) in replaced:
+                continue
             ours = json.loads(json.dumps(plain_json(dataclasses.asdict(SuccessTest.of_recipe(r["profile"])))))
-            if tests[r["profile"]] != ours:
+            if not same_or_implied_failure(tests[r["profile"]], ours, r["reached"]):
                 raise SystemExit(f"{path}: its {r['profile']} success test {tests[r['profile']]} is not this one's")
-            if (r["agent"], r["profile"], r["seed"]) not in replaced:
-                rows.append({**r, "from_json": str(path), "time_utc": payload["time_utc"]})
+            rows.append({**r, "from_json": str(path), "time_utc": payload["time_utc"]})
     return rows
 
 

@@ -116,6 +116,12 @@ def test_rows_from_earlier_json_join_the_table_unless_replaced_or_of_another_tes
     (kept,) = peer.earlier_rows([path], replaced={("ours-ppo", "courseware", 0)})
     assert kept["agent"] == "sb3-sac" and kept["from_json"] == str(path) and kept["time_utc"] == earlier["time_utc"]
     assert len(peer.earlier_rows([path], replaced=set())) == 2
+    fewer = {**tests["courseware"], "seeds": tests["courseware"]["seeds"][:5]}  # a subset of our starts
+    path.write_text(json.dumps({**earlier, "settings": {"success_tests": {**tests, "courseware": fewer}}}))
+    (never,) = peer.earlier_rows([path], replaced={("ours-ppo", "courseware", 0)})
+    assert never["agent"] == "sb3-sac"  # it failed 5 of the starts at every test: it failed all of them too
+    with pytest.raises(SystemExit, match="success test"):  # but a success on 5 starts is none on all
+        peer.earlier_rows([path], replaced=set())
     tests["courseware"]["upright_within_s"] = 9.0  # another deadline: not times to the same success
     path.write_text(json.dumps(earlier))
     with pytest.raises(SystemExit, match="success test"):

@@ -43,16 +43,15 @@ training_options:
   MaxStepsPerEpisode: 500
   ScoreAveragingWindowLength: 256
   StopTrainingCriteria: EvaluationStatistic
-  StopTrainingValue: 20        # every one of the evaluator's 20 starts a success
+  StopTrainingValue: 40        # every one of the evaluator's 40 starts a success
   SaveAgentCriteria: None
   Verbose: false
   Plots: training-progress
 evaluator:
   evaluation_every_steps: 256000   # about 15 s of training; counted in env steps, as episodes that end at the
                                    # arm limit early in a run would make 512 episodes come every 30,000 steps
-  NumEpisodes: 20              # 10 passed runs that then failed 1-2 of validation's 10 starts
-  consecutive_evaluations: 2   # stop when two evaluations in a row pass: runs stopped at their first pass
-                               # of 20 failed 1 of validation's 10 other starts (tutorial seeds 0 and 2)
+  NumEpisodes: 40              # with 10, runs passed them and failed 1-2 of validation's 10 other starts; with 20,
+                               # tutorial seed 0 failed 2 of 40 more; 40 cost about what 20 do (one batch)
   EvaluationStatisticType: SwingUpSuccesses
   upright_within_s: 2.5        # the tutorial profile's target (issue 20); 5 s for courseware and real-style boards
   RandomSeeds: 1000            # validation (rl-hil validate) uses seeds 100-109: evaluation is not validation
