@@ -117,9 +117,9 @@ SWING_UP_ENV_ID = "rl_hil/QubeSwingUp-v0"
 class EvaluatorOptions:
     """``rlEvaluator``: greedy evaluation episodes during training.
 
-    Every ``EvaluationFrequency`` training episodes (or ``evaluation_every_steps`` env steps) the trainer runs ``NumEpisodes`` episodes of the
-    greedy policy (no exploration noise, nothing stored, no update) with env seeds ``RandomSeeds``,
-    ``RandomSeeds + 1``, …, and reduces their rewards to the EvaluationStatistic that the
+    Every ``EvaluationFrequency`` training episodes (or ``evaluation_every_steps`` env steps) the
+    trainer runs ``NumEpisodes`` episodes of the greedy policy (no exploration noise, nothing stored,
+    no update) with env seeds ``RandomSeeds``, ``RandomSeeds + 1``, …, and reduces their rewards to the EvaluationStatistic that the
     ``EvaluationStatistic`` criteria of the training options compare. The rl_hil fields let the
     evaluation episodes differ from training ones (longer, other starts), e.g. to match validation.
     """
