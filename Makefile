@@ -6,7 +6,8 @@ PIP := $(PY) -m pip
 CONSTRAINTS := requirements/constraints.txt
 STAMP := $(VENV)/.installed
 OUT := out
-PYTEST_ARGS ?= --durations=15  # the slowest tests in every log: `make test` is kept under 6 minutes
+# The slowest tests in every log: `make test` is kept under 6 minutes.
+PYTEST_ARGS ?= --durations=15
 BENCH_PEER_ARGS ?=
 # A package index to take torch's CPU build from where pip finds none (PyPI's default is the CUDA
 # build): make venv TORCH_INDEX=https://download.pytorch.org/whl/cpu

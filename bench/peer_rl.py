@@ -6,8 +6,8 @@ ours against stable-baselines3's, and our PPO's learning throughput at N = 1, 16
                             [--throughput-n N ...] [--sb3-denormals flushed|kept] [--rows-from JSON ...]
                             [--json PATH]
 
-Success (issue 20): from each start hanging of the PPO recipe's evaluator (20 starts, seeds 1000–1019,
-20 s episodes), the greedy policy has the pendulum upright (|α| < 10°) within 2.5 s on the tutorial
+Success (issue 20): from each start hanging of the PPO recipe's evaluator (its NumEpisodes starts from
+RandomSeeds: 40, seeds 1000–1039; 20 s episodes), the greedy policy has the pendulum upright (|α| < 10°) within 2.5 s on the tutorial
 profile, 5 s on the courseware profile, held to the end with |θ| < 150°
 (:func:`rl_hil.evaluation.swingup_trials.swingup_trials`). Every agent is tested the same way, on its
 greedy policy (SB3: ``model.predict(obs, deterministic=True)`` on the batch), every ``--eval-every-s``
@@ -330,7 +330,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="SB3 with the subnormal flush our trainer sets (default) or as it ships")  # fmt: skip
     p.add_argument("--rows-from", type=Path, nargs="+", default=[], metavar="JSON",
                    help="JSON of earlier runs of this bench: their runs join this one's table (a run this one "
-                   "makes, same agent, profile and seed, replaces theirs); their success tests must be this one's")  # fmt: skip
+                   "makes, same agent, profile and seed, replaces theirs); their success tests must be this one's "
+                   "(or a subset of its starts, for a run that never succeeded)")  # fmt: skip
     p.add_argument("--json", type=Path, default=DEFAULT_JSON, help=f"JSON output (default {DEFAULT_JSON})")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     p.add_argument("--worker-out", type=Path, help=argparse.SUPPRESS)

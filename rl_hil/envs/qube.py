@@ -452,7 +452,7 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
         if not cfg.exploring_starts:
             return states
         resting = None if cfg.exploring_fraction >= 1.0 else self._rng.uniform(size=count) >= cfg.exploring_fraction
-        hanging = states.copy()
+        hanging = None if resting is None else states[:, resting]  # (a copy) the starts that stay hanging
         states[1] = self._rng.uniform(-math.pi, math.pi, size=count)
         if cfg.exploring_rate_rad_s > 0.0:
             rate = cfg.exploring_rate_rad_s
@@ -463,7 +463,7 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
             rate = cfg.exploring_arm_rate_rad_s
             states[2] = self._rng.uniform(-rate, rate, size=count)
         if resting is not None:
-            states[:, resting] = hanging[:, resting]
+            states[:, resting] = hanging
         return states
 
     def _observe(self, state: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:

@@ -13,6 +13,7 @@ from rl_hil.config.checks import (
     ConfigError,
     from_mapping,
     require_finite,
+    require_in_range,
     require_int,
     require_non_negative,
     require_positive,
@@ -157,8 +158,7 @@ class QubeEnvConfig:
         require_int(self, "substeps", minimum=1)
         require_int(self, "episode_steps", minimum=1)
         require_finite(self, "initial_alpha_rad")
-        if not (isinstance(self.exploring_fraction, int | float) and 0.0 <= self.exploring_fraction <= 1.0):
-            raise ConfigError(f"QubeEnvConfig.exploring_fraction must be in [0, 1], got {self.exploring_fraction!r}")
+        require_in_range(self, "exploring_fraction", 0.0, 1.0)
         require_non_negative(
             self, "initial_noise", "actuator_noise_std_v", "transport_delay_s", "dead_zone_v", "coulomb_friction_nm",
             "exploring_rate_rad_s", "exploring_arm_rad", "exploring_arm_rate_rad_s",
