@@ -1,25 +1,29 @@
-"""Can anything swing the real-style board up? Classical controllers on the virtual QUBE's boards.
+"""Is a board feasible? Classical controllers swing up and hold each real-style board, or fail to.
 
-    python bench/swingup_feasibility.py [--seeds 3] [--search 300] [--json PATH]
+    python bench/swingup_feasibility.py [--devices YAML ...] [--starts 5] [--search 0] [--json PATH]
 
-Issue 6 asks a fine-tuned policy to recover 80 % of its simulation performance on the real-style
-board (courseware plant, arm Coulomb friction, 0.3 V dead zone, encoder noise, 20 ms delay). This
-bench asks whether any controller we can write does, and why not:
+A sim-to-real claim is measured on boards on which a swing-up exists (issue 21): a board that no
+controller can swing up within the arm's travel measures nothing a learner could recover. This
+bench shows, per board (default: every ``config/devices/virtual_qube*.yaml`` with ``real_style``
+enabled), whether one of these swings it up and holds it:
 
-1. **Per effect**: the energy swing-up with LQR catch (:class:`rl_hil.control.qube_baselines.EnergySwingUp`,
-   courseware tuning) on the courseware board, plain and with each real-style effect alone and all
-   together; and the same controller **compensated** with the board's exact effects: the state
-   predicted through the transport delay with the commands in flight, the dead zone inverted, the
-   friction fed forward (an upper bound of what knowing the rig buys).
-2. **Search**: random gain sets of the compensated controller on the real-style board (energy
-   gain, acceleration limit, energy target, arm centring, travel guard, braking).
-3. **Voltage authority**: the plain courseware board with the controller's voltage limited below
-   12 V — the dead zone (0.3 V) and the friction (2 mN·m ≈ 0.4 V at the courseware's 5 mN·m/V)
-   each take about that much off the ±12 V the swing-up needs.
+- the energy swing-up with LQR catch (:class:`rl_hil.control.qube_baselines.EnergySwingUp`) on
+  the board's own parameter set, in the tutorial's and the courseware's tuning;
+- the same controllers **compensated** with the board's exact effects: the state predicted through
+  the transport delay with the commands in flight, the dead zone inverted, the friction fed forward
+  (what knowing the rig buys). The oracle reads the board's config; a learner never does.
 
-Per run: 10 s from hanging (±0.05 rad/s noise as the lockstep loop's starts), through the HAL's sim
-device (HAL velocity estimates, encoder quantization, the board's own timing). Metrics: upright
-fraction (|wrap α| < 10°), first upright time, and the largest swing reached (degrees from hanging).
+Per start: 20 s from hanging (±0.3 rad and rad/s, validation's spread), through the HAL's sim device
+(HAL velocity estimates, encoder quantization and noise, the board's own timing). A start succeeds
+as a validation run does (:func:`rl_hil.evaluation.compare.is_success`): upright (|wrap α| < 10°)
+from some time ≤ 5 s to the end, |θ| < 150° throughout. A board is **feasible** when a swing-up
+exists from every start: some controller succeeds from it (these controllers guard the arm's travel
+crudely, so one tuning may overrun ±150° from a start where the other does not; what is asked is
+whether a swing-up exists, not whether one classical law finds it every time). A file named ``*infeasible_example*`` is expected to be
+rejected; the bench exits 1 if any other board is infeasible or that one is not.
+
+``--search N`` also tries N random gain sets of the compensated controller on each rejected board,
+with the largest swing (degrees from hanging) each reached: what "stops short of upright" means.
 Prints a table and writes JSON.
 """
 
@@ -33,22 +37,29 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: bench._harness; rl_hil without an install
 
 from bench._harness import REPO, machine_info, machine_line, write_json
-from rl_hil.board.virtual_qube import RealStyleConfig, VirtualQubeConfig
-from rl_hil.control.qube_baselines import COURSEWARE_SWINGUP, EnergySwingUp
+from rl_hil.board.virtual_qube import VirtualQube, VirtualQubeConfig
+from rl_hil.config.checks import from_mapping
+from rl_hil.control.qube_baselines import COURSEWARE_SWINGUP, TUTORIAL_SWINGUP, EnergySwingUp
 from rl_hil.hal.device import DeviceConfig, create_device
 from rl_hil.plants.actuator import coulomb_friction_volts, dead_zone
-from rl_hil.plants.qube import profile, rk4_step, wrap_angle
+from rl_hil.plants.qube import ARM_TRAVEL_DEG, rk4_step, wrap_angle
 from rl_hil.wire.protocol import VOLTAGE_LIMIT_V
 
 RATE_HZ = 100.0
-EPISODE_S = 10.0
+EPISODE_S = 20.0
+START_SPREAD = 0.05
+"""Half-width of the uniform offsets of the hanging start [rad, rad/s]: near rest, as the loop's starts."""
+HOLD_S = 1.0
 UPRIGHT_RAD = math.radians(10.0)
-REAL_STYLE = {"coulomb_friction_nm": 0.002, "dead_zone_v": 0.3, "encoder_noise_counts": 0.5, "transport_delay_s": 0.02}
-NO_EFFECTS = {key: 0.0 for key in REAL_STYLE}
+SUCCESS_WITHIN_S = 5.0
+"""Upright by this time [s]: the real-style boards' target (the courseware plant needs about 2.5 s)."""
+DEVICES = REPO / "config" / "devices"
+TUNINGS = {"tutorial tuning": TUTORIAL_SWINGUP, "courseware tuning": COURSEWARE_SWINGUP}
 
 
 class Compensated:
@@ -84,27 +95,29 @@ class Compensated:
         return volts
 
 
-class Limited:
-    """The inner controller with its voltage clipped to ±``limit`` V."""
-
-    def __init__(self, inner, limit: float) -> None:
-        self.inner, self.limit = inner, limit
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def voltage(self, state: np.ndarray) -> float:
-        return float(np.clip(self.inner.voltage(state), -self.limit, self.limit))
+def load_board(path: Path) -> VirtualQubeConfig:
+    return from_mapping(VirtualQubeConfig, yaml.safe_load(Path(path).read_text()) or {})
 
 
-def board(effects: dict) -> VirtualQubeConfig:
-    return VirtualQubeConfig(real_style=RealStyleConfig(enabled=True, profile="courseware", **effects))
+def real_style_boards() -> list[Path]:
+    """Every board file under config/devices/ with real_style enabled."""
+    return [path for path in sorted(DEVICES.glob("virtual_qube*.yaml")) if load_board(path).real_style.enabled]
+
+
+def effects_of(config: VirtualQubeConfig) -> dict:
+    rs = config.real_style
+    return {
+        "coulomb_friction_nm": rs.coulomb_friction_nm,
+        "dead_zone_v": rs.dead_zone_v,
+        "transport_delay_s": rs.transport_delay_s,
+    }
 
 
 def run(config: VirtualQubeConfig, controller, seed: int) -> dict:
-    """One 10 s episode from hanging: upright fraction, first upright time [s], largest swing [deg]."""
+    """One 20 s episode from hanging: success, upright fraction, first upright time [s], largest swing [deg]."""
     rng = np.random.default_rng(seed)
-    start = (0.05 * rng.uniform(-1, 1), math.pi + 0.05 * rng.uniform(-1, 1), 0.0, 0.0)
+    u = rng.uniform(-1.0, 1.0, 4) * START_SPREAD
+    start = (float(u[0]), math.pi + float(u[1]), float(u[2]), float(u[3]))
     episode = dataclasses.replace(config, state_rate_hz=RATE_HZ, initial_state=start, seed=seed)
     device = create_device(
         DeviceConfig(
@@ -112,8 +125,9 @@ def run(config: VirtualQubeConfig, controller, seed: int) -> dict:
         )
     )
     controller.reset()
-    upright, first, swing = 0, None, 0.0
     steps = round(EPISODE_S * RATE_HZ)
+    upright = np.zeros(steps, dtype=bool)
+    swing = max_theta = 0.0
     device.open()
     try:
         device.enable()
@@ -129,27 +143,57 @@ def run(config: VirtualQubeConfig, controller, seed: int) -> dict:
             )
             from_upright = abs(float(wrap_angle(state[1])))
             swing = max(swing, math.pi - from_upright)
-            if from_upright < UPRIGHT_RAD:
-                upright += 1
-                first = k / RATE_HZ if first is None else first
+            max_theta = max(max_theta, abs(float(state[0])))
+            upright[k] = from_upright < UPRIGHT_RAD
             device.write_voltage(float(np.clip(controller.voltage(state), -VOLTAGE_LIMIT_V, VOLTAGE_LIMIT_V)))
     finally:
         device.close()
-    return {"upright_fraction": upright / steps, "first_upright_s": first, "max_swing_deg": math.degrees(swing)}
-
-
-def row(controller: str, where: str, config: VirtualQubeConfig, make, seeds: int) -> dict:
-    runs = [run(config, make(), seed) for seed in range(seeds)]
-    firsts = [r["first_upright_s"] for r in runs if r["first_upright_s"] is not None]
+    final = len(upright) - int(np.argmin(upright[::-1])) if not upright.all() else 0
+    upright_from_s = final / RATE_HZ if upright[-1] else math.inf
+    held = bool(upright[-1]) and (steps - final) >= round(HOLD_S * RATE_HZ)
+    first = int(np.argmax(upright)) / RATE_HZ if upright.any() else None
+    success = held and upright_from_s <= SUCCESS_WITHIN_S and math.degrees(max_theta) < ARM_TRAVEL_DEG
     return {
-        "controller": controller,
-        "board": where,
-        "upright_fraction": float(np.mean([r["upright_fraction"] for r in runs])),
-        "reached_upright": len(firsts),
-        "runs": len(runs),
-        "first_upright_s": float(np.median(firsts)) if firsts else None,
-        "max_swing_deg": float(max(r["max_swing_deg"] for r in runs)),
+        "success": success,
+        "upright_fraction": float(upright.mean()),
+        "first_upright_s": first,
+        "max_swing_deg": math.degrees(swing),
+        "max_abs_theta_deg": math.degrees(max_theta),
     }
+
+
+def controllers(config: VirtualQubeConfig) -> dict:
+    """Name -> factory of the classical controllers tried on a board (its own parameters)."""
+    params = VirtualQube(config).params
+    effects = effects_of(config)
+    made = {}
+    for tuning, gains in TUNINGS.items():
+        made[f"energy swing-up, {tuning}"] = lambda gains=gains: EnergySwingUp(params, gains)
+        made[f"compensated, {tuning}"] = lambda gains=gains: Compensated(EnergySwingUp(params, gains), params, effects)
+    return made
+
+
+def board_rows(path: Path, starts: int) -> tuple[list[dict], int]:
+    """(a row per controller, the starts some controller succeeded from)."""
+    config = load_board(path)
+    rows, swung_up = [], np.zeros(starts, dtype=bool)
+    for name, make in controllers(config).items():
+        runs = [run(config, make(), seed) for seed in range(starts)]
+        swung_up |= np.array([r["success"] for r in runs])
+        firsts = [r["first_upright_s"] for r in runs if r["first_upright_s"] is not None]
+        rows.append(
+            {
+                "board": path.stem,
+                "controller": name,
+                "successes": sum(r["success"] for r in runs),
+                "starts": starts,
+                "upright_fraction": float(np.mean([r["upright_fraction"] for r in runs])),
+                "first_upright_s": float(np.median(firsts)) if firsts else None,
+                "max_swing_deg": float(max(r["max_swing_deg"] for r in runs)),
+                "max_abs_theta_deg": float(max(r["max_abs_theta_deg"] for r in runs)),
+            }
+        )
+    return rows, int(swung_up.sum())
 
 
 def random_gains(rng: np.random.Generator):
@@ -165,74 +209,83 @@ def random_gains(rng: np.random.Generator):
     )
 
 
+def search(path: Path, count: int) -> dict:
+    """``count`` random gain sets of the compensated controller on one start of a board."""
+    config = load_board(path)
+    params, effects = VirtualQube(config).params, effects_of(config)
+    rng = np.random.default_rng(0)
+    runs = [
+        run(config, Compensated(EnergySwingUp(params, random_gains(rng)), params, effects), 0) for _ in range(count)
+    ]
+    return {
+        "board": path.stem,
+        "gain_sets": count,
+        "successes": sum(r["success"] for r in runs),
+        "reached_upright": sum(r["first_upright_s"] is not None for r in runs),
+        "largest_swing_deg": max(r["max_swing_deg"] for r in runs),
+    }
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, default=3, help="episodes per row")
-    parser.add_argument("--search", type=int, default=300, help="random gain sets tried on the real-style board")
+    parser.add_argument("--devices", type=Path, nargs="+", help="board YAMLs (default: every real-style board)")
+    parser.add_argument("--starts", type=int, default=5, help="starts from hanging per controller and board")
+    parser.add_argument("--search", type=int, default=0, help="random gain sets tried on each rejected board")
     parser.add_argument("--json", type=Path, default=REPO / "out" / "bench_swingup_feasibility.json")
     args = parser.parse_args(argv)
-    if args.seeds < 1 or args.search < 0:
-        parser.error("--seeds must be >= 1 and --search >= 0")
+    if args.starts < 1 or args.search < 0:
+        parser.error("--starts must be >= 1 and --search >= 0")
     info = machine_info(numpy=np.__version__)
     print(machine_line("swingup_feasibility", info))
     started = time.perf_counter()
-    cw = profile("courseware")
-    rows = []
-    boards = {
-        "courseware, no effects": NO_EFFECTS,
-        "+ friction 2 mN·m": {**NO_EFFECTS, "coulomb_friction_nm": 0.002},
-        "+ dead zone 0.3 V": {**NO_EFFECTS, "dead_zone_v": 0.3},
-        "+ encoder noise 0.5 counts": {**NO_EFFECTS, "encoder_noise_counts": 0.5},
-        "+ delay 20 ms": {**NO_EFFECTS, "transport_delay_s": 0.02},
-        "real-style (all)": REAL_STYLE,
-    }
-    for name, effects in boards.items():
-        rows.append(row("energy swing-up", name, board(effects), lambda: EnergySwingUp(cw), args.seeds))
-        rows.append(
-            row(
-                "compensated",
-                name,
-                board(effects),
-                lambda effects=effects: Compensated(EnergySwingUp(cw), cw, effects),
-                args.seeds,
-            )
-        )
-    for limit in (VOLTAGE_LIMIT_V - cut for cut in (0.0, 0.1, 0.2, 0.3, 0.6)):
-        rows.append(
-            row(
-                f"energy swing-up limited to ±{limit:g} V",
-                "courseware, no effects",
-                board(NO_EFFECTS),
-                lambda limit=limit: Limited(EnergySwingUp(cw), limit),
-                args.seeds,
-            )
-        )
-    rng = np.random.default_rng(0)
-    search = []
-    for _ in range(args.search):
-        gains = random_gains(rng)
-        result = run(board(REAL_STYLE), Compensated(EnergySwingUp(cw, gains), cw, REAL_STYLE), seed=0)
-        search.append({**result, "gains": dataclasses.asdict(gains)})
+    rows, verdicts, searches = [], {}, []
+    for path in args.devices or real_style_boards():
+        board, swung_up = board_rows(path, args.starts)
+        rows += board
+        expected = "infeasible_example" not in path.stem
+        verdicts[path.stem] = {
+            "feasible": swung_up == args.starts,
+            "starts_swung_up": swung_up,
+            "expected_feasible": expected,
+        }
+        if not verdicts[path.stem]["feasible"] and args.search:
+            searches.append(search(path, args.search))
     wall = time.perf_counter() - started
 
-    print("| controller | board | upright fraction | reached upright | first upright [s] | largest swing [deg] |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print(
+        f"| board | controller | successes of {args.starts} | upright fraction | first upright [s] | largest swing [deg] | max abs theta [deg] |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         first = "never" if r["first_upright_s"] is None else f"{r['first_upright_s']:.2f}"
         print(
-            f"| {r['controller']} | {r['board']} | {r['upright_fraction']:.2f} | {r['reached_upright']}/{r['runs']} | {first} "
-            f"| {r['max_swing_deg']:.0f} |"
+            f"| {r['board']} | {r['controller']} | {r['successes']}/{r['starts']} | {r['upright_fraction']:.2f} | {first} "
+            f"| {r['max_swing_deg']:.0f} | {r['max_abs_theta_deg']:.0f} |"
         )
-    if search:
-        best = max(search, key=lambda s: s["max_swing_deg"])
-        reached = sum(s["first_upright_s"] is not None for s in search)
+    for s in searches:
         print(
-            f"search: {len(search)} random gain sets of the compensated energy swing-up on the real-style board: "
-            f"{reached} reached upright; largest swing {best['max_swing_deg']:.0f} deg from hanging"
+            f"search on {s['board']}: {s['gain_sets']} random gain sets of the compensated swing-up, {s['successes']} "
+            f"succeeded, {s['reached_upright']} reached upright; largest swing {s['largest_swing_deg']:.0f} deg from hanging"
+        )
+    wrong = [name for name, v in verdicts.items() if v["feasible"] != v["expected_feasible"]]
+    for name, v in verdicts.items():
+        print(
+            f"{name}: {'feasible' if v['feasible'] else 'INFEASIBLE'} (swung up and held from {v['starts_swung_up']} of "
+            f"{args.starts} starts by some controller){'' if name not in wrong else '  NOT AS EXPECTED'}"
         )
     print(f"wall time {wall:.0f} s")
-    write_json(args.json, {"machine": info, "rows": rows, "search": search, "wall_s": wall, "seeds": args.seeds})
-    return 0
+    write_json(
+        args.json,
+        {
+            "machine": info,
+            "rows": rows,
+            "verdicts": verdicts,
+            "search": searches,
+            "wall_s": wall,
+            "starts": args.starts,
+        },
+    )
+    return 1 if wrong else 0
 
 
 if __name__ == "__main__":

@@ -45,18 +45,19 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
 
 from rl_hil.board.watchdog import BoardWatchdog, Verdict
 from rl_hil.config.checks import ConfigError, from_mapping
-from rl_hil.config.parameters import check_range, parameter
+from rl_hil.config.parameters import check_range, mapping, parameter
 from rl_hil.plants.actuator import FRICTION_SMOOTHING_RAD_S, coulomb_friction_volts, dead_zone
 from rl_hil.plants.dc_motor import DCMotorParameters
 from rl_hil.plants.dc_motor import continuous_model as motor_model
-from rl_hil.plants.qube import PROFILES, integrate, motor_current, profile
+from rl_hil.plants.qube import PROFILES, QubeParameters, integrate, motor_current, parameters_from, profile
 from rl_hil.wire import protocol
 from rl_hil.wire.errors import ProtocolError
 
@@ -91,9 +92,33 @@ class RealStyleConfig:
         unit="s",
         low=0.0,
     )
-
+    parameters: Mapping[str, Any] = mapping(
+        "QubeParameters fields that replace the profile's: the rig's own values, so any rig is described without "
+        "code ({motor_resistance_ohm: 26.0, pendulum_mass_kg: 0.028}; the plant of rl-hil identify's "
+        "identification.json fits as it is); an unknown field is refused by name"
+    )
     def __post_init__(self) -> None:
         check_range(self)
+        if not isinstance(self.parameters, Mapping):
+            raise ConfigError(
+                f"RealStyleConfig.parameters must be a mapping of QubeParameters fields, got {self.parameters!r}"
+            )
+        if "profile" in self.parameters:
+            raise ConfigError("RealStyleConfig.parameters: the base profile is real_style.profile, not a parameter")
+        object.__setattr__(self, "parameters", dict(self.parameters))  # a copy: the caller's mapping may change
+        try:
+            self.plant_parameters  # noqa: B018 (a bad field fails when the config is read, not when the board starts)
+        except ConfigError as error:
+            raise ConfigError(f"RealStyleConfig.parameters: {error}") from None
+
+    def __hash__(self) -> int:  # the parameters are a dict; the config stays hashable as it was
+        return hash(tuple((f.name, getattr(self, f.name)) for f in fields(self) if f.name != "parameters")
+                    + tuple(sorted(self.parameters.items())))  # fmt: skip
+
+    @property
+    def plant_parameters(self) -> QubeParameters:
+        """The 'real' pendulum plant: ``profile`` with ``parameters`` on top."""
+        return parameters_from({"profile": self.profile, **self.parameters})
 
 
 @dataclass(frozen=True)
@@ -247,7 +272,7 @@ class VirtualQube:
         self.counters = DeviceCounters()
         self._rng = np.random.default_rng(cfg.seed)
         rs = cfg.real_style
-        self.params = profile(rs.profile if rs.enabled else cfg.profile)
+        self.params = rs.plant_parameters if rs.enabled else profile(cfg.profile)
         self._k = self.params.constants()
         self._dt = 1.0 / cfg.physics_rate_hz
         self._steps_per_sample = round(cfg.physics_rate_hz / cfg.state_rate_hz)

@@ -161,6 +161,22 @@ def declared(cls: Any) -> tuple[Parameter, ...]:
     return tuple(found)
 
 
+MAPPING_KEY = "rl_hil.mapping"
+"""Key of a field's metadata under which :func:`mapping` stores its one line of meaning."""
+
+
+def mapping(description: str) -> Any:
+    """A field that holds a free mapping its dataclass checks itself (a rig's plant parameters):
+    not a node parameter (rclpy has no mapping type), a nested mapping in a YAML file, listed in the
+    docs by :func:`mappings` with ``description``. Default: empty."""
+    return dataclasses.field(default_factory=dict, metadata={MAPPING_KEY: description})
+
+
+def mappings(cls: Any) -> dict[str, str]:
+    """The :func:`mapping` fields of a dataclass, ``{field name: description}``, in field order."""
+    return {f.name: f.metadata[MAPPING_KEY] for f in dataclasses.fields(cls) if MAPPING_KEY in f.metadata}
+
+
 def sections(cls: Any) -> dict[str, type]:
     """The nested dataclass fields of a dataclass (a YAML file's nested mappings, such as a board's
     ``faults:``), ``{field name: dataclass}``, in field order; a nested section is not a parameter."""

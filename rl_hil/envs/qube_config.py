@@ -19,7 +19,7 @@ from rl_hil.config.checks import (
     require_positive,
 )
 from rl_hil.envs.randomization import QubeRandomization, delay_grid
-from rl_hil.plants.qube import ARM_TRAVEL_DEG, PROFILES, QubeParameters, profile
+from rl_hil.plants.qube import ARM_TRAVEL_DEG, QubeParameters, parameters_from, profile
 
 
 @dataclass(frozen=True)
@@ -136,24 +136,15 @@ class QubeEnvConfig:
                 object.__setattr__(self, "randomization", from_mapping(QubeRandomization, self.randomization))
             except ConfigError as error:
                 raise ConfigError(f"QubeEnvConfig.randomization: {error}") from None
-        if isinstance(self.plant, Mapping):
-            values = dict(self.plant)
-            try:
-                # The base: the ``profile`` key, else a ``name`` that is a profile's ({name: courseware}
-                # means the courseware values), else the tutorial's.
-                named = values.get("name")
-                default = named if isinstance(named, str) and named in PROFILES else "tutorial"
-                base = profile(values.pop("profile", default))
-                object.__setattr__(self, "plant", from_mapping(QubeParameters, values, base))
-            except ConfigError as error:
-                raise ConfigError(f"QubeEnvConfig.plant: {error}") from None
-        if isinstance(self.plant, str):
-            try:
-                profile(self.plant)
-            except ConfigError as error:
-                raise ConfigError(f"QubeEnvConfig.plant: {error}") from None
-        elif not isinstance(self.plant, QubeParameters):
+        if not isinstance(self.plant, (str, QubeParameters, Mapping)):
             raise ConfigError("QubeEnvConfig.plant must be a profile name, QubeParameters or a mapping of its fields")
+        try:
+            # A name stays a name (it reads back as one); a mapping becomes its parameter set.
+            resolved = parameters_from(self.plant)
+        except ConfigError as error:
+            raise ConfigError(f"QubeEnvConfig.plant: {error}") from None
+        if not isinstance(self.plant, str):
+            object.__setattr__(self, "plant", resolved)
         require_positive(self, "sample_time_s")
         require_int(self, "substeps", minimum=1)
         require_int(self, "episode_steps", minimum=1)

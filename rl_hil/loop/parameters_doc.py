@@ -11,7 +11,7 @@ with its nested sections). A test (tests/test_config_files.py) holds the file to
 from __future__ import annotations
 
 from rl_hil.board.virtual_qube import VirtualQubeConfig
-from rl_hil.config.parameters import declared, markdown_table, sections
+from rl_hil.config.parameters import declared, mappings, markdown_table, sections
 from rl_hil.loop.node_parameters import NODE_PARAMETERS
 
 COMMAND = "python -m rl_hil.loop.parameters_doc > docs/parameters.md"
@@ -50,6 +50,8 @@ def _device_part() -> list[str]:
         parts.append(f"### {cls.__name__}\n")
         parts.append(f"The section `{key}:`.\n")
         parts.append(markdown_table(declared(cls)))
+        for name, meaning in mappings(cls).items():
+            parts.append(f"`{key}.{name}:` (a mapping, default empty): {meaning}.\n")
     return parts
 
 

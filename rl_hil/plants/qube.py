@@ -52,6 +52,7 @@ import numpy as np
 
 from rl_hil.config.checks import (
     ConfigError,
+    from_mapping,
     require_int,
     require_non_negative,
     require_positive,
@@ -289,6 +290,27 @@ def profile(name: str) -> QubeParameters:
         return PROFILES[name]
     except KeyError:
         raise ConfigError(f"unknown QUBE profile {name!r}; known: {sorted(PROFILES)}") from None
+
+
+def parameters_from(value: QubeParameters | str | Mapping[str, Any]) -> QubeParameters:
+    """A parameter set from what a config file says of a plant: a profile name, a
+    :class:`QubeParameters`, or a mapping of its fields on top of a profile — the one named by the
+    mapping's ``profile`` key, else by its ``name`` if that is a profile's (``{name: courseware}``
+    means the courseware values), else the tutorial's. The mapping is what a config file, an
+    export's resolved env config or ``rl-hil identify``'s identification.json holds, so a rig's own
+    values are written without code. Raises :class:`ConfigError` naming the unknown profile or field."""
+    if isinstance(value, QubeParameters):
+        return value
+    if isinstance(value, str):
+        return profile(value)
+    if isinstance(value, Mapping):
+        values = dict(value)
+        named = values.get("name")
+        base = profile(values.pop("profile", named if isinstance(named, str) and named in PROFILES else "tutorial"))
+        return from_mapping(QubeParameters, values, base)
+    raise ConfigError(
+        f"a QUBE plant is a profile name ({sorted(PROFILES)}) or a mapping of QubeParameters fields, got {value!r}"
+    )
 
 
 def accelerations(
