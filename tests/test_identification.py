@@ -96,6 +96,16 @@ def test_the_fit_recovers_the_real_style_board(fits: dict[str, Identification]) 
     assert result.transport_delay_s == pytest.approx(REAL_STYLE.transport_delay_s, abs=1e-9)
     # At the encoders' quantization and noise: the model explains the logs.
     assert result.rms_counts < 1.0
+    # Each fitted value comes with its standard error, and the board's value lies within 3 of them.
+    assert set(result.log_std) == {*FITTED_PARAMETERS, "coulomb_friction_nm", "dead_zone_v"}
+    assert all(0.0 < sigma < 1.0 for sigma in result.log_std.values())
+    for name in FITTED_PARAMETERS:
+        error = math.log(getattr(result.params, name) / getattr(COURSEWARE, name))
+        assert abs(error) <= 3 * result.log_std[name], (name, error, result.log_std[name])
+    assert (
+        abs(math.log(result.coulomb_friction_nm / REAL_STYLE.coulomb_friction_nm))
+        <= 3 * result.log_std["coulomb_friction_nm"]
+    )
     # The whole-period screening saw a much worse fit at every other delay.
     screened = {c.delay_substeps: c.rms_counts for c in result.candidates if c.windows == FAST.screening_windows}
     assert all(rms > 2 * result.rms_counts for delay, rms in screened.items() if delay != 20)
@@ -107,6 +117,18 @@ def test_the_fit_recovers_the_real_style_board(fits: dict[str, Identification]) 
     assert simulated.parameters == result.params
     assert simulated.delay_substeps == 20
     assert (simulated.dead_zone_v, simulated.coulomb_friction_nm) == (result.dead_zone_v, result.coulomb_friction_nm)
+
+
+def test_a_rig_whose_pendulum_is_heavier_than_its_profiles_is_fitted_through_its_arm_mass(tmp_path: Path) -> None:
+    """The pendulum mass is not fitted; the arm mass (fitted) carries the inertia ratio it moves, so
+    the dynamics' ratios come back though no profile has the rig's masses."""
+    heavier = {"pendulum_mass_kg": 0.0276, "pendulum_length_m": 0.1071, "motor_resistance_ohm": 26.04}
+    rig = RealStyleConfig(enabled=True, profile="tutorial", parameters=heavier, transport_delay_s=0.01)
+    result = identify_dataset(build_dataset([_log_explored_runs(tmp_path / "bag", rig)], POLICY)[0], FAST)
+    fitted, truth = _per_gravity(result.params), _per_gravity(rig.plant_parameters)
+    for name in truth:  # without the arm mass fitted the coupling came back 7 % off (docs/finetune.md)
+        assert fitted[name] == pytest.approx(truth[name], rel=0.04), name
+    assert result.rms_counts < 1.0
 
 
 def test_the_fit_of_a_plain_board_finds_the_tutorial_plant_and_no_actuator_effects(

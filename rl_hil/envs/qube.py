@@ -62,6 +62,11 @@ functions the virtual board's real-style profile runs (:mod:`rl_hil.plants.actua
 simulation of an identified rig (``rl-hil identify --out DIR``: its ``env_config``) is that rig's. The
 reward charges the commanded voltage, as the logged-data reward does (:mod:`rl_hil.data.dataset`).
 
+Sensing, off by default: with ``encoder_observation`` the observation is built from the state as
+the rig's HAL reports it (:mod:`rl_hil.envs.encoders`: angles at the encoders' 2048 counts per
+revolution, plus ``encoder_noise_counts``, and rates the difference of consecutive samples' angles),
+not from the exact state; the reward and the termination still judge the plant's state.
+
 Reset: hanging at rest plus uniform noise of ±``initial_noise`` on every state entry (rad, rad/s);
 ``initial_alpha_rad`` moves the nominal start (0 gives a balance task).
 
@@ -88,6 +93,7 @@ import gymnasium as gym
 import numpy as np
 
 from rl_hil.config.checks import ConfigError, from_mapping
+from rl_hil.envs.encoders import EncoderSensor
 from rl_hil.envs.normalization import MinMax
 from rl_hil.envs.observation import JOINT_STATE, ObservationSpec
 from rl_hil.envs.qube_config import QubeEnvConfig, QubeObservationScales, QubeRewardWeights
@@ -252,6 +258,14 @@ def _episode_physics(
     return k, values.get("actuator_noise_std_v", config.actuator_noise_std_v), values.get("observation_noise_std")
 
 
+def _sensor(config: QubeEnvConfig, size: int) -> EncoderSensor | None:
+    """The encoders and the HAL's rates of ``size`` QUBEs, with ``encoder_observation``; else None (the exact state)."""
+    if not config.encoder_observation:
+        return None
+    params = config.parameters
+    return EncoderSensor(size, config.sample_time_s, params.encoder_counts_per_rev, config.encoder_noise_counts)
+
+
 def _action_spaces() -> tuple[gym.spaces.Box, gym.spaces.Box]:
     return (
         gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32),
@@ -296,6 +310,7 @@ class QubeSwingUpEnv(gym.Env):
         self._k = self.params.constants()
         self._actuator = _Actuator(self.config) if self.config.has_actuator_effects else None
         self._noise_std_v, self._observation_noise_std = self.config.actuator_noise_std_v, None
+        self._sensor = _sensor(self.config, 1)
         self.episode_parameters: dict[str, float] = {}
         """The values drawn for this episode (:mod:`rl_hil.envs.randomization`), empty without randomization;
         ``params`` stays the configured plant."""
@@ -344,9 +359,13 @@ class QubeSwingUpEnv(gym.Env):
         self._voltage_v = 0.0
         if self.render_mode == "human":
             self.render()
+        if self._sensor is not None:  # drawn after the randomization, so a run without it draws what it always drew
+            self._sensor.reset(np.array(state)[:, None], self.np_random)
         return self._observe(state), info
 
     def _observe(self, state: tuple[float, float, float, float]) -> np.ndarray:
+        if self._sensor is not None:
+            state = tuple(self._sensor.measure(np.array(state)[:, None], self.np_random)[:, 0])
         obs = qube_observation(*state, self.config.observation)
         if self._observation_noise_std is None:
             return obs
@@ -438,6 +457,7 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
         self._actuator = _Actuator(self.config, (num_envs,)) if self.config.has_actuator_effects else None
         self._noise_std_v: Any = self.config.actuator_noise_std_v
         self._observation_noise_std: np.ndarray | None = None
+        self._sensor = _sensor(self.config, num_envs)
         self.episode_parameters: dict[str, np.ndarray] = {}
         """The values drawn for each sub-env's episode, arrays of shape (N,) (:mod:`rl_hil.envs.randomization`),
         empty without randomization; also ``info["randomized"]`` at reset and at a step where some reset."""
@@ -468,6 +488,8 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
 
     def _observe(self, state: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """The observations of ``state`` (4, n): every sub-env's, or the n in ``mask``'s."""
+        if self._sensor is not None:
+            state = self._sensor.measure(state, self._rng, mask)
         obs = qube_observation(state[0], state[1], state[2], state[3], self.config.observation)
         if self._observation_noise_std is None:
             return obs
@@ -502,6 +524,8 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
             info["randomized"] = self._draw_episodes()
             info["_randomized"] = np.ones(self.num_envs, dtype=bool)
         self._voltage_v = np.zeros(self.num_envs)
+        if self._sensor is not None:
+            self._sensor.reset(self.state, self._rng)
         return self._observe(self.state), info
 
     def step(self, actions: np.ndarray):
@@ -541,6 +565,8 @@ class QubeSwingUpVectorEnv(gym.vector.VectorEnv):
                 self._actuator.reset(done)
             if cfg.randomization.active:
                 info["randomized"], info["_randomized"] = self._draw_episodes(done), done.copy()
+            if self._sensor is not None:
+                self._sensor.reset(self.state[:, done], self._rng, done)
             obs[done] = self._observe(self.state[:, done], done)
             self._voltage_v = np.where(done, 0.0, voltage)
         return obs, reward, terminated, truncated, info

@@ -122,6 +122,13 @@ class QubeEnvConfig:
     coulomb_friction_nm: float = 0.0
     """Arm Coulomb friction torque [N·m], per sub-step from the rate at its start
     (:func:`rl_hil.plants.actuator.coulomb_friction_volts`)."""
+    encoder_observation: bool = False
+    """Observe the state as the rig's HAL reports it (:mod:`rl_hil.envs.encoders`): angles at the
+    encoders' resolution, rates the difference of consecutive samples' angles over the sample time
+    (half a period late, 0.31 rad/s steps). False: the exact state, as the tutorial's env."""
+    encoder_noise_counts: float = 0.0
+    """With ``encoder_observation``: std of Gaussian noise on each encoder reading, rounded to whole
+    counts as the virtual board's (``real_style.encoder_noise_counts``) [counts]."""
     reward: QubeRewardWeights = field(default_factory=QubeRewardWeights)
     observation: QubeObservationScales = field(default_factory=QubeObservationScales)
     terminate_on_safety_limits: bool = False
@@ -152,7 +159,7 @@ class QubeEnvConfig:
         require_in_range(self, "exploring_fraction", 0.0, 1.0)
         require_non_negative(
             self, "initial_noise", "actuator_noise_std_v", "transport_delay_s", "dead_zone_v", "coulomb_friction_nm",
-            "exploring_rate_rad_s", "exploring_arm_rad", "exploring_arm_rate_rad_s",
+            "exploring_rate_rad_s", "exploring_arm_rad", "exploring_arm_rate_rad_s", "encoder_noise_counts",
         )  # fmt: skip
         substep_s = self.sample_time_s / self.substeps
         if abs(self.transport_delay_s / substep_s - round(self.transport_delay_s / substep_s)) > 1e-6:
@@ -160,7 +167,7 @@ class QubeEnvConfig:
                 f"QubeEnvConfig.transport_delay_s must be a whole number of sub-steps ({substep_s * 1e3:g} ms), "
                 f"got {self.transport_delay_s!r}"
             )
-        for name in ("terminate_on_safety_limits", "exploring_starts"):
+        for name in ("terminate_on_safety_limits", "exploring_starts", "encoder_observation"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"QubeEnvConfig.{name} must be true or false")
         for name, cls in (

@@ -2,16 +2,21 @@
 
 Given a rig's logged samples (angles θ, α at the control rate) and the voltages commanded, fit
 
-- five physical parameters of the plant (``FITTED_PARAMETERS``: motor resistance, arm and pendulum
-  damping, arm and pendulum length). The dynamics see only the eight lumped coefficients of
-  :class:`rl_hil.plants.qube.QubeConstants` up to one common scale, seven ratios; these five span
-  five of those seven directions, and the rest (masses, rotor inertia, radii, K_t, K_b) stay at
-  the start profile's values. Both named profiles share their masses, so between them this is
-  enough; a rig whose masses differ would leave part of its inertia ratios unexplained (a larger
-  residual says so),
+- six physical parameters of the plant (``FITTED_PARAMETERS``: motor resistance, arm and pendulum
+  damping, arm and pendulum length, arm mass). The dynamics see only the eight lumped coefficients of
+  :class:`rl_hil.plants.qube.QubeConstants` up to one common scale, seven ratios; these six span six
+  of those seven directions (the arm mass carries the arm's inertia against the pendulum's, which
+  no other fitted value moves: without it a rig whose pendulum is 15 % heavier left its coupling
+  ratio 7 % off and biased the rest), and the others (pendulum mass, rotor inertia, radii, K_t,
+  K_b) stay at the start profile's values. So the fitted values are one parameter set that moves
+  as the rig does, not each physical value: a rig whose masses differ from the profile's is fitted
+  with its other values scaled to match (the ratios within 1–2 %, ``log_std`` of each value),
 - arm Coulomb friction [N·m] and the voltage dead zone [V] (:mod:`rl_hil.plants.actuator`, the
   functions the virtual board's real-style profile runs),
 - the transport delay from command to effect [s],
+
+each with its standard error (``Identification.log_std``: Gauss–Newton at the fit, the windows as
+the independent samples), from which a retraining draws its randomization ranges,
 
 by **simulation error over short windows**: from each window's first sample the model
 (:func:`rl_hil.plants.qube.rk4_step`, ``substeps`` RK4 steps per control period, the delayed,
@@ -65,6 +70,7 @@ FITTED_PARAMETERS = (
     "pendulum_damping_nms",
     "arm_length_m",
     "pendulum_length_m",
+    "arm_mass_kg",
 )
 """Physical parameters fitted, as log-factors on the start profile's values."""
 LOG_FACTOR_BOUNDS = {
@@ -73,6 +79,7 @@ LOG_FACTOR_BOUNDS = {
     "pendulum_damping_nms": 5.0,
     "arm_length_m": 1.0,
     "pendulum_length_m": 1.0,
+    "arm_mass_kg": 1.0,
 }
 """|log(fitted / start)| ≤ this: lengths within e (2.7×), resistance e² (7.4×), damping e⁵ (150×)."""
 FRICTION_BOUNDS_NM = (1e-6, 0.05)
@@ -172,16 +179,33 @@ class Identification:
     """Samples the windows cover (each counted once)."""
     wall_s: float
     candidates: tuple[Candidate, ...] = field(default_factory=tuple)
+    log_std: dict[str, float] = field(default_factory=dict)
+    """Standard error of each fitted value on a log scale (``FITTED_PARAMETERS``, then
+    ``coulomb_friction_nm`` and ``dead_zone_v``): σ = 0.05 means about ±5 % (:meth:`_Model.global_log_std`)."""
+
+    def __hash__(self) -> int:
+        return hash((self.params, self.start_profile, self.transport_delay_s, self.rms_counts, self.windows))
+
+    @property
+    def encoder_noise_counts(self) -> float:
+        """The encoder noise the residual leaves room for [counts]: a perfect model's residual is the
+        logged angles' floor quantization (mean ½, variance 1/12: rms² = ⅓) plus the noise, so
+        σ ≈ √(rms² − ⅓), 0 if the residual is below that. An estimate: the fit absorbs part of the
+        noise (0.38 on a board with 0.5)."""
+        return math.sqrt(max(0.0, self.rms_counts**2 - 1.0 / 3.0))
 
     def env_config(self, substep_s: float = 1e-3) -> dict[str, Any]:
         """The QUBE env config of a simulation of the identified rig: the plant as a parameter mapping,
-        the delay (rounded to whole env sub-steps of ``substep_s``), dead zone and friction
+        the delay (rounded to whole env sub-steps of ``substep_s``), dead zone and friction, and the
+        rig's sensing (the encoders and the HAL's rates, with the noise the residual leaves room for)
         (:class:`rl_hil.envs.qube.QubeEnvConfig`). Merge it over a training config's env_config."""
         return {
             "plant": dataclasses.asdict(self.params),
             "transport_delay_s": round(self.transport_delay_s / substep_s) * substep_s,
             "dead_zone_v": self.dead_zone_v,
             "coulomb_friction_nm": self.coulomb_friction_nm,
+            "encoder_observation": True,
+            "encoder_noise_counts": round(self.encoder_noise_counts, 3),
         }
 
     def as_dict(self) -> dict[str, Any]:
@@ -197,6 +221,7 @@ class Identification:
             "coulomb_friction_nm": self.coulomb_friction_nm,
             "dead_zone_v": self.dead_zone_v,
             "transport_delay_s": self.transport_delay_s,
+            "log_std": dict(self.log_std),
             "constants_per_gravity_torque": {
                 name: getattr(constants, name) / constants.gravity_torque for name in constants._fields
             },
@@ -364,6 +389,26 @@ class _Model:
         )
         return (global_part + velocity).tocsr()
 
+    def global_log_std(self, x: np.ndarray) -> np.ndarray:
+        """Standard errors of the global unknowns at the fit ``x`` (the log-factors, log F_c, log dead
+        zone; natural-log units, so σ = 0.05 is about ±5 %): Gauss–Newton, s² (JᵀJ)⁻¹ with s² the
+        residual variance, its global block (the per-window velocities marginalized, not held).
+
+        The residuals of one window are correlated (one window's prediction errors grow together over
+        its horizon), so the windows, not the residuals, are the independent samples: the variance is
+        scaled by the residuals per window (2 angles × ``horizon_steps``). On logs of the real-style
+        boards that put the true values within 1–2 σ of the fit."""
+        jac = self.jacobian(x)
+        residual = self.residual(x)
+        normal = (jac.T @ jac).toarray()
+        n_global = self.n_global
+        dof = max(1, len(residual) - len(x))
+        variance = float(residual @ residual) / dof * 2 * self.options.horizon_steps
+        # The global block of the inverse: solve for its columns only (lstsq: a direction the logs do
+        # not excite is singular, and its σ then comes out large rather than a crash).
+        columns = np.linalg.lstsq(normal, np.eye(len(x))[:, :n_global], rcond=None)[0][:n_global]
+        return np.sqrt(np.maximum(np.diag(columns), 0.0) * variance)
+
     def fit(self, x0: np.ndarray | None, max_evaluations: int) -> tuple[np.ndarray, float, int]:
         low, high = self.bounds()
         start = self.x0() if x0 is None else x0
@@ -416,6 +461,9 @@ def identify(
     final = windows.subset(options.max_windows)
     rms, x, fit = fits.run(start, delay, final, x_best, options.max_evaluations)
     friction_nm, dead_zone_v = fit.actuator(x)
+    log_std = dict(
+        zip((*FITTED_PARAMETERS, "coulomb_friction_nm", "dead_zone_v"), map(float, fit.global_log_std(x)), strict=True)
+    )
     covered = np.unique((final.starts[:, None] + np.arange(options.horizon_steps + 1)[None, :]).ravel())
     return Identification(
         params=fit.params(x),
@@ -428,6 +476,7 @@ def identify(
         samples=int(len(covered)),
         wall_s=time.perf_counter() - started,
         candidates=tuple(fits.candidates),
+        log_std=log_std,
     )
 
 
