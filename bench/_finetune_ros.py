@@ -119,9 +119,9 @@ class RosLoop:
 
     name = "ros"
 
-    def __init__(self, episode_s: float, out: Path, settle_s: float = SETTLE_S) -> None:
+    def __init__(self, eval_episode_s: float, collect_episode_s: float, out: Path, settle_s: float = SETTLE_S) -> None:
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before anything starts rclpy
-        self.episode_s = episode_s
+        self.eval_episode_s, self.collect_episode_s = eval_episode_s, collect_episode_s
         self.out = out
         self.settle_s = settle_s
         self.sessions: dict[str, _Session] = {}
@@ -133,20 +133,22 @@ class RosLoop:
             # One rclpy context per process: a bringup on another board closes the previous one.
             for other in list(self.sessions):
                 self.sessions.pop(other).close()
-            split_s = min(self.settle_s - 1.0, self.episode_s)
+            split_s = min(self.settle_s - 1.0, self.eval_episode_s, self.collect_episode_s)
             self.sessions[key] = _Session(self.out / f"ros_session{self.sessions_started}", device, policy, split_s)
             self.sessions_started += 1
         return self.sessions[key]
 
-    def evaluate(self, policy: Path, device, episodes: int, seed: int) -> list:
-        """Greedy episodes' metrics (``finetune_loop.summarize`` sums them up)."""
-        return self._session(device, policy).episodes(policy, episodes, self.episode_s, self.settle_s, seed, 0.0)
+    def evaluate(self, policy: Path, device, starts, seed: int) -> list:
+        """Greedy episodes' metrics, one per start (``finetune_loop.summarize`` sums them up). The
+        starts are not set on a running board: each episode starts where the pendulum settled."""
+        session = self._session(device, policy)
+        return session.episodes(policy, len(starts), self.eval_episode_s, self.settle_s, seed, 0.0)
 
     def collect(self, policy: Path, device, episodes: int, seed: int, bag: Path, std_v: float) -> tuple[list, Path]:
         """Episodes with exploration noise: (their metrics, the session's bag; ``bag`` is not used:
         the session records one bag for all its episodes)."""
         session = self._session(device, policy)
-        results = session.episodes(policy, episodes, self.episode_s, self.settle_s, seed, std_v)
+        results = session.episodes(policy, episodes, self.collect_episode_s, self.settle_s, seed, std_v)
         return results, session.bringup.bag_path
 
     def close(self) -> None:

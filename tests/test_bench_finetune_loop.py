@@ -1,5 +1,5 @@
-"""bench/finetune_loop.py: the logged-data budget, the episode cutter of the ROS loop, and one short
-lockstep run of the whole workflow (deploy with exploration, record, rebuild, fine-tune, measure)."""
+"""bench/finetune_loop.py: the logged-data budget, the boards, the verdict of a row, the episode cutter of the ROS
+loop, and one short lockstep run of the whole workflow (deploy with exploration, record, identify, retrain, measure)."""
 
 from __future__ import annotations
 
@@ -22,33 +22,62 @@ def bench():
 
 def test_more_than_ten_minutes_of_logged_data_is_refused(bench, capsys):
     with pytest.raises(SystemExit):
-        bench.parse_args(["--rounds", "11", "--collect-episodes", "6", "--episode-s", "10"])
+        bench.parse_args(["--rounds", "3", "--collect-s", "220"])
     assert "budget is 600 s" in capsys.readouterr().err
 
 
-@pytest.mark.slow  # a minute of training end to end: out of make test (under 6 min), in make test-realtime
+def test_the_default_boards_are_the_feasible_real_style_ones(bench):
+    names = {path.stem for path in bench.parse_args([]).devices}
+    assert names == {
+        "virtual_qube_tutorial_30ms", "virtual_qube_weak_unit", "virtual_qube_strong_unit", "virtual_qube_courseware_rig",
+    }  # fmt: skip
+
+
+def _row(sim, before, after, wall_s=600.0):
+    perf = lambda successes, upright: {"successes": successes, "episodes": 10, "upright_fraction": upright}  # noqa: E731
+    return {"sim": perf(*sim), "before": perf(*before), "after": perf(*after), "loop_wall_s": wall_s}
+
+
+@pytest.mark.parametrize(
+    ("sim", "before", "after", "degraded", "met"),
+    [
+        ((10, 0.92), (0, 0.0), (10, 0.75), True, True),  # 82 % of the gap
+        ((10, 0.92), (0, 0.0), (10, 0.70), True, False),  # 76 %
+        ((10, 0.92), (9, 0.91), (10, 0.91), True, False),  # a start lost is a degradation; none of the gap back
+        ((10, 0.92), (10, 0.91), (10, 0.90), False, True),  # not degraded: no harm within 0.02
+        ((10, 0.92), (10, 0.91), (9, 0.90), False, False),  # a success lost is harm
+    ],
+)
+def test_each_row_is_held_to_recovery_or_to_no_harm(bench, sim, before, after, degraded, met):
+    verdict = bench.verdict(_row(sim, before, after))
+    assert (verdict["degraded"], verdict["met"]) == (degraded, met)
+    assert not bench.verdict(_row((10, 0.92), (0, 0.0), (10, 0.92), wall_s=21 * 60))["met"]  # over 20 minutes
+
+
+@pytest.mark.slow  # a few minutes end to end: out of make test (under 6 min), in make test-realtime
 def test_a_short_lockstep_loop_runs_end_to_end(bench, tmp_path):
     out = tmp_path / "bench"
     code = bench.main(
-        ["--seeds", "0", "--rounds", "2", "--collect-episodes", "1", "--episode-s", "3", "--eval-episodes", "1",
-         "--updates", "40", "--identify", "--out", str(out)]
+        ["--devices", str(REPO / "config" / "devices" / "virtual_qube_courseware_rig.yaml"), "--seeds", "0",
+         "--rounds", "2", "--collect-s", "20", "--eval-starts", "2", "--eval-episode-s", "8",
+         "--sim-env-steps", "16384", "--out", str(out)]
     )  # fmt: skip
     payload = json.loads((out / "bench_finetune_loop.json").read_text())
     (row,) = payload["rows"]
     assert code == (0 if payload["target_met"] else 1)
-    # the simulation the policy trained in swings up; the real-style board does not (issue 6's gap)
-    assert row["sim"]["upright_fraction"] > row["before"]["upright_fraction"] + 0.2
+    # the policy trained on the tutorial's plant swings up in its simulation, not on the courseware rig
+    assert row["sim"]["upright_fraction"] > row["before"]["upright_fraction"] + 0.2 and row["degraded"]
     assert [r["round"] for r in row["rounds"]] == [0, 1]
     # the second round's dataset holds both rounds' bags; the noise never tripped the band cutoff
-    assert row["rounds"][1]["transitions"] > row["rounds"][0]["transitions"] > 250
+    assert row["rounds"][1]["transitions"] > row["rounds"][0]["transitions"] > 1500
     assert "voltage_band" not in row["rounds"][0]["collect"]["cutoffs"]
     final = Path(row["final_policy"])
     assert final.is_file() and final.parent.name == "round1"
     assert math.isfinite(row["after"]["upright_fraction"])
-    # --identify: the logs show the real-style board's delay and its courseware motor, 2.5x the sim's torque per volt
-    identified = row["identified"]
-    assert identified["transport_delay_s"] == pytest.approx(0.02, abs=2e-3)
-    assert identified["constants_vs_sim"]["torque_per_volt"] == pytest.approx(2.52, rel=0.1)
+    # the logs show the rig's 5 ms delay and its courseware motor; the retraining ran on them
+    identified = row["rounds"][1]["identified"]
+    assert identified["transport_delay_s"] == pytest.approx(0.005, abs=2e-3)
+    assert row["rounds"][1]["env_steps"] == 16384 and set(row["phases_s"]) == {"before", "log", "finetune", "after"}
 
 
 def test_the_ros_loop_cuts_episodes_at_the_gaps_between_answered_samples(bench, tmp_path):
@@ -67,22 +96,3 @@ def test_the_ros_loop_cuts_episodes_at_the_gaps_between_answered_samples(bench, 
         assert mine.steps == theirs.steps
         assert mine.upright_fraction == pytest.approx(theirs.upright_fraction)
         assert np.isclose(mine.episode_return, theirs.episode_return, rtol=1e-6)
-
-
-@pytest.mark.slow  # a minute of training end to end: out of make test (under 6 min), in make test-realtime
-def test_the_identified_simulation_method_fits_the_rig_and_trains_in_it(bench, tmp_path):
-    out = tmp_path / "bench"
-    code = bench.main(
-        ["--device", str(REPO / "config" / "devices" / "virtual_qube_tutorial_30ms.yaml"), "--seeds", "0",
-         "--rounds", "1", "--collect-episodes", "2", "--episode-s", "5", "--eval-episodes", "1",
-         "--method", "identified-sim", "--sim-episodes", "1", "--sim-eval-episodes", "1", "--out", str(out)]
-    )  # fmt: skip
-    payload = json.loads((out / "bench_finetune_loop.json").read_text())
-    (row,) = payload["rows"]
-    assert code == (0 if payload["target_met"] else 1)
-    (round0,) = row["rounds"]
-    # the board's 30 ms delay, dead zone and friction, found in 10 s of logs, are the simulation's
-    assert round0["identified_env_config"]["transport_delay_s"] == pytest.approx(0.03, abs=2e-3)
-    assert round0["identified_env_config"]["dead_zone_v"] == pytest.approx(0.3, abs=0.1)
-    assert [e["episode"] for e in round0["sim_evaluations"]] == [60, 61]  # the start agent, then the trained one
-    assert Path(row["final_policy"]).is_file()

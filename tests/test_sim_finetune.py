@@ -16,13 +16,15 @@ from rl_hil.agents.export import load_policy
 from rl_hil.cli import main
 from rl_hil.config.checks import ConfigError
 from rl_hil.envs.qube import OBSERVATION_NAMES
-from rl_hil.sim2real.identified_sim import SimFinetuneOptions, finetune_in_simulation
+from rl_hil.sim2real.identification import FITTED_PARAMETERS
+from rl_hil.sim2real.identified_sim import SimFinetuneOptions, _Best, finetune_in_simulation, randomization_around
 from rl_hil.sim2real.td3bc import FinetuneError
 from rl_hil.training.deploy import agent_from_checkpoint
 from rl_hil.training.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 SAVED_AGENT = ROOT / "models" / "ddpg_qube" / "agent.pt"
+PPO_AGENT = ROOT / "models" / "ppo_qube" / "agent.pt"
 RIG = {"transport_delay_s": 0.02, "dead_zone_v": 0.3, "coulomb_friction_nm": 0.002}
 SHORT = {"episodes": 2, "episode_steps": 50, "evaluation_every": 1, "evaluation_episodes": 1, "evaluation_steps": 50}
 
@@ -133,10 +135,69 @@ def test_an_env_config_the_env_refuses_is_a_clear_error(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def _fit(log_std: dict[str, float]) -> SimpleNamespace:
+    """What randomization_around reads of an identification."""
+    return SimpleNamespace(log_std=log_std, coulomb_friction_nm=0.001, dead_zone_v=0.2, transport_delay_s=0.004)
+
+
+def test_the_randomization_spans_the_fits_uncertainty_within_its_floor_and_cap():
+    sigmas = dict.fromkeys(FITTED_PARAMETERS, 0.001)
+    sigmas.update(motor_resistance_ohm=0.05, arm_damping_nms=5.0, coulomb_friction_nm=0.01, dead_zone_v=0.2)
+    ranges = randomization_around(_fit(sigmas), SimFinetuneOptions())
+    plant = ranges["plant"]
+    assert set(plant) == set(FITTED_PARAMETERS)
+    assert plant["motor_resistance_ohm"] == pytest.approx([math.exp(-0.1), math.exp(0.1)])  # 2 sigma
+    assert plant["arm_damping_nms"] == pytest.approx([math.exp(-0.3), math.exp(0.3)])  # capped
+    assert plant["arm_length_m"] == pytest.approx([math.exp(-0.05), math.exp(0.05)])  # floored
+    assert ranges["coulomb_friction_nm"] == pytest.approx([0.001 * math.exp(-0.3), 0.001 * math.exp(0.3)])
+    assert ranges["dead_zone_v"] == pytest.approx([0.2 * math.exp(-0.4), 0.2 * math.exp(0.4)])
+    assert ranges["transport_delay_s"] == pytest.approx([0.002, 0.006])
+    from rl_hil.envs.qube import QubeSwingUpEnv
+
+    assert QubeSwingUpEnv({"randomization": ranges}).config.randomization.active  # an env takes it as it is
+
+
+def test_agents_are_ranked_by_their_statistic_then_by_how_much_they_stay_upright():
+    best = _Best()
+    agent = SimpleNamespace(state_dict=lambda include_buffer: {"id": len(best.evaluations)})
+    best.consider(agent, 40.0, 0, {"mean_upright_fraction": 0.85})
+    best.consider(agent, 40.0, 1, {"mean_upright_fraction": 0.90})  # as many successes, faster: better
+    best.consider(agent, 39.0, 2, {"mean_upright_fraction": 0.95})  # a start fewer: worse
+    best.consider(agent, 40.0, 3, {"mean_upright_fraction": 0.88})
+    assert best.episode == 1 and best.state == {"id": 2} and best.best_entry["mean_upright_fraction"] == 0.90
+
+
+def test_a_ppo_agent_is_retrained_warm_started_for_a_step_budget_randomized_around_the_fit(tmp_path):
+    fit = SimpleNamespace(
+        **vars(_fit(dict.fromkeys((*FITTED_PARAMETERS, "coulomb_friction_nm", "dead_zone_v"), 0.01))),
+        env_config=lambda: dict(RIG),
+        as_dict=lambda: {"transport_delay_s": 0.02, "candidates": []},
+    )
+    options = {"env_steps": 16_384, "evaluation_episodes": 2, "evaluation_steps": 100}  # one PPO update
+    result = finetune_in_simulation(PPO_AGENT, _dataset(), tmp_path / "out", options, identification=fit)
+    summary = result.summary
+    assert summary["agent"] == "ppo" and summary["prefilled_transitions"] == 0  # no replay memory to fill
+    # the budget is checked as episodes end, so the run stops within the rollout that crosses it
+    assert 16_384 <= summary["env_steps"] < 2 * 16_384
+    assert (
+        summary["evaluations"][0]["env_steps"] == 0 and summary["evaluations"][-1]["env_steps"] == summary["env_steps"]
+    )
+    assert summary["replay"] is None  # a dataset built in memory: no bag to replay
+    _, config, env, payload = agent_from_checkpoint(result.checkpoint)
+    assert config.env_config["randomization"]["transport_delay_s"] == [0.002, 0.006]
+    assert config.evaluator.env_config["randomization"] == {}  # evaluations score the fit itself
+    assert config.evaluator.upright_within_s == 5.0
+    assert env.config.transport_delay_s == 0.02 and env.config.randomization.active
+    trained = payload["agent_state"]["networks"]["actor"]["log_std"]
+    assert float(trained.exp()) == pytest.approx(0.5, rel=0.2)  # restarted at 0.5 (one update moves it little)
+
+
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("episodes", 0), ("episode_steps", 0), ("evaluation_every", 0), ("exploration_std", -0.1), ("prefill_logged", 1)],
-)
+    [("episodes", 0), ("episode_steps", 0), ("evaluation_every", 0), ("exploration_std", -0.1), ("prefill_logged", 1),
+     ("env_steps", 0), ("initial_std", -1.0), ("upright_within_s", 0.0), ("randomize", "yes"),
+     ("plant_floor", 0.5), ("max_wall_time_s", 0.0)],
+)  # fmt: skip
 def test_options_are_validated(field, value):
     with pytest.raises(ConfigError, match=field):
         SimFinetuneOptions(**{field: value})
@@ -149,7 +210,8 @@ def test_rl_hil_finetune_runs_either_method_on_a_bag(tmp_path, monkeypatch, caps
 
     bag = tmp_path / "bag"
     lockstep_bag(bag, episodes=1, episode_s=2.0, seed=0, exploration_std_v=1.0)
-    assert main(["finetune", str(SAVED_AGENT), str(bag), "--updates", "10", "--out", str(tmp_path / "td3bc")]) == 0
+    td3bc = ["finetune", str(SAVED_AGENT), str(bag), "--method", "td3bc", "--updates", "10"]
+    assert main([*td3bc, "--out", str(tmp_path / "td3bc")]) == 0
     assert "action shift" in capsys.readouterr().out
 
     class Fit:
@@ -162,11 +224,19 @@ def test_rl_hil_finetune_runs_either_method_on_a_bag(tmp_path, monkeypatch, caps
     monkeypatch.setattr(rl_hil.sim2real.identification, "identify_dataset", lambda dataset, options=None: Fit())
     _scripted_evaluations(monkeypatch, [1.0, 2.0])
     out = tmp_path / "sim"
-    argv = ["finetune", str(SAVED_AGENT), str(bag), "--method", "identified-sim", "--sim-episodes", "1",
-            "--sim-episode-steps", "50"]  # fmt: skip
+    argv = [
+        "finetune",
+        str(SAVED_AGENT),
+        str(bag),
+        "--sim-episodes",
+        "1",
+        "--sim-episode-steps",
+        "50",
+        "--no-randomization",
+    ]  # fmt: skip (identified-sim is the default method)
     assert main([*argv, "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "delay 20 ms" in printed and "kept the agent of episode 61" in printed
+    assert "delay 20 ms" in printed and "the start agent scored 1, the kept one 2" in printed
     assert load_policy(out / "policy.npz").metadata["env_config_resolved"]["transport_delay_s"] == 0.02
     assert json.loads((out / "finetune_report.json").read_text())["env_steps"] == 50
     assert main([*argv, "--sim-exploration-std", "-1", "--out", str(tmp_path / "bad")]) == 2

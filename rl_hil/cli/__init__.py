@@ -16,8 +16,8 @@
                                                 the plant, friction, dead zone and delay fitted to logged runs
     rl-hil replay BAG... --policy EXPORT [--checkpoint C] [--out DIR] [--live]
                                                 a candidate policy replayed on logged runs: replay.json, .png
-    rl-hil finetune CHECKPOINT BAG... [--out DIR] [--method td3bc|identified-sim]
-                                                fine-tuning from logged runs: checkpoint, export, report
+    rl-hil finetune CHECKPOINT BAG... [--out DIR] [--method identified-sim|td3bc]
+                                                identify the rig from logged runs, retrain in its simulation: checkpoint, export, report
     rl-hil recover BAG...                       make a bag whose recorder died readable again, in place
 
 The same names mean the same things in every command: --out DIR (everything a command writes goes
@@ -98,8 +98,9 @@ COMMANDS: dict[str, Command] = {
         logs.run_replay,
     ),
     "finetune": Command(
-        "fine-tune a checkpoint from logged loop bags: offline TD3+BC, or in a simulation of the rig identified from them",
-        "rl-hil finetune models/ddpg_qube/agent.pt out/bringup/run-*/bag --out out/finetune",
+        "fine-tune a checkpoint from logged loop bags: identify the rig from them and retrain in its simulation "
+        "(default), or offline TD3+BC",
+        "rl-hil finetune models/ppo_qube/agent.pt out/bringup/run-*/bag --out out/finetune",
         finetune.add_arguments,
         finetune.run,
     ),

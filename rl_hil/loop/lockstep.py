@@ -64,6 +64,10 @@ Metrics (:func:`episode_metrics`, from arrays; the lead's bench reuses it):
 | cutoff              | the latched cutoff reason, or None                                          |
 | steps               | samples answered in the episode (the 0 V tail after a cutoff included)     |
 | episode_return      | Σ_k qube_reward(state_{k+1}, V_k): the env's reward on the logged states (HAL estimates of the rates) and commanded voltages |
+| upright_from_s      | start of the final upright stretch within the arm limit, if ``held_to_end``; else None [s] |
+
+A run succeeds (``EpisodeResult.succeeded(upright_within_s)``) as a validation run does: held to the
+end, upright from ≤ ``upright_within_s``, \\|θ\\| < 150° throughout.
 
 Sign conventions and units as in :mod:`rl_hil.plants.qube` (θ counter-clockwise from above, α = 0
 upright, π hanging).
@@ -167,6 +171,19 @@ class EpisodeResult:
     """(θ, α, θ̇, α̇) the sim device started from [rad, rad/s]."""
     device_fault: str | None = None
     """The HAL error that ended the episode, or None."""
+    upright_from_s: float | None = None
+    """Start of the final upright stretch within the arm limit [s from the first sample], if the
+    episode was ``held_to_end``; None otherwise."""
+
+    def succeeded(self, upright_within_s: float) -> bool:
+        """Validation's success (:func:`rl_hil.evaluation.compare.is_success`): upright from some
+        time ≤ ``upright_within_s`` to the end, |θ| below the arm limit throughout, no cutoff."""
+        return bool(
+            self.held_to_end
+            and self.upright_from_s is not None
+            and self.upright_from_s <= upright_within_s
+            and self.max_abs_theta_deg < ARM_TRAVEL_DEG
+        )
 
 
 def episode_metrics(
@@ -199,6 +216,7 @@ def episode_metrics(
         hold_samples = max(1, round(hold_s / float(np.median(np.diff(t)))))
     else:
         hold_samples = 1
+    held_to_end = bool(cutoff is None and trailing >= min(hold_samples, len(held)))
     weights = reward if reward is not None else QubeRewardWeights()
     nxt = x[1:]
     rewards = qube_reward(nxt[:, 0], nxt[:, 1], nxt[:, 2], nxt[:, 3], v[:-1], weights)
@@ -206,10 +224,11 @@ def episode_metrics(
         time_to_upright_s=None if first is None else float(t[first]),
         upright_fraction=float(np.mean(upright)),
         max_abs_theta_deg=float(np.degrees(np.max(np.abs(x[:, 0])))),
-        held_to_end=bool(cutoff is None and trailing >= min(hold_samples, len(held))),
+        held_to_end=held_to_end,
         cutoff=cutoff,
         steps=int(len(t)),
         episode_return=float(np.sum(rewards)),
+        upright_from_s=float(t[len(t) - trailing]) if held_to_end else None,
     )
 
 

@@ -1,4 +1,4 @@
-"""Fine-tuning in a simulation of the identified rig: the model-based half of sim-to-real.
+"""Retraining in a simulation of the identified rig: ``rl-hil finetune``'s default method.
 
 Offline TD3+BC (:mod:`rl_hil.sim2real.td3bc`) can only move a policy toward what the logged runs show. When
 the logs show *why* the policy fails — a delay, a dead zone, friction, other plant coefficients —
@@ -9,25 +9,35 @@ agent meets every state of the task, not only those the logged runs visited.
 :func:`finetune_in_simulation`, per call:
 
 1. **Identify** the rig from the dataset (unless an env config is passed): plant parameters,
-   Coulomb friction, dead zone and transport delay; the env config of that simulation
-   (:meth:`rl_hil.sim2real.identification.Identification.env_config`) goes over the checkpoint's own
-   env config (reward, observation scales and the rest stay the training's).
-2. **Replay memory**: cleared of the checkpoint's simulated experience (another plant's dynamics),
-   then filled with the logged transitions, rebuilt with the training's observation and reward
-   (:mod:`rl_hil.data.dataset`): the first updates already see the rig's own data.
-3. **Train** with the trainer that trained the checkpoint (:class:`rl_hil.training.trainer.Trainer`,
-   the checkpoint's agent options, evaluator and stop criteria) for ``episodes`` episodes in the
-   identified simulation; exploration restarts at ``exploration_std``.
-4. **Keep the best**: the agent whose evaluation (the checkpoint's evaluator, in the identified
-   simulation; every ``evaluation_every`` episodes, and the last) scored highest, not merely the
-   last — greedy quality swings between episodes. The start agent is evaluated first, and kept if
-   nothing trained beats it.
-5. **Write** ``checkpoint.pt``, ``policy.npz``, ``finetune_report.json`` and ``finetune.png`` into
-   ``out_dir`` all or nothing (:func:`rl_hil.sim2real.td3bc.write_outputs`), and the training log
-   (episodes, figure) under ``out_dir/sim_training``.
+   Coulomb friction, dead zone and transport delay, with their standard errors; the env config of
+   that simulation (:meth:`rl_hil.sim2real.identification.Identification.env_config`) goes over the
+   checkpoint's own env config (reward, observation scales and the rest stay the training's).
+2. **Randomize around the fit** (``randomize``, :func:`randomization_around`): per episode the
+   fitted plant factors, friction, dead zone and delay are drawn from ranges set by the fit's
+   standard errors, floored (no fit is exact) and capped. The policy learns the rig the logs show
+   and the rigs the logs cannot tell from it.
+3. **Warm start**: the agent, its normalization statistics and optimizers from the checkpoint.
+   PPO (the recipe of ``config/train/ppo_qube.yaml``): its σ restarts at ``initial_std`` and it
+   trains ``env_steps`` more env steps; the logs enter through the model only (an on-policy agent
+   has no replay memory to hold them). DDPG/TD3/SAC: the replay memory is cleared of the
+   checkpoint's simulated experience and filled with the logged transitions, rebuilt with the
+   training's observation and reward (:mod:`rl_hil.data.dataset`), exploration restarts at
+   ``exploration_std``, and it trains ``episodes`` more episodes.
+4. **Keep the best**: the agent whose evaluation (the checkpoint's evaluator on the fit itself, not
+   randomized; a swing-up evaluator's success time set to ``upright_within_s`` for any rig) scored
+   highest — by its statistic, then its mean upright fraction — not merely the last: greedy quality
+   swings between updates. The start agent is evaluated first, and kept if nothing trained beats it.
+5. **Check against the logs**: the candidate's export replays the bags
+   (:func:`rl_hil.sim2real.replay.replay`): how far its commands are from the logged ones, and the
+   cutoffs it would have met that the logged run did not.
+6. **Write** ``checkpoint.pt``, ``policy.npz``, ``finetune_report.json`` (the fit and its σ, the
+   ranges, every evaluation, the start agent's and the kept one's in the identified simulation,
+   the replay check) and ``finetune.png`` into ``out_dir`` all or nothing
+   (:func:`rl_hil.sim2real.td3bc.write_outputs`), and the training log (episodes, figure) under
+   ``out_dir/sim_training``.
 
-The rig's data enters twice — through the identified model and in the replay memory — and nowhere
-does the policy act on the rig itself during fine-tuning.
+Nothing here reads a board's config: only the logs. Nowhere does the policy act on the rig itself
+during fine-tuning.
 """
 
 from __future__ import annotations
@@ -42,7 +52,8 @@ from typing import Any
 
 import numpy as np
 
-from rl_hil.config.checks import ConfigError, from_mapping, require_int, require_non_negative
+from rl_hil.config.checks import ConfigError, from_mapping, require_int, require_non_negative, require_positive
+from rl_hil.sim2real.identification import FITTED_PARAMETERS
 from rl_hil.sim2real.td3bc import FinetuneError, FinetuneResult, check_dataset_fits, write_outputs
 
 
@@ -73,7 +84,34 @@ class SimFinetuneOptions:
     evaluation_steps: int = 0
     """Steps per evaluation episode; 0 = the evaluator's."""
     prefill_logged: bool = True
-    """Put the logged transitions in the replay memory before the first episode."""
+    """Put the logged transitions in the replay memory before the first episode (off-policy agents)."""
+    env_steps: int = 5_120_000
+    """PPO: env steps of retraining in the identified simulation (twenty of the recipe's evaluations,
+    256,000 steps apart; about 6 min on one core). On the 30 ms board the best evaluation was still
+    rising at 4.9 M steps (0.896 at 2.56 M, 0.911 at 4.86 M). Off-policy agents count ``episodes`` instead."""
+    initial_std: float = 0.5
+    """PPO: the policy's σ restarts here [normalized action units] so the warm start explores the new
+    plant (the deployed policy's σ has shrunk to about 0.3 over its training); 0 keeps it."""
+    upright_within_s: float = 5.0
+    """A swing-up evaluation's success time [s] in the identified simulation, for any rig: upright
+    by then and held to the end (a board's own target is never read: the method sees only logs)."""
+    randomize: bool = True
+    """Train with domain randomization around the fit (:func:`randomization_around`): ranges from
+    the identification's standard errors, floored and capped below. Evaluations run the fit itself."""
+    randomization_sigmas: float = 2.0
+    """Half-width of each range in standard errors of the fit."""
+    plant_floor: float = 0.05
+    """Least half-width of a fitted plant factor's range (log scale: 0.05 ≈ ±5 %)."""
+    plant_cap: float = 0.3
+    """Largest half-width of a fitted plant factor's range (log scale), whatever its σ."""
+    effect_floor: float = 0.3
+    """Least half-width of the friction's and the dead zone's ranges (log scale: 0.3 ≈ −26 %/+35 %)."""
+    effect_cap: float = 0.7
+    """Largest half-width of the friction's and the dead zone's ranges (log scale)."""
+    delay_margin_s: float = 0.002
+    """The delay's range: the fit ± this [s] (the fit has no σ for it: it is searched on a grid)."""
+    max_wall_time_s: float | None = None
+    """Stop retraining after this much wall time [s] (None: the step or episode budget alone)."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -84,9 +122,79 @@ class SimFinetuneOptions:
         require_int(self, "evaluation_episodes", minimum=0)
         require_int(self, "evaluation_steps", minimum=0)
         require_int(self, "seed", minimum=0)
-        require_non_negative(self, "exploration_std", "actor_learn_rate", "critic_learn_rate")
-        if not isinstance(self.prefill_logged, bool):
-            raise ConfigError("SimFinetuneOptions.prefill_logged must be true or false")
+        require_int(self, "env_steps", minimum=1)
+        require_non_negative(
+            self, "exploration_std", "actor_learn_rate", "critic_learn_rate", "initial_std", "randomization_sigmas",
+            "plant_floor", "plant_cap", "effect_floor", "effect_cap", "delay_margin_s",
+        )  # fmt: skip
+        require_positive(self, "upright_within_s")
+        for name in ("prefill_logged", "randomize"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"SimFinetuneOptions.{name} must be true or false")
+        if self.plant_floor > self.plant_cap or self.effect_floor > self.effect_cap:
+            raise ConfigError(
+                "SimFinetuneOptions: a floor above its cap (plant_floor/plant_cap, effect_floor/effect_cap)"
+            )
+        if self.max_wall_time_s is not None:
+            require_positive(self, "max_wall_time_s")
+
+
+def randomization_around(identification: Any, options: SimFinetuneOptions) -> dict[str, Any]:
+    """The domain randomization of a retraining around ``identification`` (a
+    :class:`rl_hil.sim2real.identification.Identification`), as ``QubeEnvConfig.randomization``:
+
+    - each fitted plant parameter times a factor e^(±w), w = ``randomization_sigmas`` × its log σ,
+      kept within [``plant_floor``, ``plant_cap``] (a fit is never exact, and a poorly excited
+      direction must not widen the task beyond what the rig can be);
+    - friction and dead zone the fitted value × e^(±w), w within [``effect_floor``, ``effect_cap``];
+    - the delay the fit ± ``delay_margin_s`` (not below 0).
+
+    Nothing from a board's config: only the fit, its σ and these options."""
+    k = options.randomization_sigmas
+
+    def half_width(name: str, floor: float, cap: float) -> float:
+        return min(max(k * float(identification.log_std.get(name, cap)), floor), cap)
+
+    plant = {}
+    for name in FITTED_PARAMETERS:
+        w = half_width(name, options.plant_floor, options.plant_cap)
+        plant[name] = [math.exp(-w), math.exp(w)]
+    ranges: dict[str, Any] = {"plant": plant}
+    for name in ("coulomb_friction_nm", "dead_zone_v"):
+        w = half_width(name, options.effect_floor, options.effect_cap)
+        value = float(getattr(identification, name))
+        ranges[name] = [value * math.exp(-w), value * math.exp(w)]
+    delay = float(identification.transport_delay_s)
+    ranges["transport_delay_s"] = [max(0.0, delay - options.delay_margin_s), delay + options.delay_margin_s]
+    return ranges
+
+
+ON_POLICY = ("ppo",)
+"""Agents retrained for a step budget, without the logs in a replay memory (they have none)."""
+OFF_POLICY = ("ddpg", "td3", "sac")
+"""Agents retrained for an episode budget, the logged transitions in their replay memory."""
+
+
+def replay_check(bags: list[str], policy: Path) -> dict[str, Any] | None:
+    """The candidate ``policy`` against the logs (:func:`rl_hil.sim2real.replay.replay`): how far
+    its commands are from the logged ones, and the cutoffs it would have met that the logged run did
+    not (and the reverse). None when there are no bags to replay (a dataset built in memory)."""
+    if not bags:
+        return None
+    from rl_hil.sim2real.replay import replay
+
+    summary = replay(bags, policy).summary()
+    logged = {(e["stamp_s"], e["reason"]) for e in summary["logged_cutoffs"]}
+    candidate = {(e["stamp_s"], e["reason"]) for e in summary["candidate_cutoffs"]}
+    return {
+        "samples_compared": summary["samples_compared"],
+        "command_v_abs_diff": summary["command_v_abs_diff"],
+        "raw_action_abs_diff": summary["raw_action_abs_diff"],
+        "logged_cutoffs": len(logged),
+        "candidate_cutoffs": len(candidate),
+        "new_cutoffs": sorted(reason for _, reason in candidate - logged),
+        "cutoffs_avoided": sorted(reason for _, reason in logged - candidate),
+    }
 
 
 def _set_learn_rate(optimizer: Any, rate: float) -> None:
@@ -135,8 +243,8 @@ def finetune_in_simulation(
     checkpoint, out_dir = Path(checkpoint), Path(out_dir)
     payload = _load_qube_checkpoint(checkpoint, dataset)
     started = time.perf_counter()
-    env_config, identified = _simulated_rig(dataset, env_config, identification)
-    raw, train_config, resolved = _training_config(checkpoint, payload, env_config, options)
+    env_config, identified, randomization = _simulated_rig(dataset, env_config, identification, options)
+    raw, train_config, resolved = _training_config(checkpoint, payload, env_config, randomization, options)
 
     import shutil
     import tempfile
@@ -155,9 +263,11 @@ def finetune_in_simulation(
         records = [r for r in trainer.manager.records if r.episode > first_episode]  # this run's episodes
         summary = {
             "method": "identified_simulation",
+            "agent": payload["agent_kind"],
             "checkpoint_in": str(checkpoint),
             "options": asdict(options),
             "env_config": env_config,
+            "randomization": randomization,
             "identified": identified,
             "logged_transitions": _transitions(dataset),
             "prefilled_transitions": prefilled,
@@ -165,16 +275,23 @@ def finetune_in_simulation(
             "env_steps": result.total_steps - int(payload["total_steps"]),
             "status": result.status,
             "evaluations": best.evaluations,
+            "start_evaluation": best.evaluations[0],
             "best_episode": best.episode,
             "best_evaluation": best.value,
+            "best": best.best_entry,
             "kept_start_agent": best.episode == first_episode,
             "episode_rewards": [r.EpisodeReward for r in records],
-            "wall_time_s": time.perf_counter() - started,
+            "training_wall_s": result.wall_time_s,
             "bags": [str(p) for p in getattr(dataset, "bag_paths", ()) or ()],
         }
         kept_steps = int(payload["total_steps"]) + sum(r.EpisodeSteps for r in records[: best.episode - first_episode])
         new_payload = _finetuned_payload(payload, raw, resolved, trainer.agent, best, kept_steps, summary)
-        written = write_outputs(new_payload, summary, out_dir, plot=plot_sim_report)
+
+        def check_against_logs(policy: Path, report: dict[str, Any]) -> None:
+            report["replay"] = replay_check(report["bags"], policy)
+            report["wall_time_s"] = time.perf_counter() - started
+
+        written = write_outputs(new_payload, summary, out_dir, plot=plot_sim_report, check=check_against_logs)
         _keep_training_log(scratch / "sim_training", out_dir / "sim_training")
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
@@ -193,11 +310,10 @@ def _load_qube_checkpoint(checkpoint: Path, dataset: Any) -> dict[str, Any]:
         raise FinetuneError(
             f"{checkpoint}: fine-tuning in an identified simulation needs a QUBE agent, not {config.env_id}"
         )
-    if config.agent == "ppo":
-        # The logged transitions seed a replay memory, which an on-policy agent has not got.
+    if config.agent not in ON_POLICY + OFF_POLICY:
         raise FinetuneError(
-            f"{checkpoint}: fine-tuning in an identified simulation needs an off-policy agent (ddpg, td3, sac), "
-            "not ppo; retrain a ppo agent in the identified simulation with rl-hil train instead"
+            f"{checkpoint}: fine-tuning in an identified simulation takes a {', '.join(ON_POLICY + OFF_POLICY)} "
+            f"agent, not {config.agent}"
         )
     check_dataset_fits(dataset, config, env)
     if _transitions(dataset) == 0:
@@ -206,40 +322,65 @@ def _load_qube_checkpoint(checkpoint: Path, dataset: Any) -> dict[str, Any]:
 
 
 def _simulated_rig(
-    dataset: Any, env_config: dict[str, Any] | None, identification: Any
-) -> tuple[dict[str, Any], dict[str, Any] | None]:
-    """Step 1: (the env config of the identified rig, the identification without its candidates);
-    a given ``env_config`` is taken as it is (nothing identified: None)."""
+    dataset: Any, env_config: dict[str, Any] | None, identification: Any, options: SimFinetuneOptions
+) -> tuple[dict[str, Any], dict[str, Any] | None, dict[str, Any] | None]:
+    """Step 1: (the env config of the identified rig, the identification without its candidates,
+    the randomization around it or None); a given ``env_config`` is taken as it is (nothing
+    identified, nothing randomized: None, None)."""
     from rl_hil.sim2real.identification import IdentificationError, identify_dataset
 
     if env_config is not None:
-        return env_config, None
+        return env_config, None, None
     try:
         identification = identification or identify_dataset(dataset)
     except IdentificationError as error:
         raise FinetuneError(f"cannot identify the rig from the logs: {error}") from None
     identified = {k: v for k, v in identification.as_dict().items() if k != "candidates"}
-    return identification.env_config(), identified
+    randomization = randomization_around(identification, options) if options.randomize else None
+    return identification.env_config(), identified, randomization
 
 
 def _training_config(
-    checkpoint: Path, payload: dict[str, Any], env_config: dict[str, Any], options: SimFinetuneOptions
+    checkpoint: Path,
+    payload: dict[str, Any],
+    env_config: dict[str, Any],
+    randomization: dict[str, Any] | None,
+    options: SimFinetuneOptions,
 ) -> tuple[dict[str, Any], Any, dict[str, Any]]:
     """(the raw training config of the run, its TrainConfig, the resolved env config): the checkpoint's
-    config in the identified rig's simulation, for ``options.episodes`` more episodes."""
+    config in the identified rig's simulation, randomized around it, for ``options.env_steps`` more
+    env steps (PPO) or ``options.episodes`` more episodes (off-policy); evaluations on the fit itself."""
     from rl_hil.training.config import train_config_from_mapping
     from rl_hil.training.trainer import resolved_env_config
 
     raw = copy.deepcopy(payload["config"])
     raw["env_config"] = {**(raw.get("env_config") or {}), **env_config}
+    if randomization is not None:
+        raw["env_config"]["randomization"] = randomization
     raw["seed"] = options.seed
     training = raw.setdefault("training_options", {})
-    training["MaxEpisodes"] = int(payload["episode"]) + options.episodes
-    training["MaxStepsPerEpisode"] = options.episode_steps
     training["SaveAgentCriteria"] = "None"
     training.pop("SaveAgentValue", None)
-    if raw.get("evaluator") is not None:
-        evaluator = {**raw["evaluator"], "EvaluationFrequency": options.evaluation_every}
+    if options.max_wall_time_s is not None:
+        training["max_wall_time_s"] = options.max_wall_time_s
+    evaluator = raw.get("evaluator")
+    if evaluator is not None:
+        # Evaluations score the fit itself (no randomization): the best estimate of the rig.
+        evaluator = {**evaluator, "env_config": {**(evaluator.get("env_config") or {}), "randomization": {}}}
+        if str(evaluator.get("EvaluationStatisticType", "")).lower() == "swingupsuccesses":
+            evaluator["upright_within_s"] = options.upright_within_s
+    if payload["agent_kind"] in ON_POLICY:
+        # A step budget, not a criterion: a warm start may pass every start at once, and then goes
+        # on improving how fast it swings up (the kept agent is the best evaluated).
+        training["MaxEpisodes"] = 10**9
+        training["StopTrainingCriteria"] = "GlobalStepCount"
+        training["StopTrainingValue"] = int(payload["total_steps"]) + options.env_steps
+    else:
+        training["MaxEpisodes"] = int(payload["episode"]) + options.episodes
+        training["MaxStepsPerEpisode"] = options.episode_steps
+        if evaluator is not None:
+            evaluator["EvaluationFrequency"] = options.evaluation_every
+    if evaluator is not None:
         if options.evaluation_episodes:
             evaluator["NumEpisodes"] = options.evaluation_episodes
         if options.evaluation_steps:
@@ -262,6 +403,17 @@ def _start_agent(trainer: Any, payload: dict[str, Any], dataset: Any, options: S
     agent = trainer.agent
     agent.load_state_dict({**payload["agent_state"], "buffer": None})
     trainer.episode, trainer.total_steps = int(payload["episode"]), int(payload["total_steps"])
+    trainer._evaluated_at_steps = trainer.total_steps  # evaluations every N env steps count from here
+    if payload["agent_kind"] in ON_POLICY:
+        # No replay memory: the logs enter through the identified model only.
+        if options.initial_std > 0.0:
+            import torch
+
+            with torch.no_grad():
+                agent.actor.log_std.fill_(math.log(options.initial_std))
+        _set_learn_rate(agent.optimizers["actor"], options.actor_learn_rate)
+        _set_learn_rate(agent.optimizers["critic"], options.critic_learn_rate)
+        return 0
     agent.buffer.clear()  # the checkpoint's experience is of another plant
     prefilled = _prefill(agent, dataset) if options.prefill_logged else 0
     noise = getattr(agent, "noise", None)
@@ -276,19 +428,29 @@ def _start_agent(trainer: Any, payload: dict[str, Any], dataset: Any, options: S
 
 @dataclass
 class _Best:
-    """The best-evaluated agent so far (step 4) and every evaluation seen."""
+    """The best-evaluated agent so far (step 4) and every evaluation seen. Agents are ranked by the
+    evaluation statistic, then (a swing-up evaluation's) mean upright fraction: once every start
+    succeeds, the faster swing-up is the better agent."""
 
     value: float = -math.inf
     episode: int | None = None
     state: dict[str, Any] | None = None
-    evaluations: list[dict[str, float]] = field(default_factory=list)
+    evaluations: list[dict[str, Any]] = field(default_factory=list)
+    key: tuple[float, float] = (-math.inf, -math.inf)
+    best_entry: dict[str, Any] | None = None
 
-    def consider(self, agent: Any, evaluation: float | None, episode: int) -> None:
+    def consider(self, agent: Any, evaluation: float | None, episode: int, trials: dict | None = None,
+                 env_steps: int | None = None) -> None:  # fmt: skip
         if evaluation is None:
             return
-        self.evaluations.append({"episode": episode, "evaluation": float(evaluation)})
-        if evaluation > self.value:
-            self.value, self.episode = float(evaluation), episode
+        upright = None if not trials else trials.get("mean_upright_fraction")
+        entry = {"episode": episode, "evaluation": float(evaluation), "env_steps": env_steps}
+        if upright is not None:
+            entry["mean_upright_fraction"] = float(upright)
+        self.evaluations.append(entry)
+        key = (float(evaluation), -math.inf if upright is None else float(upright))
+        if key > self.key:
+            self.key, self.value, self.episode, self.best_entry = key, float(evaluation), episode, entry
             self.state = agent.state_dict(include_buffer=False)
 
 
@@ -302,19 +464,24 @@ def _train_keeping_best(trainer: Any, options: SimFinetuneOptions) -> tuple[Any,
         for group in actor_groups:
             group["lr"] = 0.0
     best = _Best()
+    first_steps = trainer.total_steps
+
+    def consider(evaluation: float | None, episode: int) -> None:
+        best.consider(agent, evaluation, episode, trainer.last_trials, trainer.total_steps - first_steps)
+
     # The start agent's own evaluation in the identified simulation: fine-tuning keeps it unless
     # an agent trained there scores higher.
-    best.consider(agent, trainer.evaluate(), first_episode)
+    consider(trainer.evaluate(), first_episode)
 
     def on_episode(record: Any) -> None:
         if record.episode == first_episode + options.critic_warmup_episodes:
             for group in actor_groups:
                 group["lr"] = actor_rate  # the warm-up is over: the actor learns from here on
-        best.consider(agent, record.EvaluationStatistic, record.episode)
+        consider(record.EvaluationStatistic, record.episode)
 
     result = trainer.run(on_episode=on_episode)
     if best.evaluations[-1]["episode"] != trainer.episode:  # the last agent is a candidate too
-        best.consider(agent, trainer.evaluate(), trainer.episode)
+        consider(trainer.evaluate(), trainer.episode)
     agent.load_state_dict(best.state)
     return result, best
 
@@ -361,23 +528,35 @@ def _keep_training_log(scratch_log: Path, log_dir: Path) -> None:
 
 
 def plot_sim_report(summary: dict, out: Path) -> Path:
-    """Training rewards and evaluations in the identified simulation (Agg backend)."""
+    """The retraining in the identified simulation (Agg backend): training episode rewards, and each
+    evaluation (the start agent's first) with, for a swing-up evaluator, its mean upright fraction;
+    the kept agent marked."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 4))
-    rewards = summary["episode_rewards"]
-    ax.plot(range(1, len(rewards) + 1), rewards, lw=0.8, label="training episode reward")
-    if summary["evaluations"]:
-        first = summary["evaluations"][0]["episode"]
-        xs = [e["episode"] - first for e in summary["evaluations"]]
-        ax.plot(xs, [e["evaluation"] for e in summary["evaluations"]], "o-", label="evaluation (kept: best)")
-    ax.set_xlabel("fine-tuning episode in the identified simulation")
-    ax.set_ylabel("reward")
-    ax.legend()
-    ax.grid(alpha=0.3)
+    evaluations = summary["evaluations"]
+    upright = [e.get("mean_upright_fraction") for e in evaluations]
+    fig, axes = plt.subplots(2 if any(u is not None for u in upright) else 1, 1, figsize=(8, 6), squeeze=False)
+    axes = axes[:, 0]
+    by_steps = all(e.get("env_steps") is not None for e in evaluations)
+    xs = [e["env_steps"] if by_steps else e["episode"] - evaluations[0]["episode"] for e in evaluations]
+    kept = next(i for i, e in enumerate(evaluations) if e["episode"] == summary["best_episode"])
+    axes[0].plot(xs, [e["evaluation"] for e in evaluations], "o-", label="evaluation in the identified simulation")
+    axes[0].plot(xs[kept], evaluations[kept]["evaluation"], "r*", ms=14, label="kept")
+    if not by_steps:
+        rewards = summary["episode_rewards"]
+        axes[0].plot(range(1, len(rewards) + 1), rewards, lw=0.8, label="training episode reward")
+    axes[0].set_ylabel("evaluation statistic")
+    axes[0].legend()
+    if len(axes) > 1:
+        axes[1].plot(xs, [float("nan") if u is None else u for u in upright], "o-")
+        axes[1].plot(xs[kept], upright[kept], "r*", ms=14)
+        axes[1].set_ylabel("mean upright fraction")
+    axes[-1].set_xlabel("env steps of retraining" if by_steps else "fine-tuning episode in the identified simulation")
+    for ax in axes:
+        ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     plt.close(fig)

@@ -512,12 +512,13 @@ OUTPUT_FILES = ("checkpoint.pt", "policy.npz", "finetune_report.json", "finetune
 """What a fine-tuning writes into its ``out_dir``, all or nothing."""
 
 
-def write_outputs(payload: dict, summary: dict, out_dir: Path, *, plot: Any) -> FinetuneResult:
+def write_outputs(payload: dict, summary: dict, out_dir: Path, *, plot: Any, check: Any = None) -> FinetuneResult:
     """Write a fine-tuned agent: ``payload`` (a checkpoint in the trainer's format) as
     ``checkpoint.pt``, its export ``policy.npz``, ``summary`` as ``finetune_report.json`` and
-    ``plot(summary, path)``'s figure. Staged in a fresh directory next to ``out_dir`` and moved in
-    file by file at the end, so a failure (an export that refuses, a full disk) leaves ``out_dir`` as
-    it was."""
+    ``plot(summary, path)``'s figure. ``check(policy_path, summary)``, if given, runs on the staged
+    export first and may add to the summary (a replay of the logs through it). Staged in a fresh
+    directory next to ``out_dir`` and moved in file by file at the end, so a failure (an export that
+    refuses, a check that raises, a full disk) leaves ``out_dir`` as it was."""
     import shutil
     import tempfile
 
@@ -532,6 +533,8 @@ def write_outputs(payload: dict, summary: dict, out_dir: Path, *, plot: Any) -> 
         staged_checkpoint = staging / "checkpoint.pt"
         torch.save(payload, staged_checkpoint)
         export_checkpoint(staged_checkpoint, staging / "policy.npz", checkpoint_name=out_dir / "checkpoint.pt")
+        if check is not None:
+            check(staging / "policy.npz", summary)
         (staging / "finetune_report.json").write_text(json.dumps(summary, indent=2, default=str))
         plot(summary, staging / "finetune.png")
         out_dir.mkdir(parents=True, exist_ok=True)
