@@ -396,8 +396,10 @@ class _Model:
 
         The residuals of one window are correlated (one window's prediction errors grow together over
         its horizon), so the windows, not the residuals, are the independent samples: the variance is
-        scaled by the residuals per window (2 angles × ``horizon_steps``). On logs of the real-style
-        boards that put the true values within 1–2 σ of the fit."""
+        scaled by the residuals per window (2 angles × ``horizon_steps``). On logs of boards built on
+        a profile's masses that put the true values within 1–2 σ of the fit; on a rig whose masses
+        differ, σ is that of the fitted set (its values absorb the unfitted mass), not of each
+        physical value."""
         jac = self.jacobian(x)
         residual = self.residual(x)
         normal = (jac.T @ jac).toarray()
