@@ -176,14 +176,15 @@ class EpisodeResult:
     episode was ``held_to_end``; None otherwise."""
 
     def succeeded(self, upright_within_s: float) -> bool:
-        """Validation's success (:func:`rl_hil.evaluation.compare.is_success`): upright from some
-        time ≤ ``upright_within_s`` to the end, |θ| below the arm limit throughout, no cutoff."""
-        return bool(
-            self.held_to_end
-            and self.upright_from_s is not None
-            and self.upright_from_s <= upright_within_s
-            and self.max_abs_theta_deg < ARM_TRAVEL_DEG
-        )
+        """Validation's success, judged by :func:`rl_hil.evaluation.compare.is_success`: upright from
+        some time ≤ ``upright_within_s`` to the end, |θ| below the arm limit throughout, no cutoff
+        (``held_to_end`` holds none)."""
+        from rl_hil.evaluation.compare import is_success  # the validation code, only when a run is judged
+
+        upright_from_s = math.inf if self.upright_from_s is None else self.upright_from_s
+        metrics = {"held_to_end": self.held_to_end, "max_abs_theta_deg": self.max_abs_theta_deg,
+                   "upright_from_s": upright_from_s}  # fmt: skip
+        return is_success(metrics, upright_within_s)
 
 
 def episode_metrics(
