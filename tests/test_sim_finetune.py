@@ -241,3 +241,26 @@ def test_rl_hil_finetune_runs_either_method_on_a_bag(tmp_path, monkeypatch, caps
     assert json.loads((out / "finetune_report.json").read_text())["env_steps"] == 50
     assert main([*argv, "--sim-exploration-std", "-1", "--out", str(tmp_path / "bad")]) == 2
     assert "exploration_std" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+
+
+def test_the_energy_term_aims_at_the_identified_pendulums_upright_energy():
+    """The reward's ω_p is the fitted pendulum's (a rig's upright energy), not the training plant's."""
+    import torch
+
+    from rl_hil.plants.qube import parameters_from, profile
+    from rl_hil.sim2real.identified_sim import _training_config
+
+    payload = torch.load(PPO_AGENT, map_location="cpu", weights_only=False)
+    assert payload["config"]["env_config"]["reward"]["energy"] > 0  # the recipe has the term
+    shorter = {"profile": "tutorial", "pendulum_length_m": 0.107, "pendulum_mass_kg": 0.0276}
+    raw, _, _ = _training_config(PPO_AGENT, payload, {"plant": shorter}, None, SimFinetuneOptions())
+    frequency = raw["env_config"]["reward"]["pendulum_frequency_rad_s"]
+    assert frequency == pytest.approx(parameters_from(shorter).constants().pendulum_frequency_rad_s)
+    assert frequency == pytest.approx(11.7, abs=0.05)  # the tutorial pendulum's is 10.80
+    assert profile("tutorial").constants().pendulum_frequency_rad_s == pytest.approx(10.8016, abs=1e-4)
+    # the recipe's other reward weights are kept
+    assert {k: raw["env_config"]["reward"][k] for k in ("energy", "alpha", "theta")} == {
+        "energy": 2.0,
+        "alpha": 0.1,
+        "theta": 0.003,
+    }

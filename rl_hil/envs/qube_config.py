@@ -47,7 +47,8 @@ class QubeRewardWeights:
     pendulum_frequency_rad_s: float = 10.8016
     """ω_p = √(m_p g l / J_p) in e, the tutorial plant's 10.80 rad/s (the courseware's is 10.68). A
     constant of the reward, not read from the plant, so the reward of a logged run is the one training
-    used whatever rig produced it."""
+    used whatever rig produced it; ``rl-hil finetune`` retrains with the identified rig's
+    (:attr:`rl_hil.plants.qube.QubeConstants.pendulum_frequency_rad_s`)."""
     termination_penalty: float = 100.0
     """Charged once when an episode ends on a safety limit (only with ``terminate_on_safety_limits``).
     Ending early pays when this is below the discounted cost of going on, about the cost per step /

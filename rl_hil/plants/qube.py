@@ -194,6 +194,11 @@ class QubeConstants(NamedTuple):
     pendulum_viscous: float  # D_p                         [N·m·s/rad]
     gravity_torque: float  # m_p g l                       [N·m]
 
+    @property
+    def pendulum_frequency_rad_s(self) -> float:
+        """ω_p = √(m_p g l / J_p): the pendulum's small-swing natural frequency about its pivot [rad/s]."""
+        return math.sqrt(self.gravity_torque / self.pendulum_inertia)
+
 
 DYNAMICS_FIELDS = (
     "motor_resistance_ohm",

@@ -11,7 +11,9 @@ agent meets every state of the task, not only those the logged runs visited.
 1. **Identify** the rig from the dataset (unless an env config is passed): plant parameters,
    Coulomb friction, dead zone and transport delay, with their standard errors; the env config of
    that simulation (:meth:`rl_hil.sim2real.identification.Identification.env_config`) goes over the
-   checkpoint's own env config (reward, observation scales and the rest stay the training's).
+   checkpoint's own env config (reward, observation scales and the rest stay the training's, but
+   the reward's energy term takes the fitted pendulum's natural frequency: its target is this rig's
+   upright energy).
 2. **Randomize around the fit** (``randomize``, :func:`randomization_around`): per episode the
    fitted plant factors, friction, dead zone and delay are drawn from ranges set by the fit's
    standard errors, floored (no fit is exact) and capped. The policy learns the rig the logs show
@@ -350,11 +352,21 @@ def _training_config(
     """(the raw training config of the run, its TrainConfig, the resolved env config): the checkpoint's
     config in the identified rig's simulation, randomized around it, for ``options.env_steps`` more
     env steps (PPO) or ``options.episodes`` more episodes (off-policy); evaluations on the fit itself."""
+    from rl_hil.plants.qube import parameters_from
     from rl_hil.training.config import train_config_from_mapping
     from rl_hil.training.trainer import resolved_env_config
 
     raw = copy.deepcopy(payload["config"])
     raw["env_config"] = {**(raw.get("env_config") or {}), **env_config}
+    reward = raw["env_config"].get("reward")
+    if isinstance(reward, dict) and reward.get("energy") and "plant" in env_config:
+        # The energy term's target is the upright energy of this rig's pendulum, so its ω_p is the
+        # fit's, not the training plant's: on a rig whose pendulum was 15 % shorter and heavier
+        # (ω_p 11.7 rad/s against 10.8) the term rewarded pumping to 85 % of the energy upright
+        # needs, and the retrained policy swung up slower than it could (67 % of the gap; 85 %
+        # with the fit's ω_p).
+        frequency = parameters_from(env_config["plant"]).constants().pendulum_frequency_rad_s
+        raw["env_config"]["reward"] = {**reward, "pendulum_frequency_rad_s": frequency}
     if randomization is not None:
         raw["env_config"]["randomization"] = randomization
     raw["seed"] = options.seed
