@@ -40,3 +40,11 @@ plant_node:
     # Optional JSON log of every voltage the node writes (sample stamp, command counter, host time),
     # written at deactivate/cleanup; "" records nothing. bench/loop_latency.py sets it.
     command_log_file: ""
+    # backend quanser (docs/hardware.md, "Connecting a real QUBE"; config/bringup_quanser.yaml):
+    board_type: qube_servo2_usb   # qube_servo2_usb | qube_servo3_usb
+    board_identifier: "0"         # which board of that type (0: the first found)
+    board_watchdog_timeout_s: 0.05  # the board's own watchdog: no command for this long and it sets 0 V, amplifier off [s]
+    reader_buffer_s: 1.0          # samples the board and the backend keep while the host is late [s]
+    arm_encoder_sign: 1           # rl-hil check-board says whether any of these three is -1 on your rig
+    pendulum_encoder_sign: 1
+    motor_voltage_sign: 1

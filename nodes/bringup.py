@@ -130,11 +130,10 @@ class Bringup:
         logs = self.run_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         env = ros_environment(self.domain_id)
-        board, *nodes = prepare_run(self.config, self.run_dir)
-        self.children[board.name] = Child(board.name, board.argv(), env, logs)
-        self._wait_for(self.paths.port_file.is_file, "the virtual QUBE's terminal")
-        for process in nodes:
+        for process in prepare_run(self.config, self.run_dir):
             self.children[process.name] = Child(process.name, process.argv(), env, logs)
+            if process.name == "virtual_qube":
+                self._wait_for(self.paths.port_file.is_file, "the virtual QUBE's terminal")
 
     def _on_command(self, msg: Any) -> None:
         if self.first_command_s is None:
@@ -503,7 +502,8 @@ class Bringup:
             "failure": failure,
             "exit_codes": {name: child.process.returncode for name, child in self.children.items()},
         }
-        return summarize_run(self.run_dir, self.bag_path, self.paths.device_json, head)
+        device_json = None if self.config.real_board else self.paths.device_json
+        return summarize_run(self.run_dir, self.bag_path, device_json, head)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -9,7 +9,9 @@ then the run's own wiring file, ``<run>/<node>.params.yaml``, so the wiring wins
 name          what                                                 ``ros2 run rl_hil …``       parameter files
 ============  ===================================================  ==========================  =====================
 virtual_qube  the emulated board behind a slcan pseudo-terminal     (not a ROS node)            ``<run>/device.yaml``
-              (writes the terminal's path to ``<run>/qube.port``)
+              (writes the terminal's path to ``<run>/qube.port``);
+              not started for a real board (``plant_node:
+              {backend: quanser}``: the plant node opens it)
 recorder      the bag of the run (``<run>/bag``; only if ``record``)  ``recorder``                config/recorder.yaml
 plant_node    lifecycle; slcan on that terminal, verifies commands  ``plant_node``              config/plant_node.yaml
 policy_node   lifecycle; the actor, signs its commands              ``policy_node``             config/policy_node.yaml
@@ -43,6 +45,10 @@ it stands in for hardware, which host software cannot starve. At 10 (below them)
 its core for longer than its own 50 ms watchdog, which then tripped on commands already queued."""
 
 
+REAL_BOARD_BACKENDS = ("quanser",)
+"""Plant node backends that drive a real board: bringup starts no virtual board for them."""
+
+
 @dataclass(frozen=True)
 class BringupConfig:
     """What ``rl-hil bringup`` runs (YAML: these fields; anything left out keeps its default)."""
@@ -53,9 +59,10 @@ class BringupConfig:
     """The board's sample rate and the policy's: must match the policy file's sample time."""
     policy_file: str = str(DEFAULT_POLICY)
     device: dict[str, Any] = field(default_factory=dict)
-    """VirtualQubeConfig fields of the board (``state_rate_hz`` is set from ``control_rate_hz``)."""
+    """VirtualQubeConfig fields of the virtual board (``state_rate_hz`` is set from ``control_rate_hz``)."""
     plant_node: dict[str, Any] = field(default_factory=dict)
-    """Extra ROS parameters of the plant node (over config/plant_node.yaml)."""
+    """Extra ROS parameters of the plant node (over config/plant_node.yaml). ``backend: quanser`` (and
+    its ``board_*`` parameters) runs the loop on a real QUBE instead of the virtual board."""
     policy_node: dict[str, Any] = field(default_factory=dict)
     recorder: dict[str, Any] = field(default_factory=dict)
     record: bool = True
@@ -68,6 +75,12 @@ class BringupConfig:
     """ROS_DOMAIN_ID of the run (0..232, the range whose DDS ports fit under 65535; 102..214 overlap
     Linux's ephemeral ports, so a port there can be taken); None draws a fresh one in 1..100."""
 
+    @property
+    def real_board(self) -> bool:
+        """The plant node drives a real board on its own backend (``plant_node: {backend: quanser}``):
+        no virtual board is started and ``device`` must be empty."""
+        return self.plant_node.get("backend") in REAL_BOARD_BACKENDS
+
     def __post_init__(self) -> None:
         require_positive(self, "duration_s", "control_rate_hz", "startup_timeout_s")
         for name in ("duration_s", "control_rate_hz", "startup_timeout_s"):
@@ -76,6 +89,17 @@ class BringupConfig:
         for name in ("device", "plant_node", "policy_node", "recorder"):
             if not isinstance(getattr(self, name), dict):
                 raise ConfigError(f"BringupConfig.{name} must be a mapping, got {getattr(self, name)!r}")
+        backend = self.plant_node.get("backend")
+        if backend is not None and backend not in REAL_BOARD_BACKENDS:
+            raise ConfigError(
+                f"BringupConfig.plant_node.backend {backend!r}: leave it out for the virtual board, or "
+                f"{' / '.join(REAL_BOARD_BACKENDS)} for a real one"
+            )
+        if self.real_board and self.device:
+            raise ConfigError(
+                "BringupConfig.device configures the virtual board; with plant_node.backend "
+                f"{backend} the board is real: leave device out"
+            )
         if self.domain_id is not None and (
             isinstance(self.domain_id, bool) or not isinstance(self.domain_id, int) or not 0 <= self.domain_id <= 232
         ):
@@ -166,19 +190,21 @@ def prepare_run(config: BringupConfig, run_dir: Path) -> list[LoopProcess]:
     wiring parameter files) and return its processes in start order (the table above)."""
     paths = RunPaths(run_dir)
     write_key_file(paths.key_file)
-    device = {**config.device, "state_rate_hz": config.control_rate_hz}
-    paths.device_yaml.write_text(yaml.safe_dump(device))
-    board = LoopProcess(
-        "virtual_qube", "rl_hil_sim_bridge.main",
-        ("--transport", "slcan", "--port-file", str(paths.port_file), "--config", str(paths.device_yaml),
-         "--stats-json", str(paths.device_json), "--log-commands", "--realtime-priority", str(BOARD_PRIORITY)),
-    )  # fmt: skip
     key = str(paths.key_file)
-    plant = {**config.plant_node, "backend": "slcan", "slcan_port_file": str(paths.port_file),
-             "control_rate_hz": config.control_rate_hz, "recorded": config.record, "command_key_file": key}  # fmt: skip
-    policy = {**config.policy_node, "policy_file": str(Path(config.policy_file).resolve()),
-              "control_rate_hz": config.control_rate_hz, "recorded": config.record, "command_key_file": key}  # fmt: skip
-    processes = [board]
+    common = {"control_rate_hz": config.control_rate_hz, "recorded": config.record, "command_key_file": key}
+    processes = []
+    if config.real_board:
+        plant = {**config.plant_node, **common}  # the board is on the plant node's own backend
+    else:
+        device = {**config.device, "state_rate_hz": config.control_rate_hz}
+        paths.device_yaml.write_text(yaml.safe_dump(device))
+        processes.append(LoopProcess(
+            "virtual_qube", "rl_hil_sim_bridge.main",
+            ("--transport", "slcan", "--port-file", str(paths.port_file), "--config", str(paths.device_yaml),
+             "--stats-json", str(paths.device_json), "--log-commands", "--realtime-priority", str(BOARD_PRIORITY)),
+        ))  # fmt: skip
+        plant = {**config.plant_node, "backend": "slcan", "slcan_port_file": str(paths.port_file), **common}
+    policy = {**config.policy_node, "policy_file": str(Path(config.policy_file).resolve()), **common}
     if config.record:
         processes.append(_ros_node("recorder", run_dir, {**config.recorder, "bag_path": str(paths.bag)}, False))
     processes.append(_ros_node("plant_node", run_dir, plant, True))

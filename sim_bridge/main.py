@@ -31,7 +31,7 @@ import yaml
 from rl_hil.board.virtual_qube import VirtualQube, VirtualQubeConfig, real_style
 from rl_hil.config.checks import ConfigError, from_mapping
 from rl_hil_sim_bridge.links import PythonCanLink, SlcanLink
-from rl_hil_sim_bridge.runner import RealTimeRunner, board_stalls, prepare_process, request_realtime
+from rl_hil_sim_bridge.runner import RealTimeRunner, RunStats, board_stalls, prepare_process, request_realtime
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -65,6 +65,30 @@ def load_config(path: Path | None, start_real_style: bool) -> VirtualQubeConfig:
     if not isinstance(values, dict):
         raise ConfigError(f"{path}: expected a mapping of VirtualQubeConfig fields, got {type(values).__name__}")
     return from_mapping(VirtualQubeConfig, values, base)
+
+
+def stats_payload(
+    stats: RunStats, device: VirtualQube, realtime: bool, log_commands: bool, link_counters: dict[str, int]
+) -> dict[str, Any]:
+    """The board's record of a run (``--stats-json``, bringup's ``device.json``)."""
+    return {
+        "run": stats.summary(),
+        "overrun_ticks": stats.overrun_ticks,  # (due device time s, lateness s), the first 10,000
+        # Ticks the board served late, by how much, and the watchdog checks its stalls excused.
+        "board_stalls": board_stalls(stats, device),
+        "start_monotonic_s": stats.start_monotonic_s,
+        "device": device.counters.as_dict(),
+        "realtime_scheduling": realtime,
+        "applied_voltage_v": device.applied_voltage_v,
+        "amplifier_on": device.amplifier_on,
+        "watchdog_tripped": device.watchdog_tripped,
+        "commands": device.command_log if log_commands else [],
+        # (device time s, amplifier on, cause): with "commands", the voltage applied at any time.
+        "amplifier_events": device.amplifier_log if log_commands else [],
+        # The adapter's side of the wire (slcan): lines it could not parse (answered with BELL),
+        # frames refused while the channel was closed, frames it could not hand to the host.
+        "link": link_counters,
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -102,24 +126,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         link.close()
     if args.stats_json:
-        payload = {
-            "run": stats.summary(),
-            "overrun_ticks": stats.overrun_ticks,  # (due device time s, lateness s), the first 10,000
-            # Ticks the board served late, by how much, and the watchdog checks its stalls excused.
-            "board_stalls": board_stalls(stats, device),
-            "start_monotonic_s": stats.start_monotonic_s,
-            "device": device.counters.as_dict(),
-            "realtime_scheduling": realtime,
-            "applied_voltage_v": device.applied_voltage_v,
-            "amplifier_on": device.amplifier_on,
-            "watchdog_tripped": device.watchdog_tripped,
-            "commands": device.command_log if args.log_commands else [],
-            # (device time s, amplifier on, cause): with "commands", the voltage applied at any time.
-            "amplifier_events": device.amplifier_log if args.log_commands else [],
-            # The adapter's side of the wire (slcan): lines it could not parse (answered with BELL),
-            # frames refused while the channel was closed, frames it could not hand to the host.
-            "link": link.counters() if isinstance(link, SlcanLink) else {},
-        }
+        link_counters = link.counters() if isinstance(link, SlcanLink) else {}
+        payload = stats_payload(stats, device, realtime, args.log_commands, link_counters)
         args.stats_json.parent.mkdir(parents=True, exist_ok=True)
         args.stats_json.write_text(json.dumps(payload))
     return 0

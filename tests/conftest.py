@@ -194,3 +194,33 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
             f"Skipped: the machine stalled {monitor.worst_s * 1e3:.0f} ms during this wall-clock test "
             f"(limit {STALL_LIMIT_S * 1e3:.0f} ms), so its failure says nothing about the code: {message}",
         )
+
+
+DOUBLES = Path(__file__).resolve().parent / "doubles"
+"""Test doubles: ``quanser`` (the HIL SDK's Python API) and the board behind it."""
+
+
+@pytest.fixture
+def quanser_board(monkeypatch):
+    """``quanser_board(config=…, stats_json=…, …)`` → a running virtual QUBE-Servo 2 USB
+    (``tests/doubles/qube_servo2_usb.BoardProcess``) behind the HIL SDK double, which this process
+    and its children (``PYTHONPATH``) then import as ``quanser.hardware``; stopped at teardown, and
+    the double forgotten (the next test sees no SDK)."""
+    monkeypatch.syspath_prepend(str(DOUBLES))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(DOUBLES), os.environ.get("PYTHONPATH", "")])))
+    from quanser.hardware.hil import SOCKET_ENV
+    from qube_servo2_usb import BoardProcess
+
+    boards: list = []
+
+    def start(**options):
+        board = BoardProcess(**options)
+        boards.append(board)
+        monkeypatch.setenv(SOCKET_ENV, str(board.socket))
+        return board
+
+    yield start
+    for board in boards:
+        board.stop()
+    for name in [n for n in sys.modules if n == "quanser" or n.startswith("quanser.") or n == "qube_servo2_usb"]:
+        del sys.modules[name]

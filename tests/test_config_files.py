@@ -68,10 +68,24 @@ def test_node_yaml_repeats_no_default_of_its_own(node):
     assert differing == NODE_FILE_OVERRIDES.get(node, set())
 
 
-def test_bringup_yaml_node_overrides_are_declared_parameters():
-    spec = yaml.safe_load((REPO / "config" / "bringup.yaml").read_text())
+@pytest.mark.parametrize("name", ["bringup.yaml", "bringup_quanser.yaml"])
+def test_bringup_yaml_node_overrides_are_declared_parameters(name):
+    spec = yaml.safe_load((REPO / "config" / name).read_text())
     for node, parameters in NODE_PARAMETERS.items():
-        check_values(parameters, spec.get(node) or {}, owner=f"config/bringup.yaml {node}")
+        check_values(parameters, spec.get(node) or {}, owner=f"config/{name} {node}")
+
+
+def test_the_quanser_bringup_config_runs_the_plant_node_on_the_board_and_starts_no_virtual_board(tmp_path):
+    from rl_hil_nodes.run_description import load_config, prepare_run
+
+    config = load_config(REPO / "config" / "bringup_quanser.yaml", {"output_dir": str(tmp_path)})
+    assert config.real_board
+    processes = prepare_run(config, tmp_path)
+    assert [p.name for p in processes] == ["recorder", "plant_node", "policy_node"]
+    wiring = yaml.safe_load((tmp_path / "plant_node.params.yaml").read_text())["plant_node"]["ros__parameters"]
+    assert wiring["backend"] == "quanser" and "slcan_port_file" not in wiring
+    with pytest.raises(ConfigError, match="leave device out"):
+        load_config(REPO / "config" / "bringup_quanser.yaml", {"device": {"profile": "courseware"}})
 
 
 def test_a_yaml_typo_or_out_of_range_value_is_refused():

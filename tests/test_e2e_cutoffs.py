@@ -35,12 +35,15 @@ import json
 import math
 import os
 import signal
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+import yaml
 from conftest import bringup_environment
 
 rclpy = pytest.importorskip("rclpy")
@@ -55,7 +58,9 @@ from std_srvs.srv import Trigger  # noqa: E402
 
 from rl_hil_nodes.bringup import Bringup, BringupConfig, RunFailed  # noqa: E402
 from rl_hil_nodes.messages import JOINT_STATES_TOPIC, LOOP_QOS, stamp_nanoseconds  # noqa: E402
+from rl_hil_nodes.run_description import BOARD_PRIORITY  # noqa: E402
 
+ROOT = Path(__file__).resolve().parents[1]
 RATE_HZ = 100.0
 PERIOD_S = 1.0 / RATE_HZ
 WAIT_S = 15.0
@@ -163,9 +168,11 @@ def assert_zero_within(
 class Run:
     """One ``Bringup`` run for a test, plus the test's handles on the graph (via ``bringup.node``)."""
 
-    def __init__(self, bringup: Bringup, stall_monitor) -> None:
+    def __init__(self, bringup: Bringup, stall_monitor, rig=None) -> None:
         self.bringup = bringup
         self.stall_monitor = stall_monitor
+        self.rig = rig
+        """The virtual QUBE-Servo 2 USB of a ``board="quanser"`` run (None: the virtual board's run)."""
         self.record: BoardRecord | None = None
         self.exit_codes: dict[str, int | None] = {}
         self.latest: JointState | None = None
@@ -268,6 +275,8 @@ class Run:
         for name in list(self.stopped_children):
             self.signal_child(name, signal.SIGCONT)
         self.bringup.stop()
+        if self.rig is not None:
+            self.rig.stop()  # writes device.json, as the virtual board does when bringup stops it
         self.exit_codes = {name: child.process.returncode for name, child in self.bringup.children.items()}
         print(f"\nexit codes: {self.exit_codes}")
         stats = json.loads((self.bringup.run_dir / "device.json").read_text())
@@ -277,18 +286,30 @@ class Run:
 
 
 @pytest.fixture
-def start_run(tmp_path, monkeypatch, stall_monitor):
+def start_run(tmp_path, monkeypatch, stall_monitor, quanser_board):
     """``start_run(domain_id, **BringupConfig fields)`` → a started :class:`Run` (or RunFailed);
-    always stopped at teardown, the environment Bringup changes restored."""
+    always stopped at teardown, the environment Bringup changes restored. ``board="quanser"``: the
+    plant node drives the virtual QUBE-Servo 2 USB through the HIL SDK double (backend quanser)
+    instead of the virtual board over slcan; ``device`` then configures that board (its
+    ``watchdog_timeout_s`` becomes the HIL watchdog's, ``board_watchdog_timeout_s``), and it writes
+    the same record (``device.json``) at the end."""
     runs: list[Run] = []
 
-    def start(domain_id: int, *, start: bool = True, **fields) -> Run:
+    def start(domain_id: int, *, start: bool = True, board: str = "virtual", **fields) -> Run:
         bringup_environment(monkeypatch)
+        device = dict(fields.pop("device", {})) if board == "quanser" else None
+        if device is not None:
+            hil = {"backend": "quanser", "board_watchdog_timeout_s": device.pop("watchdog_timeout_s", 0.05)}
+            fields["plant_node"] = {**fields.get("plant_node", {}), **hil}
         config = BringupConfig(
             duration_s=5.0, control_rate_hz=fields.pop("control_rate_hz", RATE_HZ), output_dir=str(tmp_path),
             startup_timeout_s=30.0, domain_id=domain_id, **fields,
         )  # fmt: skip
-        run = Run(Bringup(config), stall_monitor)
+        bringup = Bringup(config)
+        rig = None
+        if device is not None:
+            rig = quanser_board(config=device, stats_json=bringup.paths.device_json, realtime_priority=BOARD_PRIORITY)
+        run = Run(bringup, stall_monitor, rig)
         runs.append(run)
         if start:
             try:
@@ -459,8 +480,11 @@ def test_out_of_order_sample_cuts_off_and_rearm_restores_voltage(start_run):
     assert record.nonzero(record.device_time(rearm_answered)), "rearm did not restore non-zero commands"
 
 
-def test_policy_node_sigkill_plant_gate_then_board_watchdog_take_it_to_zero(start_run):
-    run = start_run(175, **TOLERANT, policy_node=RELAXED)
+@pytest.mark.parametrize(("board", "domain_id"), [("virtual", 175), ("quanser", 178)])
+def test_policy_node_sigkill_plant_gate_then_board_watchdog_take_it_to_zero(start_run, board, domain_id):
+    """Commands stop (the policy node killed: the plant node's gate), then the plant node is killed
+    (the board's own watchdog: the virtual board's, or the HIL watchdog of the Quanser board)."""
+    run = start_run(domain_id, board=board, **TOLERANT, policy_node=RELAXED)
     run.watch(0.5)
     killed = run.signal_child("policy_node", signal.SIGKILL)
     with pytest.raises(RunFailed, match="policy_node exited with code -9"):
@@ -536,3 +560,50 @@ def test_plant_node_invalid_parameters_refuse_configure_and_stay_unconfigured(st
     assert "parameter backend must be one of" in log and "'nonsense'" in log
     assert_never_enabled(record)
     assert not run.bringup.cutoffs_seen  # the policy node never ran
+
+
+FAULT_INPUT_S = 2 * PERIOD_S + 0.020
+"""A fault input of the Quanser board raised: the next sample carries it (one period at most), the
+plant node's read raises, and it writes 0 V with the amplifier off at once. Two periods, plus 20 ms."""
+
+
+@pytest.mark.parametrize("fault_input", ["amplifier_fault", "stall_error"])
+def test_a_raised_fault_input_of_the_quanser_board_is_zero_volts_and_a_fault_within_two_periods(start_run, fault_input):
+    run = start_run({"amplifier_fault": 179, "stall_error": 180}[fault_input], board="quanser",
+                    **TOLERANT, policy_node=RELAXED)  # fmt: skip
+    run.watch(0.5)
+    run.rig.set_input(fault_input, True)
+    with pytest.raises(RunFailed, match="plant_node"):
+        run.bringup.supervise(5.0)  # the plant node's fault (diagnostics ERROR) ends the run
+    assert (
+        run.bringup.plant_fault is not None
+        and ("stall" if "stall" in fault_input else fault_input) in run.bringup.plant_fault
+    )
+    record = run.stop()
+    raised = [t for t, event in json.loads((run.bringup.run_dir / "device.json").read_text())["hil"]["watchdog"]
+              if event == f"input {fault_input} raised"]  # fmt: skip
+    assert record.nonzero(0.0, raised[0]), "no voltage was applied before the fault"
+    assert_zero_within(record, raised[0], FAULT_INPUT_S, f"{fault_input} input raised")
+
+
+def test_rl_hil_bringup_swings_up_and_holds_on_a_quanser_board(tmp_path, quanser_board):
+    """``rl-hil bringup`` with ``plant_node: {backend: quanser}`` (config/bringup_quanser.yaml) on the
+    SDK double: swung up and held to the end, no cutoff, the bag complete (``--expect-upright``)."""
+    rig = quanser_board(stats_json=tmp_path / "board.json", realtime_priority=BOARD_PRIORITY)
+    config = yaml.safe_load((ROOT / "config/bringup_quanser.yaml").read_text())
+    (tmp_path / "bringup.yaml").write_text(yaml.safe_dump({**config, "output_dir": str(tmp_path / "runs")}))
+    argv = [sys.executable, "-m", "rl_hil.cli", "bringup", "--config", str(tmp_path / "bringup.yaml"),
+            "--duration", "8", "--domain-id", "181", "--expect-upright"]  # fmt: skip
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    board = rig.stop()
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    summary = json.loads(next((tmp_path / "runs").glob("run-*/bringup.json")).read_text())
+    assert summary["metrics"]["time_to_upright_s"] < 5.0 and summary["metrics"]["held_to_end"]
+    assert summary["config"]["plant_node"]["backend"] == "quanser" and "virtual_qube" not in summary["exit_codes"]
+    hil = board["hil"]
+    assert 0 < hil["max_abs_voltage_written_v"] <= 12.0  # the project's limit, never the amplifier's 15 V
+    assert not board["amplifier_on"] and hil["state"]["analog_out_v"] == 0.0  # 0 V, amplifier off at the end
+    assert [event for _, event in hil["watchdog"]][0] == "started 0.05 s"  # the board's own 50 ms watchdog
+    assert "expired" not in [event for _, event in hil["watchdog"]]
+    print(f"\nquanser bringup: upright at {summary['metrics']['time_to_upright_s']:.2f} s, "
+          f"max |theta| {summary['metrics']['max_abs_theta_deg']:.0f} deg")  # fmt: skip

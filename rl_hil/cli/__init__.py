@@ -2,6 +2,8 @@
 
     rl-hil bringup [--policy EXPORT] [--duration S] [--out DIR] [--expect-upright]
                                                 the ROS 2 loop on the virtual QUBE: bags, bringup.json, figure
+    rl-hil check-board CONFIG [--out DIR]     a real board's first run: signs and zero by hand, then ±1 V
+                                                pulses with every cutoff armed: check_board.json
     rl-hil train CONFIG.yaml [--out DIR] [--resume CHECKPOINT]
                                                 train an agent: checkpoints, episode log, figure, export
     rl-hil sweep CONFIG.yaml --seeds 0-4 [--set KEY=V1,V2 ...] [--out DIR] [--address ADDR] [--workers N]
@@ -33,7 +35,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from rl_hil.cli import bringup, finetune, logs, sweep, training, validate
+from rl_hil.cli import bringup, check_board, finetune, logs, sweep, training, validate
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,12 @@ COMMANDS: dict[str, Command] = {
         "rl-hil bringup --duration 20 --out out/bringup --expect-upright",
         None,
         bringup.run,
+    ),
+    "check-board": Command(
+        "the first run of a real board: encoders by hand, then ±1 V pulses with every cutoff armed; check_board.json",
+        "rl-hil check-board config/bringup_quanser.yaml --out out/check_board",
+        check_board.add_arguments,
+        check_board.run,
     ),
     "train": Command(
         "train an agent from a YAML config (the toolbox's train)",

@@ -69,10 +69,52 @@ class CanConfig:
         require_positive(self, "bitrate")
 
 
+QUANSER_BOARD_TYPES = ("qube_servo2_usb", "qube_servo3_usb")
+
+
+@dataclass(frozen=True)
+class QuanserConfig:
+    """A QUBE on Quanser's HIL SDK (backend ``quanser``, :mod:`rl_hil.hal.quanser_backend`)."""
+
+    board_type: str = parameter(
+        "qube_servo2_usb", "backend quanser: the HIL board type of the QUBE", choices=QUANSER_BOARD_TYPES
+    )
+    board_identifier: str = parameter("0", "backend quanser: which board of that type (0: the first found)")
+    board_watchdog_timeout_s: float = parameter(
+        0.05,
+        "backend quanser: the board's own watchdog: no command for this long and it sets 0 V, amplifier off",
+        unit="s",
+        low=0.005,
+        high=1.0,
+    )
+    sample_rate_hz: float = 100.0
+    """The reader task's rate on the board's clock [Hz]: the control rate (the plant node sets it from
+    its ``control_rate_hz``)."""
+    reader_buffer_s: float = parameter(
+        1.0, "backend quanser: samples the board buffers while the host is late; more is an overflow fault", unit="s", low=0.05, high=10.0
+    )
+    arm_encoder_sign: int = parameter(
+        1, "backend quanser: +1 if encoder 0 counts up as the arm turns counter-clockwise seen from above, else -1", low=-1, high=1
+    )
+    pendulum_encoder_sign: int = parameter(
+        1, "backend quanser: +1 if encoder 1 counts up as the pendulum turns the way θ does, else -1", low=-1, high=1
+    )
+    motor_voltage_sign: int = parameter(
+        1, "backend quanser: +1 if a positive voltage turns the arm counter-clockwise seen from above, else -1", low=-1, high=1
+    )
+
+    def __post_init__(self) -> None:
+        check_range(self)
+        require_positive(self, "sample_rate_hz")
+        for name in ("arm_encoder_sign", "pendulum_encoder_sign", "motor_voltage_sign"):
+            if getattr(self, name) not in (1, -1):
+                raise ConfigError(f"QuanserConfig.{name} must be 1 or -1, got {getattr(self, name)!r}")
+
+
 @dataclass(frozen=True)
 class DeviceConfig:
     backend: str = "sim"
-    """Registered backend name: ``sim`` (in-process virtual QUBE, simulated clock) or ``can``."""
+    """Registered backend name: ``sim`` (in-process virtual QUBE, simulated clock), ``can`` or ``quanser``."""
     voltage_limit_v: float = MAX_VOLTAGE_V
     """|V| is clamped to this before any backend sees it (≤ the wire protocol's ``VOLTAGE_LIMIT_V``)."""
     read_timeout_s: float = parameter(0.05, "HAL read timeout: no sample for this long is a fault", unit="s", low=0.001, high=1.0)
@@ -87,6 +129,7 @@ class DeviceConfig:
     can: CanConfig = field(default_factory=CanConfig)
     sim: dict[str, Any] = field(default_factory=dict)
     """VirtualQubeConfig fields for the ``sim`` backend."""
+    quanser: QuanserConfig = field(default_factory=QuanserConfig)
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -97,6 +140,8 @@ class DeviceConfig:
             raise ConfigError(f"DeviceConfig.voltage_limit_v must be <= {MAX_VOLTAGE_V}, got {self.voltage_limit_v}")
         if not isinstance(self.can, CanConfig):
             raise ConfigError("DeviceConfig.can must be a CanConfig")
+        if not isinstance(self.quanser, QuanserConfig):
+            raise ConfigError("DeviceConfig.quanser must be a QuanserConfig")
 
 
 class Device(ABC):
@@ -343,6 +388,7 @@ class Device(ABC):
 BACKENDS: dict[str, str] = {
     "sim": "rl_hil.hal.sim_backend:SimDevice",
     "can": "rl_hil.hal.can_backend:CanDevice",
+    "quanser": "rl_hil.hal.quanser_backend:QuanserDevice",
 }
 
 

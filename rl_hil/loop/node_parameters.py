@@ -5,7 +5,7 @@ own (files, rates, periods: what only the node uses):
 
 | node | parameters |
 | --- | --- |
-| ``plant_node`` | :class:`PlantNodeOptions`, :class:`~rl_hil.safety.command_gate.CommandGateConfig`, the HAL's read limits (:class:`~rl_hil.hal.device.DeviceConfig`) |
+| ``plant_node`` | :class:`PlantNodeOptions`, :class:`~rl_hil.safety.command_gate.CommandGateConfig`, the HAL's read limits (:class:`~rl_hil.hal.device.DeviceConfig`), the Quanser board (:class:`~rl_hil.hal.device.QuanserConfig`) |
 | ``policy_node`` | :class:`PolicyNodeOptions`, :class:`~rl_hil.safety.cutoffs.SafetyLimits`, :class:`~rl_hil.runtime.exploration.ExplorationOptions` |
 | ``recorder`` | :class:`RecorderOptions`, :class:`~rl_hil.bag.limits.RecordLimitOptions` |
 
@@ -21,14 +21,15 @@ from dataclasses import dataclass
 from rl_hil.bag.limits import RecordLimitOptions
 from rl_hil.config.parameters import Parameter, check_range, declared, parameter, union
 from rl_hil.data.loop_topics import JOINT_NAMES, LOOP_TOPIC_SPECS
-from rl_hil.hal.device import CanConfig, DeviceConfig
+from rl_hil.hal.device import CanConfig, DeviceConfig, QuanserConfig
 from rl_hil.plants.qube import PROFILES
 from rl_hil.runtime.exploration import ExplorationOptions
 from rl_hil.safety.command_gate import CommandGateConfig
 from rl_hil.safety.cutoffs import SafetyLimits
 
-PLANT_BACKENDS = ("sim", "can", "slcan")
-"""The plant node's ``backend`` values: the in-process virtual QUBE, python-can, a USB–CAN adapter."""
+PLANT_BACKENDS = ("sim", "can", "slcan", "quanser")
+"""The plant node's ``backend`` values: the in-process virtual QUBE, python-can, a USB–CAN adapter, a
+QUBE on Quanser's HIL SDK."""
 
 
 @dataclass(frozen=True)
@@ -37,7 +38,8 @@ class PlantNodeOptions:
 
     backend: str = parameter(
         "sim",
-        "sim (in-process virtual QUBE), can (python-can interface), slcan (USB–CAN adapter or the virtual QUBE's pty)",
+        "sim (in-process virtual QUBE), can (python-can interface), slcan (USB–CAN adapter or the virtual QUBE's pty), "
+        "quanser (a QUBE-Servo 2/3 on Quanser's HIL SDK)",
         choices=PLANT_BACKENDS,
     )
     recorded: bool = parameter(False, "a recorder takes joint_states: activate waits (<= 5 s) until it matched")
@@ -129,6 +131,7 @@ PLANT_NODE_PARAMETERS: tuple[Parameter, ...] = union(
     declared(PlantNodeOptions),
     declared(CommandGateConfig),
     declared(DeviceConfig),
+    declared(QuanserConfig),
 )
 POLICY_NODE_PARAMETERS: tuple[Parameter, ...] = union(
     declared(PolicyNodeOptions), declared(SafetyLimits), declared(ExplorationOptions)

@@ -13,7 +13,7 @@ from typing import Any
 
 from rl_hil.config.checks import ConfigError
 from rl_hil.config.parameters import from_values
-from rl_hil.hal.device import CanConfig, DeviceConfig, create_device
+from rl_hil.hal.device import CanConfig, DeviceConfig, QuanserConfig, create_device
 from rl_hil.hal.slcan_host import SLCAN_BUS_KWARGS
 from rl_hil.loop.node_parameters import PLANT_BACKENDS
 from rl_hil.safety.command_gate import CommandGateConfig
@@ -73,6 +73,11 @@ def settings_from_parameters(values: dict[str, Any], slcan_port: str = "") -> Pl
             }
             device = DeviceConfig(backend="sim", sim=sim, **common)
             hardware_id = "sim"
+        elif backend == "quanser":
+            # The reader task runs on the board's clock at the control rate.
+            quanser = from_values(QuanserConfig, {**values, "sample_rate_hz": rate})
+            device = DeviceConfig(backend="quanser", quanser=quanser, **common)
+            hardware_id = f"quanser:{quanser.board_type}:{quanser.board_identifier}"
         elif backend == "can":
             can = CanConfig(interface=values["can_interface"], channel=values["can_channel"])
             device = DeviceConfig(backend="can", can=can, **common)

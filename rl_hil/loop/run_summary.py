@@ -37,11 +37,12 @@ def make_run_dir(output_dir: Path, stamp: str | None = None) -> Path:
     raise FileExistsError(f"no free run directory run-{stamp}[-N] in {output_dir}")
 
 
-def summarize_run(run_dir: Path, bag_path: Path, device_json: Path, head: dict[str, Any]) -> dict[str, Any]:
+def summarize_run(run_dir: Path, bag_path: Path, device_json: Path | None, head: dict[str, Any]) -> dict[str, Any]:
     """``head`` (what the supervisor knows: run directory, config, failure, exit codes) with the
     bag's metrics and count checks (``bag_error`` if it could not be read) and ``machine_stalls``
-    (from the board's ``device_json``; ``{"error": …}`` without one); written to
-    ``run_dir/bringup.json`` even when reading fails, and returned."""
+    (from the virtual board's ``device_json``; ``{"error": …}`` without one; None for a real board,
+    which keeps no such record); written to ``run_dir/bringup.json`` even when reading fails, and
+    returned."""
     from rl_hil.loop.report import machine_stalls, read_run
 
     summary = dict(head)
@@ -54,7 +55,10 @@ def summarize_run(run_dir: Path, bag_path: Path, device_json: Path, head: dict[s
         else:
             summary["bag_error"] = "no bag was written"
         try:
-            summary["machine_stalls"] = machine_stalls(json.loads(device_json.read_text())["board_stalls"])
+            if device_json is None:
+                summary["machine_stalls"] = {"board": "a real board: it keeps no record of its own ticks"}
+            else:
+                summary["machine_stalls"] = machine_stalls(json.loads(device_json.read_text())["board_stalls"])
         except Exception as error:  # noqa: BLE001 - no device record (the board never ran) is no report failure
             summary["machine_stalls"] = {"error": f"{device_json}: {type(error).__name__}: {error}"}
     finally:

@@ -1,0 +1,415 @@
+"""``quanser`` backend: a QUBE-Servo 2 (or 3) on USB through Quanser's HIL SDK for Python.
+
+    with create_device({"backend": "quanser", "quanser": {"board_type": "qube_servo2_usb"}}) as dev:
+        dev.enable(); sample = dev.read(); dev.write_voltage(1.0)
+
+The SDK (``quanser.hardware``, installed with Quanser's SDK or QUARC; not on PyPI) is imported when
+the device opens, so every other backend works without it and this one fails with one line naming
+it. The board is used as Quanser's QUBE examples use it (``qube_servo2_usb_*_example.py``):
+
+=====================  ===========================================================================
+encoder inputs 0, 1    arm, pendulum [counts; 2048 a revolution]
+analog output 0        motor voltage [V] (the amplifier takes ±15 V; the HAL never writes more
+                       than ``DeviceConfig.voltage_limit_v``, at most 12 V)
+digital output 0       amplifier enable
+digital inputs 0–2     amplifier fault, stall detected, stall error
+analog input 0         motor current [A]
+other outputs 11000–2  the LED's red, green and blue [0..1]
+=====================  ===========================================================================
+
+**Same samples as the virtual board.** Each sample the board takes is turned into the wire
+protocol's two state frames and fed to the HAL's one sample assembler, as the other backends' are:
+the same units, the same sign conventions (θ counter-clockwise seen from above, α = 0 upright), the
+same velocity estimate, the same checks and counters. The zero is taken at open: encoders are set to
+0 there, so the arm's position at open is θ = 0 and the pendulum must hang at rest (α = π), as the
+virtual board's power-up position is (``rl_hil.hal.sample``). ``rl-hil check-board`` shows the
+counts and angles so a user can confirm signs and zero, and flips a sign with
+``QuanserConfig.arm_encoder_sign`` / ``pendulum_encoder_sign`` / ``motor_voltage_sign``.
+
+**The board's clock.** A reader task on the board's hardware clock 0 takes the samples at the
+control rate (``QuanserConfig.sample_rate_hz``); a thread of this backend blocks in its
+``task_read`` and queues each sample with its number, so a sample's time is its number over the
+rate — the board's time, not the host's. ``read`` drains the queue and returns the newest, as the
+CAN backend drains its bus. Both the board's buffer and this queue hold ``reader_buffer_s`` of
+samples: a control thread that fell further behind finds the newest ones (the older count as
+``lost``); a reader thread that did (the whole process stopped) gets the SDK's overflow error, a
+fault.
+
+**Flags.** Digital input 0 is ``amplifier_fault``; inputs 1 and 2 (stall detected: the voltage is
+above 5 V and the motor does not turn; stall error: that for about 3 s, when the amplifier turns
+itself off) are ``stall``. Both are faults: ``read`` raises and the plant node takes the motor to
+0 V. ``amplifier_on`` is what the backend wrote to the enable output and the board did not undo
+(an expired watchdog undoes it).
+
+**The board's own watchdog.** On an enabling command the backend starts the HIL watchdog (timeout
+``board_watchdog_timeout_s``, 50 ms as the virtual board's), with 0 V and the amplifier off as its
+expiration states, and reloads it before every command it writes; a disabling command writes 0 V
+with the amplifier off and stops it (the virtual board's watchdog, too, watches only an amplifier
+that is on). When the host stops
+— the plant node killed, the machine frozen — the board takes its outputs to those states by
+itself. An expired watchdog protects the outputs; the backend reports ``watchdog_tripped`` (a fault)
+and turns the amplifier on again only after the explicit re-enable :meth:`Device.enable` makes (a
+disabling command, which clears the watchdog, then an enabling one).
+
+**The LED** shows the loop's state: blue idle (open, amplifier off), amber armed (amplifier on,
+0 V: waiting for commands), green running (a non-zero voltage within the last 0.25 s), red fault
+(a fault flag, an expired watchdog or a failed enable; until the next enable).
+
+Thread safety: the reader thread only calls ``task_read``; every other call comes from the thread
+that owns the device (the HIL API's calls may run concurrently, as Quanser's task examples do).
+"""
+
+from __future__ import annotations
+
+import importlib
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from rl_hil.hal.device import Device, DeviceConfig, QuanserConfig
+from rl_hil.hal.errors import DeviceFaultError, HalError
+from rl_hil.hal.sample import DeviceSample
+from rl_hil.wire import protocol
+
+SDK_MODULE = "quanser.hardware"
+SDK_MISSING = (
+    "backend quanser needs Quanser's HIL SDK for Python (module quanser.hardware), which is not installed: "
+    "install the Quanser SDK and its Python package (docs/hardware.md, 'Connecting a real QUBE')"
+)
+
+ENCODERS = np.array([0, 1], dtype=np.uint32)
+MOTOR = np.array([0], dtype=np.uint32)
+AMPLIFIER = np.array([0], dtype=np.uint32)
+FAULT_INPUTS = np.array([0, 1, 2], dtype=np.uint32)
+CURRENT = np.array([0], dtype=np.uint32)
+LED = np.array([11000, 11001, 11002], dtype=np.uint32)
+
+LED_COLOURS = {
+    "idle": (0.0, 0.0, 1.0),
+    "armed": (1.0, 0.5, 0.0),
+    "running": (0.0, 1.0, 0.0),
+    "fault": (1.0, 0.0, 0.0),
+    "off": (0.0, 0.0, 0.0),
+}
+RUNNING_HOLD_S = 0.25
+"""The LED stays green this long after the last non-zero voltage (a policy's 0 V now and then is
+still running)."""
+CURRENT_LIMIT_A = 2.047
+"""The wire's current range (the QUBE-Servo 2 draws at most about 1.5 A at 12 V stalled)."""
+
+
+def load_sdk() -> Any:
+    """``quanser.hardware``, or HalError with the one line that names what to install."""
+    try:
+        return importlib.import_module(SDK_MODULE)
+    except ImportError:
+        raise HalError(SDK_MISSING) from None
+
+
+def _message(error: Exception) -> str:
+    """The SDK's text of a HILError (its ``str`` is empty), with the code."""
+    get = getattr(error, "get_error_message", None)
+    text = get() if callable(get) else str(error)
+    return f"{text} (HIL error {getattr(error, 'error_code', '?')})"
+
+
+class QuanserDevice(Device):
+    def __init__(self, config: DeviceConfig):
+        super().__init__(config)
+        self.quanser: QuanserConfig = config.quanser
+        self.sdk: Any = None
+        self.card: Any = None
+        self._task: Any = None
+        self._reader: threading.Thread | None = None
+        self._queue: deque[tuple[int, tuple[Any, ...], float]] = deque(
+            maxlen=max(2, int(round(config.quanser.reader_buffer_s * config.quanser.sample_rate_hz)))
+        )
+        self._arrived = threading.Condition()
+        self._reader_error: str | None = None
+        self._amplifier_on = False
+        self._enable_armed = True
+        self._tripped = False
+        self._watchdog_running = False
+        self._applied_counter = 0
+        self._led: str | None = None
+        self._last_nonzero_s = -1.0
+        self._fault_seen = False
+        self.board_inputs: dict[str, bool] = {"amplifier_fault": False, "stall_detected": False, "stall_error": False}
+        """The fault inputs of the newest sample (``rl-hil check-board`` prints them)."""
+        self.serial_number = ""
+
+    # -- open and close ---------------------------------------------------------------------
+    def _open_backend(self) -> None:
+        sdk = self.sdk = load_sdk()
+        q = self.quanser
+        try:
+            card = sdk.HIL()
+            card.open(q.board_type, q.board_identifier)
+        except sdk.HILError as error:
+            raise HalError(f"cannot open the {q.board_type} board {q.board_identifier!r}: {_message(error)}") from None
+        self.card = card
+        try:
+            self._prepare(card)
+        except sdk.HILError as error:
+            self._release()
+            raise HalError(f"the {q.board_type} board refused its set-up: {_message(error)}") from None
+
+    def _prepare(self, card: Any) -> None:
+        sdk, q = self.sdk, self.quanser
+        if card.watchdog_is_expired():
+            # A host before this one died: the board is at its expiration states. Cleared here,
+            # with the amplifier off; the flag stays up until this session's explicit enable.
+            card.watchdog_clear()
+            self._tripped = True
+        card.watchdog_stop()
+        self._write_outputs(0.0, False)
+        # The zero: θ = 0 where the arm is now, the pendulum hanging at rest (α = π).
+        card.set_encoder_counts(ENCODERS, 2, np.zeros(2, dtype=np.int32))
+        try:
+            card.watchdog_set_analog_expiration_state(MOTOR, 1, np.zeros(1, dtype=np.float64))
+        except sdk.HILError:
+            pass  # boards that cannot set an analog expiration state still turn the amplifier off
+        card.watchdog_set_digital_expiration_state(AMPLIFIER, 1, np.array([sdk.DigitalState.LOW], dtype=np.int32))
+        try:
+            self.serial_number = card.get_string_property(sdk.StringProperty.SERIAL_NUMBER, sdk.MAX_STRING_LENGTH)
+        except (sdk.HILError, AttributeError):
+            self.serial_number = ""
+        buffer = max(2, int(round(q.reader_buffer_s * q.sample_rate_hz)))
+        self._task = card.task_create_reader(buffer, CURRENT, 1, ENCODERS, 2, FAULT_INPUTS, 3, None, 0)
+        card.task_start(self._task, sdk.Clock.HARDWARE_CLOCK_0, q.sample_rate_hz, sdk.HIL.INFINITE)
+        self._queue.clear()
+        self._reader_error = None
+        self._reader = threading.Thread(target=self._read_loop, name="quanser-reader", daemon=True)
+        self._reader.start()
+        self._show("idle")
+
+    def _close_backend(self) -> None:
+        # Device.close has sent 0 V with the amplifier off (twice) before this.
+        if self.card is None:
+            return
+        sdk = self.sdk
+        try:
+            self._show("off")
+            if self._task is not None:
+                self.card.task_stop(self._task)  # the reader's task_read returns 0: it ends
+        except sdk.HILError:
+            pass
+        if self._reader is not None:
+            self._reader.join(timeout=1.0)
+        try:
+            if self._task is not None:
+                self.card.task_delete(self._task)
+            if self._watchdog_running:
+                self.card.watchdog_stop()  # the outputs are 0 V and off: nothing left to guard
+        except sdk.HILError:
+            pass
+        self._release()
+
+    def _release(self) -> None:
+        try:
+            self.card.close()
+        except self.sdk.HILError:
+            pass
+        self.card, self._task, self._reader = None, None, None
+        self._watchdog_running = False
+
+    # -- commands ---------------------------------------------------------------------------
+    def _write_outputs(self, volts: float, enable: bool) -> None:
+        card, q = self.card, self.quanser
+        if not enable:
+            card.write_analog(MOTOR, 1, np.zeros(1, dtype=np.float64))
+            card.write_digital(AMPLIFIER, 1, np.zeros(1, dtype=np.int8))
+            self._amplifier_on = False
+            return
+        if not self._amplifier_on:
+            card.write_analog(MOTOR, 1, np.zeros(1, dtype=np.float64))
+            card.write_digital(AMPLIFIER, 1, np.ones(1, dtype=np.int8))
+            self._amplifier_on = True
+        card.write_analog(MOTOR, 1, np.array([q.motor_voltage_sign * volts], dtype=np.float64))
+
+    def _send(self, arbitration_id: int, data: bytes) -> None:
+        """Apply one COMMAND (the HAL's own frame: voltage already clamped) to the board."""
+        command = protocol.decode(arbitration_id, data)
+        assert isinstance(command, protocol.Command)
+        card, sdk = self.card, self.sdk
+        try:
+            if self._watchdog_running and not card.watchdog_reload():
+                self._expired()
+            if not command.amplifier_enable:
+                if self._watchdog_running:
+                    if self._tripped:
+                        card.watchdog_clear()  # the explicit re-enable's first half: outputs writable again
+                    self._write_outputs(0.0, False)
+                    # 0 V with the amplifier off guards itself; the watchdog restarts with the next
+                    # enable (as the virtual board's watches only an amplifier that is on).
+                    card.watchdog_stop()
+                    self._watchdog_running = False
+                else:
+                    self._write_outputs(0.0, False)
+                self._enable_armed = True
+            elif self._enable_armed:
+                if not self._watchdog_running:
+                    card.watchdog_start(self.quanser.board_watchdog_timeout_s)
+                    self._watchdog_running = True
+                was_on = self._amplifier_on
+                self._write_outputs(command.voltage_v, True)
+                if not was_on:
+                    self._tripped = self._fault_seen = False
+            # else: enabling without the disabling edge after a trip: nothing is written (the
+            # board protects its outputs anyway), as the virtual board ignores it.
+        except sdk.HILError as error:
+            self._amplifier_on = False
+            self._enable_armed = False
+            self._fault_seen = True
+            self._show("fault")
+            raise DeviceFaultError(f"the board refused a command: {_message(error)}", ("hil_error",)) from None
+        self._applied_counter = command.counter
+        if command.amplifier_enable and command.voltage_v != 0.0:
+            self._last_nonzero_s = time.monotonic()
+        self._update_led()
+
+    def _expired(self) -> None:
+        """The board's watchdog expired: it set 0 V with the amplifier off and protects its outputs."""
+        self._tripped = True
+        self._amplifier_on = False
+        self._enable_armed = False
+        self._fault_seen = True
+
+    def _update_led(self) -> None:
+        if self._fault_seen or self._tripped:
+            state = "fault"
+        elif not self._amplifier_on:
+            state = "idle"
+        elif time.monotonic() - self._last_nonzero_s < RUNNING_HOLD_S:
+            state = "running"
+        else:
+            state = "armed"
+        self._show(state)
+
+    def _show(self, state: str) -> None:
+        """The LED's colour for ``state`` (written on a change only; an LED that fails never faults the loop)."""
+        if state == self._led or self.card is None:
+            return
+        try:
+            self.card.write_other(LED, 3, np.array(LED_COLOURS[state], dtype=np.float64))
+            self._led = state
+        except self.sdk.HILError:
+            pass
+
+    # -- samples ----------------------------------------------------------------------------
+    def _read_loop(self) -> None:
+        """The reader thread: one sample at a time off the board's task, paced by its clock."""
+        current = np.zeros(1, dtype=np.float64)
+        counts = np.zeros(2, dtype=np.int32)
+        inputs = np.zeros(3, dtype=np.int8)
+        number = 0
+        try:
+            while True:
+                if self.card.task_read(self._task, 1, current, counts, inputs, None) <= 0:
+                    return  # the task was stopped (close)
+                arrived = time.monotonic()
+                # What the host had done when the sample came: its flags and command echo.
+                status = (self._amplifier_on and not self._tripped, self._tripped, self._applied_counter)
+                sample = (
+                    int(counts[0]),
+                    int(counts[1]),
+                    float(current[0]),
+                    bool(inputs[0]),
+                    bool(inputs[1]),
+                    bool(inputs[2]),
+                    *status,
+                )
+                with self._arrived:
+                    self._queue.append((number, sample, arrived))
+                    self._arrived.notify_all()
+                number += 1
+        except self.sdk.HILError as error:
+            with self._arrived:
+                self._reader_error = _message(error)
+                self._arrived.notify_all()
+        except AttributeError:
+            return  # closed under the reader
+
+    def _frames(self, number: int, sample: tuple[Any, ...]) -> list[tuple[int, bytes]]:
+        """One board sample as the wire's two state frames (what every backend's samples are made of)."""
+        q = self.quanser
+        arm, pendulum, current, amplifier_fault, stall_detected, stall_error, amplifier_on, tripped, echo = sample
+        self.board_inputs = {
+            "amplifier_fault": amplifier_fault,
+            "stall_detected": stall_detected,
+            "stall_error": stall_error,
+        }
+        if amplifier_fault or stall_detected or stall_error:
+            self._fault_seen = True
+        sequence = number & 0xFF
+        limit = (1 << 23) - 1
+        stamp_us = int(round(number * 1e6 / q.sample_rate_hz)) % protocol.TIMESTAMP_WRAP_US
+        amps = max(-CURRENT_LIMIT_A, min(CURRENT_LIMIT_A, round(q.motor_voltage_sign * current, 3)))
+        return [
+            protocol.encode(
+                protocol.EncoderState(
+                    max(-limit, min(limit, q.arm_encoder_sign * arm)),
+                    max(-limit, min(limit, q.pendulum_encoder_sign * pendulum)),
+                    sequence,
+                )
+            ),
+            protocol.encode(
+                protocol.StatusState(
+                    timestamp_us=stamp_us,
+                    current_a=amps,
+                    amplifier_on=amplifier_on,
+                    amplifier_fault=amplifier_fault,
+                    watchdog_tripped=tripped,
+                    stall=stall_detected or stall_error,
+                    last_command_counter=echo,
+                    sequence=sequence,
+                )
+            ),
+        ]
+
+    def _take(self, deadline: float | None) -> DeviceSample | None:
+        """Feed every queued sample to the assembler and return the newest; wait until ``deadline``
+        (time.monotonic) for one when none is queued (None: do not wait)."""
+        with self._arrived:
+            if deadline is not None:
+                while not self._queue and self._reader_error is None:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    self._arrived.wait(remaining)
+            queued = list(self._queue)
+            self._queue.clear()
+            error = self._reader_error
+        newest = None
+        for number, sample, arrived in queued:
+            for arbitration_id, data in self._frames(number, sample):
+                completed = self._feed(arbitration_id, data, arrived)
+                if completed is not None:
+                    newest = completed
+        if newest is None and error is not None:
+            self._fault_seen = True
+            self._show("fault")
+            raise DeviceFaultError(f"the board's reader task failed: {error}", ("hil_error",))
+        if newest is not None and newest.flags.faults():
+            self._show("fault")
+        return newest
+
+    def _receive(self, deadline: float) -> DeviceSample | None:
+        return self._take(deadline)
+
+    def _receive_queued(self) -> DeviceSample | None:
+        return self._take(None)
+
+    def _discard_backlog(self) -> None:
+        self._take(None)  # fed, not dropped: the assembler's sequence and velocity stay continuous
+
+    def enable(self) -> DeviceSample:
+        try:
+            return super().enable()
+        except DeviceFaultError:
+            self._fault_seen = True
+            self._show("fault")
+            raise
