@@ -49,6 +49,7 @@ from conftest import bringup_environment
 rclpy = pytest.importorskip("rclpy")
 
 from builtin_interfaces.msg import Time  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from lifecycle_msgs.msg import State, Transition  # noqa: E402
 from lifecycle_msgs.srv import ChangeState, GetState  # noqa: E402
 from rcl_interfaces.srv import SetParameters  # noqa: E402
@@ -183,9 +184,15 @@ class Run:
         it: for a cutoff on a sample, that sample's stamp (device time)."""
         on_diagnostics = bringup._on_diagnostics  # bound by Bringup.start to its subscription
 
+        self.plant_error_at: float | None = None
+        """Host time (time.monotonic) this process received the plant node's first ERROR diagnostic."""
+
         def keep_cutoffs(msg) -> None:
             for status in msg.status:
                 values = {kv.key: kv.value for kv in status.values}
+                if status.name.endswith("plant_node") and status.level == DiagnosticStatus.ERROR:
+                    if self.plant_error_at is None:
+                        self.plant_error_at = time.monotonic()
                 reason, stamp = values.get("latched_reason"), values.get("last_stamp_s")
                 if status.name.endswith("policy_node") and reason and stamp and reason not in self.cutoff_stamps:
                     self.cutoff_stamps[reason] = float(stamp)
@@ -584,6 +591,9 @@ def test_a_raised_fault_input_of_the_quanser_board_is_zero_volts_and_a_fault_wit
               if event == f"input {fault_input} raised"]  # fmt: skip
     assert record.nonzero(0.0, raised[0]), "no voltage was applied before the fault"
     assert_zero_within(record, raised[0], FAULT_INPUT_S, f"{fault_input} input raised")
+    reported = record.device_time(run.plant_error_at) - raised[0]
+    print(f"{fault_input} input raised: the plant node's fault on diagnostics {reported * 1e3:.1f} ms after")
+    assert reported <= FAULT_INPUT_S, f"the fault reached diagnostics {reported * 1e3:.1f} ms after the input"
 
 
 def test_rl_hil_bringup_swings_up_and_holds_on_a_quanser_board(tmp_path, quanser_board):

@@ -165,6 +165,12 @@ class QuanserDevice(Device):
             card.watchdog_clear()
             self._tripped = True
         card.watchdog_stop()
+        try:
+            # The amplifier enable as an output, as Quanser's QUBE write example sets it (its control
+            # example does without: a board with fixed directions refuses, and that is fine).
+            card.set_digital_directions(None, 0, AMPLIFIER, 1)
+        except sdk.HILError:
+            pass
         self._write_outputs(0.0, False)
         # The zero: θ = 0 where the arm is now, the pendulum hanging at rest (α = π).
         card.set_encoder_counts(ENCODERS, 2, np.zeros(2, dtype=np.int32))

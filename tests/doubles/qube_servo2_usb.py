@@ -363,6 +363,11 @@ class Board:
         for channel, value in zip(channels, values):
             self.offsets[channel] = self.latest[channel] - value
 
+    def hil_set_digital_directions(self, conn: Any, inputs: list[int], outputs: list[int]) -> None:
+        # The QUBE's digital lines have fixed directions: inputs 0-2, output 0; asking for those is fine.
+        self._check(inputs, DIGITAL_INPUTS)
+        self._check(outputs, DIGITAL_OUTPUTS)
+
     def hil_get_string_property(self, conn: Any, code: int) -> str:
         return {0: "Quanser Inc.", 1: "QUBE-Servo 2", 2: "QUBE-Servo 2 USB", 3: "DOUBLE-0001"}.get(code, "")
 

@@ -225,6 +225,13 @@ class HIL:
         ch = _values(channels, num_channels, "uint32", "channels")
         self._call("set_encoder_counts", ch, _values(buffer, num_channels, "int32", "buffer"))
 
+    def set_digital_directions(
+        self, input_channels: Any, num_input_channels: int, output_channels: Any, num_output_channels: int
+    ) -> None:
+        inputs = _values(input_channels, num_input_channels, "uint32", "input_channels")
+        outputs = _values(output_channels, num_output_channels, "uint32", "output_channels")
+        self._call("set_digital_directions", inputs, outputs)
+
     def get_string_property(self, property_code: int, max_length: int) -> str:
         return str(self._call("get_string_property", int(property_code)))[: int(max_length)]
 
