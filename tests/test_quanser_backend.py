@@ -165,14 +165,19 @@ def test_a_board_open_elsewhere_is_a_clear_error(quanser_board):
             device().open()
 
 
-def test_a_host_that_fell_behind_keeps_the_newest_samples_and_counts_the_rest_lost(quanser_board):
+def test_a_pause_longer_than_the_boards_buffer_restarts_its_task_with_the_gap_counted(quanser_board):
+    """A node configured but not yet active reads nothing for minutes: the board's task is started
+    again (no overflow error), its time goes on, the gap counts as lost; then the loop runs."""
     quanser_board()
     with device(reader_buffer_s=0.05) as dev:  # 5 samples at 100 Hz
-        dev.read()
-        time.sleep(0.2)  # 20 samples come meanwhile
-        sample = dev.read()
-        assert sample.age_s < 0.03  # the newest, not the oldest queued
-        assert 10 <= dev.counters.lost <= 20  # the ones that did not fit: a gap, counted
+        before = dev.read()
+        time.sleep(0.2)  # 20 samples' time
+        after = dev.read()
+        assert after.age_s < 0.03  # a fresh sample, not one from before the pause
+        assert after.device_time_s - before.device_time_s == pytest.approx(0.2, abs=0.03)  # the board's time went on
+        assert 10 <= dev.counters.lost <= 25 and dev.counters.stale == 0
+        dev.enable()
+        assert drive(dev, 1.0, 0.1).flags.amplifier_on
 
 
 HOST = """

@@ -27,13 +27,16 @@ counts and angles so a user can confirm signs and zero, and flips a sign with
 ``QuanserConfig.arm_encoder_sign`` / ``pendulum_encoder_sign`` / ``motor_voltage_sign``.
 
 **The board's clock.** A reader task on the board's hardware clock 0 takes the samples at the
-control rate (``QuanserConfig.sample_rate_hz``); a thread of this backend blocks in its
-``task_read`` and queues each sample with its number, so a sample's time is its number over the
-rate — the board's time, not the host's. ``read`` drains the queue and returns the newest, as the
-CAN backend drains its bus. Both the board's buffer and this queue hold ``reader_buffer_s`` of
-samples: a control thread that fell further behind finds the newest ones (the older count as
-``lost``); a reader thread that did (the whole process stopped) gets the SDK's overflow error, a
-fault.
+control rate (``QuanserConfig.sample_rate_hz``), and ``read`` takes them off it as Quanser's QUBE
+control example does: ``task_read`` of one sample blocks until the board has taken it, so the board
+paces the loop, and a sample's time is its number over the rate — the board's time, not the host's.
+Samples the board took while the host was busy are read too (the newest is returned, as the CAN
+backend drains its bus): the next one is due when the host clock, mapped onto the board's by the
+lower envelope of their offsets, has passed its time. The task buffers ``reader_buffer_s`` of
+samples; a pause in reading longer than most of that (a node configured but not yet active)
+restarts the task, numbering on from the board time now, so the gap is counted lost and no
+overflow error follows. Every call is made on the thread that reads and writes (the plant loop's
+device thread), as in Quanser's examples: the SDK is never called from two threads at once.
 
 **Flags.** Digital input 0 is ``amplifier_fault``; inputs 1 and 2 (stall detected: the voltage is
 above 5 V and the motor does not turn; stall error: that for about 3 s, when the amplifier turns
@@ -55,22 +58,20 @@ disabling command, which clears the watchdog, then an enabling one).
 0 V: waiting for commands), green running (a non-zero voltage within the last 0.25 s), red fault
 (a fault flag, an expired watchdog or a failed enable; until the next enable).
 
-Thread safety: the reader thread only calls ``task_read``; every other call comes from the thread
-that owns the device (the HIL API's calls may run concurrently, as Quanser's task examples do).
 """
 
 from __future__ import annotations
 
 import importlib
-import threading
+import math
 import time
-from collections import deque
 from typing import Any
 
 import numpy as np
 
 from rl_hil.hal.device import Device, DeviceConfig, QuanserConfig
 from rl_hil.hal.errors import DeviceFaultError, HalError
+from rl_hil.hal.host_protocol import MAX_CLOCK_SKEW
 from rl_hil.hal.sample import DeviceSample
 from rl_hil.wire import protocol
 
@@ -97,6 +98,11 @@ LED_COLOURS = {
 RUNNING_HOLD_S = 0.25
 """The LED stays green this long after the last non-zero voltage (a policy's 0 V now and then is
 still running)."""
+OVERFLOW_MARGIN = 0.8
+"""A pause in reading longer than this share of the board's buffer restarts its task (before it
+overflows: an overflow is an error)."""
+DUE_MARGIN_PERIODS = 0.25
+"""A sample counts as taken a quarter period after its time on the host clock (USB and scheduling)."""
 CURRENT_LIMIT_A = 2.047
 """The wire's current range (the QUBE-Servo 2 draws at most about 1.5 A at 12 V stalled)."""
 
@@ -123,12 +129,15 @@ class QuanserDevice(Device):
         self.sdk: Any = None
         self.card: Any = None
         self._task: Any = None
-        self._reader: threading.Thread | None = None
-        self._queue: deque[tuple[int, tuple[Any, ...], float]] = deque(
-            maxlen=max(2, int(round(config.quanser.reader_buffer_s * config.quanser.sample_rate_hz)))
-        )
-        self._arrived = threading.Condition()
-        self._reader_error: str | None = None
+        self._queue_limit = max(2, int(round(config.quanser.reader_buffer_s * config.quanser.sample_rate_hz)))
+        """Samples the board's task buffers (``reader_buffer_s``)."""
+        self._buffer_s = self._queue_limit / config.quanser.sample_rate_hz
+        self._buffers = (np.zeros(1, dtype=np.float64), np.zeros(2, dtype=np.int32), np.zeros(3, dtype=np.int8))
+        """The reader task's buffers: current [A], encoder counts, fault inputs."""
+        self._samples_read = 0
+        self._offset_s = math.inf
+        """Lower envelope of (host arrival − board time) of the samples [s]: when the next is due."""
+        self._last_arrival_s = 0.0
         self._amplifier_on = False
         self._enable_armed = True
         self._tripped = False
@@ -158,7 +167,7 @@ class QuanserDevice(Device):
             raise HalError(f"the {q.board_type} board refused its set-up: {_message(error)}") from None
 
     def _prepare(self, card: Any) -> None:
-        sdk, q = self.sdk, self.quanser
+        sdk = self.sdk
         if card.watchdog_is_expired():
             # A host before this one died: the board is at its expiration states. Cleared here,
             # with the amplifier off; the flag stays up until this session's explicit enable.
@@ -183,13 +192,8 @@ class QuanserDevice(Device):
             self.serial_number = card.get_string_property(sdk.StringProperty.SERIAL_NUMBER, sdk.MAX_STRING_LENGTH)
         except (sdk.HILError, AttributeError):
             self.serial_number = ""
-        buffer = max(2, int(round(q.reader_buffer_s * q.sample_rate_hz)))
-        self._task = card.task_create_reader(buffer, CURRENT, 1, ENCODERS, 2, FAULT_INPUTS, 3, None, 0)
-        card.task_start(self._task, sdk.Clock.HARDWARE_CLOCK_0, q.sample_rate_hz, sdk.HIL.INFINITE)
-        self._queue.clear()
-        self._reader_error = None
-        self._reader = threading.Thread(target=self._read_loop, name="quanser-reader", daemon=True)
-        self._reader.start()
+        self._create_task()
+        self._samples_read, self._offset_s = 0, math.inf
         self._show("idle")
 
     def _close_backend(self) -> None:
@@ -200,13 +204,7 @@ class QuanserDevice(Device):
         try:
             self._show("off")
             if self._task is not None:
-                self.card.task_stop(self._task)  # the reader's task_read returns 0: it ends
-        except sdk.HILError:
-            pass
-        if self._reader is not None:
-            self._reader.join(timeout=1.0)
-        try:
-            if self._task is not None:
+                self.card.task_stop(self._task)
                 self.card.task_delete(self._task)
             if self._watchdog_running:
                 self.card.watchdog_stop()  # the outputs are 0 V and off: nothing left to guard
@@ -219,7 +217,7 @@ class QuanserDevice(Device):
             self.card.close()
         except self.sdk.HILError:
             pass
-        self.card, self._task, self._reader = None, None, None
+        self.card, self._task = None, None
         self._watchdog_running = False
 
     # -- commands ---------------------------------------------------------------------------
@@ -306,38 +304,63 @@ class QuanserDevice(Device):
             pass
 
     # -- samples ----------------------------------------------------------------------------
-    def _read_loop(self) -> None:
-        """The reader thread: one sample at a time off the board's task, paced by its clock."""
-        current = np.zeros(1, dtype=np.float64)
-        counts = np.zeros(2, dtype=np.int32)
-        inputs = np.zeros(3, dtype=np.int8)
-        number = 0
+    def _read_one(self) -> DeviceSample | None:
+        """The next sample off the board's reader task (blocks until the board has taken it), fed to
+        the assembler; the sample, or None when its frames made none (never, but for a rejected one)."""
+        current, counts, inputs = self._buffers
         try:
-            while True:
-                if self.card.task_read(self._task, 1, current, counts, inputs, None) <= 0:
-                    return  # the task was stopped (close)
-                arrived = time.monotonic()
-                # What the host had done when the sample came: its flags and command echo.
-                status = (self._amplifier_on and not self._tripped, self._tripped, self._applied_counter)
-                sample = (
-                    int(counts[0]),
-                    int(counts[1]),
-                    float(current[0]),
-                    bool(inputs[0]),
-                    bool(inputs[1]),
-                    bool(inputs[2]),
-                    *status,
-                )
-                with self._arrived:
-                    self._queue.append((number, sample, arrived))
-                    self._arrived.notify_all()
-                number += 1
+            read = self.card.task_read(self._task, 1, current, counts, inputs, None)
         except self.sdk.HILError as error:
-            with self._arrived:
-                self._reader_error = _message(error)
-                self._arrived.notify_all()
-        except AttributeError:
-            return  # closed under the reader
+            self._fault_seen = True
+            self._show("fault")
+            raise DeviceFaultError(f"the board's reader task failed: {_message(error)}", ("hil_error",)) from None
+        if read <= 0:
+            raise DeviceFaultError("the board's reader task stopped", ("hil_error",))
+        arrived = time.monotonic()
+        number = self._samples_read
+        self._samples_read += 1
+        board_s = number / self.quanser.sample_rate_hz
+        # The envelope may rise as slowly as two clocks drift apart (the assembler's allowance).
+        drift = MAX_CLOCK_SKEW * max(0.0, arrived - self._last_arrival_s) if math.isfinite(self._offset_s) else 0.0
+        self._offset_s = min(self._offset_s + drift, arrived - board_s)
+        self._last_arrival_s = arrived
+        # What the host had done when the sample came: its flags and command echo.
+        sample = (int(counts[0]), int(counts[1]), float(current[0]), bool(inputs[0]), bool(inputs[1]), bool(inputs[2]),
+                  self._amplifier_on and not self._tripped, self._tripped, self._applied_counter)  # fmt: skip
+        newest = None
+        for arbitration_id, data in self._frames(number, sample):
+            completed = self._feed(arbitration_id, data, arrived)
+            if completed is not None:
+                newest = completed
+        return newest
+
+    def _restart_task(self) -> None:
+        """Nobody read for most of the board's buffer (a node configured but not yet active, for
+        minutes maybe): the task would overflow, which is an error. Its samples are old anyway:
+        start it again, numbering on from the board time the host clock says it is now, so the
+        assembler sees the gap (counted lost, velocity invalid) and time never runs backwards."""
+        sdk = self.sdk
+        try:
+            self.card.task_stop(self._task)
+            self.card.task_delete(self._task)
+            self._create_task()
+        except sdk.HILError as error:
+            raise DeviceFaultError(
+                f"the board's reader task could not be restarted: {_message(error)}", ("hil_error",)
+            ) from None
+        now_board_s = time.monotonic() - self._offset_s
+        self._samples_read = max(self._samples_read, math.ceil(now_board_s * self.quanser.sample_rate_hz))
+
+    def _create_task(self) -> None:
+        sdk, q = self.sdk, self.quanser
+        self._task = self.card.task_create_reader(self._queue_limit, CURRENT, 1, ENCODERS, 2, FAULT_INPUTS, 3, None, 0)
+        self.card.task_start(self._task, sdk.Clock.HARDWARE_CLOCK_0, q.sample_rate_hz, sdk.HIL.INFINITE)
+
+    def _next_due(self) -> bool:
+        """Whether the board has already taken the next sample (by the host clock): then a read
+        takes it without waiting a period."""
+        due_s = self._offset_s + self._samples_read / self.quanser.sample_rate_hz
+        return time.monotonic() >= due_s + DUE_MARGIN_PERIODS / self.quanser.sample_rate_hz
 
     def _frames(self, number: int, sample: tuple[Any, ...]) -> list[tuple[int, bytes]]:
         """One board sample as the wire's two state frames (what every backend's samples are made of)."""
@@ -376,41 +399,31 @@ class QuanserDevice(Device):
             ),
         ]
 
-    def _take(self, deadline: float | None) -> DeviceSample | None:
-        """Feed every queued sample to the assembler and return the newest; wait until ``deadline``
-        (time.monotonic) for one when none is queued (None: do not wait)."""
-        with self._arrived:
-            if deadline is not None:
-                while not self._queue and self._reader_error is None:
-                    remaining = deadline - time.monotonic()
-                    if remaining <= 0:
-                        break
-                    self._arrived.wait(remaining)
-            queued = list(self._queue)
-            self._queue.clear()
-            error = self._reader_error
+    def _take(self, wait: bool) -> DeviceSample | None:
+        """Read the samples the board has taken since the last read (the newest is returned), and
+        with ``wait`` the next one when none is due yet (a read blocks until the board takes it)."""
+        if self._samples_read and time.monotonic() - self._last_arrival_s > OVERFLOW_MARGIN * self._buffer_s:
+            self._restart_task()
         newest = None
-        for number, sample, arrived in queued:
-            for arbitration_id, data in self._frames(number, sample):
-                completed = self._feed(arbitration_id, data, arrived)
-                if completed is not None:
-                    newest = completed
-        if newest is None and error is not None:
-            self._fault_seen = True
-            self._show("fault")
-            raise DeviceFaultError(f"the board's reader task failed: {error}", ("hil_error",))
+        for _ in range(self._queue_limit):  # bounded: the board buffers no more than this
+            if not (self._next_due() or (wait and newest is None)):
+                break
+            sample = self._read_one()
+            newest = sample if sample is not None else newest
         if newest is not None and newest.flags.faults():
             self._show("fault")
         return newest
 
     def _receive(self, deadline: float) -> DeviceSample | None:
-        return self._take(deadline)
+        # The board's task paces the read: it returns within a period (the deadline is longer).
+        del deadline
+        return self._take(wait=True)
 
     def _receive_queued(self) -> DeviceSample | None:
-        return self._take(None)
+        return self._take(wait=False)
 
     def _discard_backlog(self) -> None:
-        self._take(None)  # fed, not dropped: the assembler's sequence and velocity stay continuous
+        self._take(wait=False)  # fed, not dropped: the assembler's sequence and velocity stay continuous
 
     def enable(self) -> DeviceSample:
         try:
