@@ -219,8 +219,13 @@ def quanser_board(monkeypatch):
         monkeypatch.setenv(SOCKET_ENV, str(board.socket))
         return board
 
-    yield start
-    for board in boards:
-        board.stop()
-    for name in [n for n in sys.modules if n == "quanser" or n.startswith("quanser.") or n == "qube_servo2_usb"]:
-        del sys.modules[name]
+    try:
+        yield start
+    finally:
+        try:
+            for board in boards:
+                with contextlib.suppress(Exception):  # every board is stopped, whatever one raises
+                    board.stop()
+        finally:
+            for name in [n for n in sys.modules if n == "quanser" or n.startswith("quanser.") or n == "qube_servo2_usb"]:
+                del sys.modules[name]

@@ -111,6 +111,13 @@ def test_a_silent_host_is_cut_off_by_the_boards_watchdog_and_reenabled_only_expl
         assert not board.state()["amplifier_on"] and board.state()["watchdog_expired"]
         sample = dev.enable()  # the explicit re-enable: a disabling command clears it, then enable
         assert sample.flags.amplifier_on and not sample.flags.watchdog_tripped
+        # A clear restores the outputs from before the expiry (the SDK's words; the double does it):
+        # the backend's 0 V with the amplifier off follows in the very next call.
+        record = board.control.call("record")
+        cleared = next(t for t, event in record["watchdog"] if event == "cleared")
+        restored, after = [w for w in record["writes"] if w[0] >= cleared][:2]
+        assert list(restored[1:]) == [2.0, True] and list(after[1:]) == [0.0, False]
+        assert after[0] - restored[0] < 0.005
         drive(dev, 1.0, 0.05)
         assert board.state()["amplifier_on"] and board.state()["applied_voltage_v"] == 1.0
 
@@ -231,3 +238,20 @@ def test_a_host_killed_with_sigkill_is_cut_off_by_the_board_within_its_50_ms(qua
     amplifier_off = [t for t, on, cause in record["amplifier_events"] if not on]
     assert amplifier_off and amplifier_off[-1] == pytest.approx(state["expired_at_s"], abs=0.002)
     assert record["amplifier_events"][-1][2] == "watchdog"
+
+
+def test_a_restart_after_a_long_pause_keeps_the_boards_time_inside_the_wires_range(quanser_board, monkeypatch):
+    """The wire's 24-bit time stamp orders samples within 8.4 s only: a restart puts at most
+    MAX_RESTART_GAP_S into the board's time, so samples after any pause are fresh, not stale."""
+    import rl_hil.hal.quanser_backend as backend
+
+    monkeypatch.setattr(backend, "MAX_RESTART_GAP_S", 0.05)  # a pause "longer than the range", scaled down
+    quanser_board()
+    with device(reader_buffer_s=0.05) as dev:
+        before = dev.read()
+        time.sleep(0.3)
+        after = dev.read()
+        assert after.device_time_s - before.device_time_s == pytest.approx(0.06, abs=0.015)  # the gap, capped
+        assert dev.counters.stale == 0
+        dev.enable()
+        assert drive(dev, 1.0, 0.1).flags.amplifier_on

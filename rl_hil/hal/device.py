@@ -91,16 +91,26 @@ class QuanserConfig:
     """The reader task's rate on the board's clock [Hz]: the control rate (the plant node sets it from
     its ``control_rate_hz``)."""
     reader_buffer_s: float = parameter(
-        1.0, "backend quanser: samples the board buffers while the host is late; more is an overflow fault", unit="s", low=0.05, high=10.0
+        1.0,
+        "backend quanser: samples the board buffers while the host is late; more is an overflow fault",
+        unit="s",
+        low=0.05,
+        high=10.0,
     )
     arm_encoder_sign: int = parameter(
-        1, "backend quanser: +1 if encoder 0 counts up as the arm turns counter-clockwise seen from above, else -1", low=-1, high=1
+        1,
+        "backend quanser: +1 if encoder 0 counts up as the arm turns counter-clockwise seen from above, else -1",
+        low=-1,
+        high=1,
     )
     pendulum_encoder_sign: int = parameter(
         1, "backend quanser: +1 if encoder 1 counts up as the pendulum turns the way θ does, else -1", low=-1, high=1
     )
     motor_voltage_sign: int = parameter(
-        1, "backend quanser: +1 if a positive voltage turns the arm counter-clockwise seen from above, else -1", low=-1, high=1
+        1,
+        "backend quanser: +1 if a positive voltage turns the arm counter-clockwise seen from above, else -1",
+        low=-1,
+        high=1,
     )
 
     def __post_init__(self) -> None:
@@ -117,9 +127,15 @@ class DeviceConfig:
     """Registered backend name: ``sim`` (in-process virtual QUBE, simulated clock), ``can`` or ``quanser``."""
     voltage_limit_v: float = MAX_VOLTAGE_V
     """|V| is clamped to this before any backend sees it (≤ the wire protocol's ``VOLTAGE_LIMIT_V``)."""
-    read_timeout_s: float = parameter(0.05, "HAL read timeout: no sample for this long is a fault", unit="s", low=0.001, high=1.0)
+    read_timeout_s: float = parameter(
+        0.05, "HAL read timeout: no sample for this long is a fault", unit="s", low=0.001, high=1.0
+    )
     max_sample_age_s: float = parameter(
-        0.05, "read refuses a sample whose transport age (DeviceSample.age_s) exceeds this", unit="s", low=0.001, high=1.0
+        0.05,
+        "read refuses a sample whose transport age (DeviceSample.age_s) exceeds this",
+        unit="s",
+        low=0.001,
+        high=1.0,
     )
     velocity_window_s: float = 0.01
     raise_on_fault: bool = True

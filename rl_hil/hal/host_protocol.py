@@ -104,6 +104,11 @@ class SampleAssembler:
         self.__post_init__()
         self.counters = counters
 
+    def rebase_clock(self) -> None:
+        """The board's time was renumbered against the host's (a backend that restarted its board's
+        sampling and shortened a long idle gap): the next sample sets the clocks' offset anew."""
+        self._clock_offset = math.inf
+
     def _order(self, status: protocol.StatusState, sequence: int) -> bool:
         """Place the sample in time; False (counted stale) if it is not newer than the last."""
         c = self.counters

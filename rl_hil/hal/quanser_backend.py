@@ -41,18 +41,25 @@ device thread), as in Quanser's examples: the SDK is never called from two threa
 **Flags.** Digital input 0 is ``amplifier_fault``; inputs 1 and 2 (stall detected: the voltage is
 above 5 V and the motor does not turn; stall error: that for about 3 s, when the amplifier turns
 itself off) are ``stall``. Both are faults: ``read`` raises and the plant node takes the motor to
-0 V. ``amplifier_on`` is what the backend wrote to the enable output and the board did not undo
-(an expired watchdog undoes it).
+0 V, and the backend itself ignores enabling commands (and stops feeding the watchdog) until the
+explicit re-enable, as the virtual board does after a stall. ``amplifier_on`` is what the backend
+wrote to the enable output and the board did not undo (an expired watchdog undoes it).
 
 **The board's own watchdog.** On an enabling command the backend starts the HIL watchdog (timeout
 ``board_watchdog_timeout_s``, 50 ms as the virtual board's), with 0 V and the amplifier off as its
-expiration states, and reloads it before every command it writes; a disabling command writes 0 V
-with the amplifier off and stops it (the virtual board's watchdog, too, watches only an amplifier
-that is on). When the host stops
-— the plant node killed, the machine frozen — the board takes its outputs to those states by
-itself. An expired watchdog protects the outputs; the backend reports ``watchdog_tripped`` (a fault)
-and turns the amplifier on again only after the explicit re-enable :meth:`Device.enable` makes (a
-disabling command, which clears the watchdog, then an enabling one).
+expiration states, and reloads it before every command it applies; a disabling command writes 0 V
+with the amplifier off (one call) and stops it (the virtual board's watchdog, too, watches only an
+amplifier that is on). When the host stops — the plant node killed, the machine frozen — the board
+takes its outputs to those states by itself. An expired watchdog protects the outputs (and perhaps
+the reads); the backend reports ``watchdog_tripped`` (a fault) and turns the amplifier on again
+only after the explicit re-enable :meth:`Device.enable` makes: a disabling command clears the
+watchdog and writes 0 V with the amplifier off in the next call (a clear may restore the outputs
+from before the expiry), then an enabling one. Any refused call disarms the same way, and an
+enabling command while disarmed writes nothing and feeds nothing: what the board still holds, its
+watchdog cuts off. A board found expired at open (its last host died) is cleared the same way; the
+new session's enable is its explicit re-enable. A watchdog still running at close (its 0 V failed)
+is left running. One lock keeps the SDK to one thread at a time: the device thread's reads and
+writes, and a fault's 0 V from another thread.
 
 **The LED** shows the loop's state: blue idle (open, amplifier off), amber armed (amplifier on,
 0 V: waiting for commands), green running (a non-zero voltage within the last 0.25 s), red fault
@@ -64,6 +71,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import threading
 import time
 from typing import Any
 
@@ -98,6 +106,8 @@ LED_COLOURS = {
 RUNNING_HOLD_S = 0.25
 """The LED stays green this long after the last non-zero voltage (a policy's 0 V now and then is
 still running)."""
+MAX_RESTART_GAP_S = 4.0
+"""The longest gap a task restart puts into the board's time (well inside the wire's 8.4 s)."""
 OVERFLOW_MARGIN = 0.8
 """A pause in reading longer than this share of the board's buffer restarts its task (before it
 overflows: an overflow is an error)."""
@@ -149,6 +159,11 @@ class QuanserDevice(Device):
         self.board_inputs: dict[str, bool] = {"amplifier_fault": False, "stall_detected": False, "stall_error": False}
         """The fault inputs of the newest sample (``rl-hil check-board`` prints them)."""
         self.serial_number = ""
+        self.expired_at_open = False
+        """The board's watchdog had expired when it was opened (a host before this one stopped)."""
+        self._lock = threading.RLock()
+        """One thread at a time on the SDK: the device thread's reads and writes, and a fault's
+        0 V from another thread (the plant loop's make_safe) wait for each other."""
 
     # -- open and close ---------------------------------------------------------------------
     def _open_backend(self) -> None:
@@ -162,17 +177,18 @@ class QuanserDevice(Device):
         self.card = card
         try:
             self._prepare(card)
-        except sdk.HILError as error:
+        except Exception as error:  # noqa: BLE001 - whatever the SDK raised, the board is released
             self._release()
             raise HalError(f"the {q.board_type} board refused its set-up: {_message(error)}") from None
 
     def _prepare(self, card: Any) -> None:
         sdk = self.sdk
-        if card.watchdog_is_expired():
-            # A host before this one died: the board is at its expiration states. Cleared here,
-            # with the amplifier off; the flag stays up until this session's explicit enable.
-            card.watchdog_clear()
-            self._tripped = True
+        # A host before this one died: the board sits at its expiration states. Cleared with 0 V and
+        # the amplifier off at once (a clear may restore the outputs from before the expiry); this
+        # session's enable is the explicit re-enable, so nothing is flagged against it.
+        self.expired_at_open = bool(card.watchdog_is_expired())
+        if self.expired_at_open:
+            self._clear_expired()
         card.watchdog_stop()
         try:
             # The amplifier enable as an output, as Quanser's QUBE write example sets it (its control
@@ -198,6 +214,10 @@ class QuanserDevice(Device):
 
     def _close_backend(self) -> None:
         # Device.close has sent 0 V with the amplifier off (twice) before this.
+        with self._lock:
+            self._close_card()
+
+    def _close_card(self) -> None:
         if self.card is None:
             return
         sdk = self.sdk
@@ -206,8 +226,8 @@ class QuanserDevice(Device):
             if self._task is not None:
                 self.card.task_stop(self._task)
                 self.card.task_delete(self._task)
-            if self._watchdog_running:
-                self.card.watchdog_stop()  # the outputs are 0 V and off: nothing left to guard
+            # A watchdog still running here means close()'s 0 V commands failed: it is left running,
+            # so the board cuts itself off.
         except sdk.HILError:
             pass
         self._release()
@@ -221,12 +241,23 @@ class QuanserDevice(Device):
         self._watchdog_running = False
 
     # -- commands ---------------------------------------------------------------------------
+    def _write_off(self) -> None:
+        """0 V and the amplifier off in one call (Quanser's QUBE write example's ``write``)."""
+        self.card.write(MOTOR, 1, None, 0, AMPLIFIER, 1, None, 0,
+                        np.zeros(1, dtype=np.float64), None, np.zeros(1, dtype=np.int8), None)  # fmt: skip
+        self._amplifier_on = False
+
+    def _clear_expired(self) -> None:
+        """Leave an expired watchdog's protection: clear it and write 0 V with the amplifier off at
+        once (the SDK's clear "restores the hardware to its state prior to the watchdog timer
+        expiring, if possible": the old voltage, for the one call until this write)."""
+        self.card.watchdog_clear()
+        self._write_off()
+
     def _write_outputs(self, volts: float, enable: bool) -> None:
         card, q = self.card, self.quanser
         if not enable:
-            card.write_analog(MOTOR, 1, np.zeros(1, dtype=np.float64))
-            card.write_digital(AMPLIFIER, 1, np.zeros(1, dtype=np.int8))
-            self._amplifier_on = False
+            self._write_off()
             return
         if not self._amplifier_on:
             card.write_analog(MOTOR, 1, np.zeros(1, dtype=np.float64))
@@ -238,49 +269,65 @@ class QuanserDevice(Device):
         """Apply one COMMAND (the HAL's own frame: voltage already clamped) to the board."""
         command = protocol.decode(arbitration_id, data)
         assert isinstance(command, protocol.Command)
-        card, sdk = self.card, self.sdk
+        with self._lock:
+            self._apply(command)
+            self._applied_counter = command.counter
+            if command.amplifier_enable and command.voltage_v != 0.0:
+                self._last_nonzero_s = time.monotonic()
+            self._update_led()
+
+    def _apply(self, command: protocol.Command) -> None:
+        card = self.card
         try:
-            if self._watchdog_running and not card.watchdog_reload():
-                self._expired()
             if not command.amplifier_enable:
                 if self._watchdog_running:
-                    if self._tripped:
-                        card.watchdog_clear()  # the explicit re-enable's first half: outputs writable again
-                    self._write_outputs(0.0, False)
+                    if card.watchdog_is_expired():
+                        self._expired()
+                        self._clear_expired()  # the explicit re-enable's first half
+                    else:
+                        self._write_off()
                     # 0 V with the amplifier off guards itself; the watchdog restarts with the next
                     # enable (as the virtual board's watches only an amplifier that is on).
                     card.watchdog_stop()
                     self._watchdog_running = False
                 else:
-                    self._write_outputs(0.0, False)
+                    self._write_off()
                 self._enable_armed = True
-            elif self._enable_armed:
-                if not self._watchdog_running:
-                    card.watchdog_start(self.quanser.board_watchdog_timeout_s)
-                    self._watchdog_running = True
-                was_on = self._amplifier_on
-                self._write_outputs(command.voltage_v, True)
-                if not was_on:
-                    self._tripped = self._fault_seen = False
-            # else: enabling without the disabling edge after a trip: nothing is written (the
-            # board protects its outputs anyway), as the virtual board ignores it.
-        except sdk.HILError as error:
-            self._amplifier_on = False
-            self._enable_armed = False
-            self._fault_seen = True
+                return
+            if not self._enable_armed:
+                # Enabling without the disabling edge after a trip or a fault: nothing is written and
+                # the watchdog is not fed, so whatever the board still holds, it cuts off.
+                return
+            if self._watchdog_running and not card.watchdog_reload():
+                self._expired()
+                return
+            if not self._watchdog_running:
+                card.watchdog_start(self.quanser.board_watchdog_timeout_s)
+                self._watchdog_running = True
+            was_on = self._amplifier_on
+            self._write_outputs(command.voltage_v, True)
+            if not was_on:
+                self._tripped = self._fault_seen = False
+        except Exception as error:  # noqa: BLE001 - HILError, or the SDK's own TypeError: a fault either way
+            self._disarm()
+            try:
+                self._write_off()  # best effort; the unfed watchdog is the backstop
+            except Exception:  # noqa: BLE001
+                pass
             self._show("fault")
             raise DeviceFaultError(f"the board refused a command: {_message(error)}", ("hil_error",)) from None
-        self._applied_counter = command.counter
-        if command.amplifier_enable and command.voltage_v != 0.0:
-            self._last_nonzero_s = time.monotonic()
-        self._update_led()
+
+    def _disarm(self) -> None:
+        """A fault: enabling commands are ignored (and the watchdog no longer fed) until the explicit
+        re-enable, a disabling command first."""
+        self._amplifier_on = False
+        self._enable_armed = False
+        self._fault_seen = True
 
     def _expired(self) -> None:
         """The board's watchdog expired: it set 0 V with the amplifier off and protects its outputs."""
         self._tripped = True
-        self._amplifier_on = False
-        self._enable_armed = False
-        self._fault_seen = True
+        self._disarm()
 
     def _update_led(self) -> None:
         if self._fault_seen or self._tripped:
@@ -308,11 +355,19 @@ class QuanserDevice(Device):
         """The next sample off the board's reader task (blocks until the board has taken it), fed to
         the assembler; the sample, or None when its frames made none (never, but for a rejected one)."""
         current, counts, inputs = self._buffers
+        expected_immediate = self._next_due()
+        started = time.monotonic()
         try:
             read = self.card.task_read(self._task, 1, current, counts, inputs, None)
-        except self.sdk.HILError as error:
-            self._fault_seen = True
+        except Exception as error:  # noqa: BLE001 - HILError or the SDK's own: a fault either way
+            self._disarm()
             self._show("fault")
+            if self._watchdog_running and self._expired_now():
+                # A board that protects more than its outputs once its watchdog expired.
+                self._tripped = True
+                raise DeviceFaultError(
+                    "device reports watchdog_tripped: the board's watchdog expired", ("watchdog_tripped",)
+                ) from None
             raise DeviceFaultError(f"the board's reader task failed: {_message(error)}", ("hil_error",)) from None
         if read <= 0:
             raise DeviceFaultError("the board's reader task stopped", ("hil_error",))
@@ -320,6 +375,10 @@ class QuanserDevice(Device):
         number = self._samples_read
         self._samples_read += 1
         board_s = number / self.quanser.sample_rate_hz
+        if expected_immediate and arrived - started > 0.5 / self.quanser.sample_rate_hz:
+            # A sample thought taken already made the read wait: the host clock runs ahead of the
+            # board's by more than the envelope's drift allowance. This sample is fresh: re-base on it.
+            self._offset_s = arrived - board_s
         # The envelope may rise as slowly as two clocks drift apart (the assembler's allowance).
         drift = MAX_CLOCK_SKEW * max(0.0, arrived - self._last_arrival_s) if math.isfinite(self._offset_s) else 0.0
         self._offset_s = min(self._offset_s + drift, arrived - board_s)
@@ -348,13 +407,24 @@ class QuanserDevice(Device):
             raise DeviceFaultError(
                 f"the board's reader task could not be restarted: {_message(error)}", ("hil_error",)
             ) from None
-        now_board_s = time.monotonic() - self._offset_s
-        self._samples_read = max(self._samples_read, math.ceil(now_board_s * self.quanser.sample_rate_hz))
+        # The jump is bounded: the wire's 24-bit time stamp tells order only within 8.4 s, and a
+        # longer pause made every later sample look older than the last (stale). Board time is
+        # ours to number; an idle pause counted shorter loses nothing.
+        rate = self.quanser.sample_rate_hz
+        now_number = math.ceil((time.monotonic() - self._offset_s) * rate)
+        gap = max(0, now_number - self._samples_read)
+        jump = min(gap, round(MAX_RESTART_GAP_S * rate))
+        self._samples_read += jump
+        self._offset_s = time.monotonic() - self._samples_read / rate
+        if jump < gap:
+            self._assembler.rebase_clock()  # the host−board offset moved by what was cut out
 
     def _create_task(self) -> None:
         sdk, q = self.sdk, self.quanser
         self._task = self.card.task_create_reader(self._queue_limit, CURRENT, 1, ENCODERS, 2, FAULT_INPUTS, 3, None, 0)
-        self.card.task_start(self._task, sdk.Clock.HARDWARE_CLOCK_0, q.sample_rate_hz, sdk.HIL.INFINITE)
+        # HIL.INFINITE: older releases of the SDK's Python package lack the name; the C API's value is -1.
+        infinite = getattr(sdk.HIL, "INFINITE", -1)
+        self.card.task_start(self._task, sdk.Clock.HARDWARE_CLOCK_0, q.sample_rate_hz, infinite)
 
     def _next_due(self) -> bool:
         """Whether the board has already taken the next sample (by the host clock): then a read
@@ -372,7 +442,7 @@ class QuanserDevice(Device):
             "stall_error": stall_error,
         }
         if amplifier_fault or stall_detected or stall_error:
-            self._fault_seen = True
+            self._disarm()  # as the virtual board's stall: nothing moves before the explicit re-enable
         sequence = number & 0xFF
         limit = (1 << 23) - 1
         stamp_us = int(round(number * 1e6 / q.sample_rate_hz)) % protocol.TIMESTAMP_WRAP_US
@@ -401,15 +471,18 @@ class QuanserDevice(Device):
 
     def _take(self, wait: bool) -> DeviceSample | None:
         """Read the samples the board has taken since the last read (the newest is returned), and
-        with ``wait`` the next one when none is due yet (a read blocks until the board takes it)."""
-        if self._samples_read and time.monotonic() - self._last_arrival_s > OVERFLOW_MARGIN * self._buffer_s:
-            self._restart_task()
-        newest = None
-        for _ in range(self._queue_limit):  # bounded: the board buffers no more than this
-            if not (self._next_due() or (wait and newest is None)):
-                break
-            sample = self._read_one()
-            newest = sample if sample is not None else newest
+        with ``wait`` the next one when none is due yet (a read blocks until the board takes it).
+        A read thought immediate that waited re-bases the estimate (:meth:`_read_one`), which ends
+        the loop: it never waits more than one period for a sample it did not need."""
+        with self._lock:
+            if self._samples_read and time.monotonic() - self._last_arrival_s > OVERFLOW_MARGIN * self._buffer_s:
+                self._restart_task()
+            newest = None
+            for _ in range(self._queue_limit):  # bounded: the board buffers no more than this
+                if not (self._next_due() or (wait and newest is None)):
+                    break
+                sample = self._read_one()
+                newest = sample if sample is not None else newest
         if newest is not None and newest.flags.faults():
             self._show("fault")
         return newest
@@ -423,7 +496,22 @@ class QuanserDevice(Device):
         return self._take(wait=False)
 
     def _discard_backlog(self) -> None:
+        # Before an enable. A board whose watchdog expired may refuse task reads too: cleared here,
+        # with 0 V and the amplifier off, so that the explicit re-enable can read at all.
+        with self._lock:
+            if self._watchdog_running and self._expired_now():
+                self._tripped = True
+                self._disarm()
+                self._clear_expired()
+                self.card.watchdog_stop()
+                self._watchdog_running = False
         self._take(wait=False)  # fed, not dropped: the assembler's sequence and velocity stay continuous
+
+    def _expired_now(self) -> bool:
+        try:
+            return bool(self.card.watchdog_is_expired())
+        except Exception:  # noqa: BLE001 - a board that cannot say is treated as not expired here
+            return False
 
     def enable(self) -> DeviceSample:
         try:

@@ -154,6 +154,8 @@ class Board:
         }
         self.last_reload_s: float | None = None
         self.expired_at_s: float | None = None
+        self.before_expiry: tuple[float, bool] = (0.0, False)
+        """The outputs when the watchdog expired: what a clear restores."""
 
     # -- outputs -> the virtual QUBE -----------------------------------------------------------
     def _apply(self) -> None:
@@ -170,6 +172,7 @@ class Board:
         if self.watchdog.check(now) is Verdict.EXPIRED:
             self.watchdog_expired = True
             self.expired_at_s = now
+            self.before_expiry = (self.analog_out, self.digital_out)
             self.record["watchdog"].append((now, "expired"))
             for channel, volts in self.expiration_analog.items():
                 if channel == 0:
@@ -339,6 +342,25 @@ class Board:
         self.digital_out = bool(values[0]) if values else self.digital_out
         self._apply()
 
+    def hil_write(self, conn: Any, groups: tuple) -> None:
+        """The combined write: analog, PWM (none on the QUBE), digital, other, as one call."""
+        (analog, volts), (pwm, _), (digital, states), (other, values) = groups
+        if pwm:
+            raise BoardError(sdk.INVALID_CHANNEL)
+        self._check(analog, ANALOG_OUTPUTS), self._check(digital, DIGITAL_OUTPUTS), self._check(other, LED_CHANNELS)
+        self._writable()
+        for v in volts:
+            if not math.isfinite(v):
+                raise BoardError(sdk.INVALID_ARGUMENT)
+            self.record["max_abs_voltage_written_v"] = max(self.record["max_abs_voltage_written_v"], abs(v))
+            self.analog_out = max(-AMPLIFIER_LIMIT_V, min(AMPLIFIER_LIMIT_V, v))
+        if states:
+            self.digital_out = bool(states[0])
+        for channel, value in zip(other, values):
+            self.led[channel - LED_CHANNELS[0]] = min(1.0, max(0.0, value))
+        if analog or digital:
+            self._apply()  # one command: the outputs change together
+
     def hil_write_other(self, conn: Any, channels: list[int], values: list[float]) -> None:
         self._check(channels, LED_CHANNELS)
         self._writable()
@@ -403,6 +425,10 @@ class Board:
 
     def hil_task_read(self, conn: Any, task: int, wanted: int) -> Any:
         reader = self._task(task)
+        self.check_watchdog()
+        if self.watchdog_expired:
+            # The stricter reading of the SDK's "prevents further access to the hardware": reads too.
+            raise BoardError(sdk.WATCHDOG_EXPIRED)
         if reader.overflowed:
             raise BoardError(sdk.BUFFER_OVERFLOW)
         if wanted < 1 or wanted > reader.buffer_size:
@@ -459,6 +485,10 @@ class Board:
     def hil_watchdog_clear(self, conn: Any) -> None:
         if self.watchdog_expired:
             self.record["watchdog"].append((self.clock(), "cleared"))
+            # The SDK: clear "restores the hardware to its state prior to the watchdog timer
+            # expiring, if possible". The double can, so it does: a host must write 0 V at once.
+            self.analog_out, self.digital_out = self.before_expiry
+            self._apply()
         self.watchdog_expired = False
         self.watchdog = None  # cleared means stopped too: watchdog_start runs it again
 

@@ -116,7 +116,7 @@ class HIL:
         self._session: int | None = None
         self._address: str | None = None
         self._local = threading.local()
-        self._connections: list[Any] = []
+        self._connections: list[tuple[threading.Thread, Any]] = []
         self._lock = threading.Lock()
         if card_type is not None:
             self.open(card_type, card_identifier or "0")
@@ -134,7 +134,9 @@ class HIL:
                 self._reply(conn)
             self._local.conn = conn
             with self._lock:
-                self._connections.append(conn)
+                # A connection per thread; those of threads that ended are closed here.
+                alive = [(t, c) for t, c in self._connections if t.is_alive() or c.close()]
+                self._connections = [*alive, (threading.current_thread(), conn)]
         return conn
 
     @staticmethod
@@ -180,7 +182,7 @@ class HIL:
             finally:
                 self._session = None
         with self._lock:
-            for conn in self._connections:
+            for _, conn in self._connections:
                 try:
                     conn.close()
                 except OSError:
@@ -220,6 +222,34 @@ class HIL:
     def write_other(self, channels: Any, num_channels: int, buffer: Any) -> None:
         ch = _values(channels, num_channels, "uint32", "channels")
         self._call("write_other", ch, _values(buffer, num_channels, "double", "buffer"))
+
+    def write(
+        self,
+        analog_channels: Any,
+        num_analog_channels: int,
+        pwm_channels: Any,
+        num_pwm_channels: int,
+        digital_channels: Any,
+        num_digital_channels: int,
+        other_channels: Any,
+        num_other_channels: int,
+        analog_buffer: Any,
+        pwm_buffer: Any,
+        digital_buffer: Any,
+        other_buffer: Any,
+    ) -> None:
+        """Every output group in one call (the SDK's order: all channel lists, then all buffers)."""
+        groups = (
+            (_values(analog_channels, num_analog_channels, "uint32", "analog_channels"),
+             _values(analog_buffer, num_analog_channels, "double", "analog_buffer")),
+            (_values(pwm_channels, num_pwm_channels, "uint32", "pwm_channels"),
+             _values(pwm_buffer, num_pwm_channels, "double", "pwm_buffer")),
+            (_values(digital_channels, num_digital_channels, "uint32", "digital_channels"),
+             _values(digital_buffer, num_digital_channels, "boolean", "digital_buffer")),
+            (_values(other_channels, num_other_channels, "uint32", "other_channels"),
+             _values(other_buffer, num_other_channels, "double", "other_buffer")),
+        )  # fmt: skip
+        self._call("write", groups)
 
     def set_encoder_counts(self, channels: Any, num_channels: int, buffer: Any) -> None:
         ch = _values(channels, num_channels, "uint32", "channels")
