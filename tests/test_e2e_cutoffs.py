@@ -604,7 +604,14 @@ def test_rl_hil_bringup_swings_up_and_holds_on_a_quanser_board(tmp_path, quanser
     (tmp_path / "bringup.yaml").write_text(yaml.safe_dump({**config, "output_dir": str(tmp_path / "runs")}))
     argv = [sys.executable, "-m", "rl_hil.cli", "bringup", "--config", str(tmp_path / "bringup.yaml"),
             "--duration", "8", "--domain-id", "181", "--expect-upright"]  # fmt: skip
-    done = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    # A session of its own: on a timeout the bringup and every process it started are killed.
+    bringup = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        stdout, stderr = bringup.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        os.killpg(bringup.pid, signal.SIGKILL)
+        stdout, stderr = bringup.communicate()
+    done = subprocess.CompletedProcess(argv, bringup.returncode, stdout, stderr)
     board = rig.stop()
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     summary = json.loads(next((tmp_path / "runs").glob("run-*/bringup.json")).read_text())

@@ -214,8 +214,11 @@ def test_a_host_killed_with_sigkill_is_cut_off_by_the_board_within_its_50_ms(qua
     from rl_hil_nodes.run_description import BOARD_PRIORITY
 
     board = quanser_board(stats_json=tmp_path / "board.json", realtime_priority=BOARD_PRIORITY)
+    import select
+
     host = subprocess.Popen([sys.executable, "-c", HOST], stdout=subprocess.PIPE, text=True)
     try:
+        assert select.select([host.stdout], [], [], 30.0)[0], "the host did not start driving within 30 s"
         assert host.stdout.readline().strip() == "driving"
         time.sleep(0.3)
         assert board.state()["applied_voltage_v"] == 2.0
