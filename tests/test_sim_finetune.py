@@ -196,7 +196,7 @@ def test_a_ppo_agent_is_retrained_warm_started_for_a_step_budget_randomized_arou
     ("field", "value"),
     [("episodes", 0), ("episode_steps", 0), ("evaluation_every", 0), ("exploration_std", -0.1), ("prefill_logged", 1),
      ("env_steps", 0), ("initial_std", -1.0), ("upright_within_s", 0.0), ("randomize", "yes"),
-     ("plant_floor", 0.5), ("max_wall_time_s", 0.0)],
+     ("plant_floor", 0.5), ("max_wall_time_s", 0.0), ("final_learn_rate_fraction", 1.5)],
 )  # fmt: skip
 def test_options_are_validated(field, value):
     with pytest.raises(ConfigError, match=field):
@@ -264,3 +264,30 @@ def test_the_energy_term_aims_at_the_identified_pendulums_upright_energy():
         "alpha": 0.1,
         "theta": 0.003,
     }
+
+
+def test_ppo_learn_rates_can_fall_linearly_over_the_budget(tmp_path, monkeypatch):
+    """``final_learn_rate_fraction``: the rates fall from the checkpoint's towards that fraction of
+    it as the step budget is spent (the kept agent here is the last: its rates are the lowest)."""
+    import torch
+
+    fit = SimpleNamespace(
+        **vars(_fit(dict.fromkeys((*FITTED_PARAMETERS, "coulomb_friction_nm", "dead_zone_v"), 0.01))),
+        env_config=lambda: dict(RIG),
+        as_dict=lambda: {"transport_delay_s": 0.02, "candidates": []},
+    )
+    _scripted_evaluations(monkeypatch, range(100))  # every evaluation beats the last: the last is kept
+    options = {
+        "env_steps": 2 * 16_384,
+        "evaluation_episodes": 2,
+        "evaluation_steps": 100,
+        "final_learn_rate_fraction": 0.5,
+    }
+    result = finetune_in_simulation(PPO_AGENT, _dataset(), tmp_path / "out", options, identification=fit)
+    start = torch.load(PPO_AGENT, map_location="cpu", weights_only=False)["agent_state"]["optimizers"]
+    kept = torch.load(result.checkpoint, map_location="cpu", weights_only=False)["agent_state"]["optimizers"]
+    done = min(1.0, result.summary["env_steps"] / (2 * 16_384))
+    for name in ("actor", "critic"):
+        first, last = start[name]["param_groups"][0]["lr"], kept[name]["param_groups"][0]["lr"]
+        assert last < first and last >= 0.5 * first - 1e-12
+        assert last == pytest.approx(first * (1 - 0.5 * done), rel=0.2)  # set per episode, so up to one episode behind

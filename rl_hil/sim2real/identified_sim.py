@@ -91,6 +91,9 @@ class SimFinetuneOptions:
     """PPO: env steps of retraining in the identified simulation (twenty of the recipe's evaluations,
     256,000 steps apart; about 6 min on one core). On the 30 ms board the best evaluation was still
     rising at 4.9 M steps (0.896 at 2.56 M, 0.911 at 4.86 M). Off-policy agents count ``episodes`` instead."""
+    final_learn_rate_fraction: float = 1.0
+    """PPO: the learn rates fall linearly over the ``env_steps`` budget to this fraction of their
+    start (1: constant)."""
     initial_std: float = 0.5
     """PPO: the policy's σ restarts here [normalized action units] so the warm start explores the new
     plant (the deployed policy's σ has shrunk to about 0.3 over its training); 0 keeps it."""
@@ -130,6 +133,10 @@ class SimFinetuneOptions:
             "plant_floor", "plant_cap", "effect_floor", "effect_cap", "delay_margin_s",
         )  # fmt: skip
         require_positive(self, "upright_within_s")
+        if not 0.0 <= self.final_learn_rate_fraction <= 1.0:
+            raise ConfigError(
+                f"SimFinetuneOptions.final_learn_rate_fraction must lie in [0, 1], got {self.final_learn_rate_fraction!r}"
+            )
         for name in ("prefill_logged", "randomize"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"SimFinetuneOptions.{name} must be true or false")
@@ -261,7 +268,7 @@ def finetune_in_simulation(
         trainer = Trainer(train_config, raw, scratch / "sim_training", progress=progress, checkpoint_every=10**9)
         prefilled = _start_agent(trainer, payload, dataset, options)
         first_episode = trainer.episode
-        result, best = _train_keeping_best(trainer, options)
+        result, best = _train_keeping_best(trainer, options, payload["agent_kind"] in ON_POLICY)
         records = [r for r in trainer.manager.records if r.episode > first_episode]  # this run's episodes
         summary = {
             "method": "identified_simulation",
@@ -466,7 +473,7 @@ class _Best:
             self.state = agent.state_dict(include_buffer=False)
 
 
-def _train_keeping_best(trainer: Any, options: SimFinetuneOptions) -> tuple[Any, _Best]:
+def _train_keeping_best(trainer: Any, options: SimFinetuneOptions, on_policy: bool) -> tuple[Any, _Best]:
     """Steps 3 and 4: train, the actor frozen over the critic's warm-up; the agent left is the best
     evaluated one (the start agent first, then every evaluation, then the last agent)."""
     agent, first_episode = trainer.agent, trainer.episode
@@ -485,10 +492,19 @@ def _train_keeping_best(trainer: Any, options: SimFinetuneOptions) -> tuple[Any,
     # an agent trained there scores higher.
     consider(trainer.evaluate(), first_episode)
 
+    groups = [group for optimizer in agent.optimizers.values() for group in optimizer.optimizer.param_groups]
+    start_rates = [group["lr"] for group in groups]
+    decay = on_policy and options.final_learn_rate_fraction < 1.0
+
     def on_episode(record: Any) -> None:
         if record.episode == first_episode + options.critic_warmup_episodes:
             for group in actor_groups:
                 group["lr"] = actor_rate  # the warm-up is over: the actor learns from here on
+        if decay:
+            done = min(1.0, (trainer.total_steps - first_steps) / options.env_steps)
+            factor = 1.0 - (1.0 - options.final_learn_rate_fraction) * done
+            for group, rate in zip(groups, start_rates):
+                group["lr"] = rate * factor
         consider(record.EvaluationStatistic, record.episode)
 
     result = trainer.run(on_episode=on_episode)
