@@ -187,6 +187,7 @@ def test_a_ppo_agent_is_retrained_warm_started_for_a_step_budget_randomized_arou
     assert config.env_config["randomization"]["transport_delay_s"] == [0.002, 0.006]
     assert config.evaluator.env_config["randomization"] == {}  # evaluations score the fit itself
     assert config.evaluator.upright_within_s == 5.0
+    assert config.agent_options.discount_factor == 0.995  # a 2 s horizon for retraining (the recipe's 0.99: 1 s)
     assert env.config.transport_delay_s == 0.02 and env.config.randomization.active
     trained = payload["agent_state"]["networks"]["actor"]["log_std"]
     assert float(trained.exp()) == pytest.approx(0.5, rel=0.2)  # restarted at 0.5 (one update moves it little)
@@ -196,7 +197,7 @@ def test_a_ppo_agent_is_retrained_warm_started_for_a_step_budget_randomized_arou
     ("field", "value"),
     [("episodes", 0), ("episode_steps", 0), ("evaluation_every", 0), ("exploration_std", -0.1), ("prefill_logged", 1),
      ("env_steps", 0), ("initial_std", -1.0), ("upright_within_s", 0.0), ("randomize", "yes"),
-     ("plant_floor", 0.5), ("max_wall_time_s", 0.0), ("final_learn_rate_fraction", 1.5)],
+     ("plant_floor", 0.5), ("max_wall_time_s", 0.0), ("final_learn_rate_fraction", 1.5), ("discount_factor", 1.0)],
 )  # fmt: skip
 def test_options_are_validated(field, value):
     with pytest.raises(ConfigError, match=field):

@@ -41,6 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--sim-initial-std", type=float, metavar="S", help="PPO: the policy's sigma restarts here (0 keeps it)"
     )
     sim.add_argument(
+        "--sim-discount-factor",
+        type=float,
+        metavar="G",
+        help="PPO: the discount of retraining (default 0.995: a 2 s horizon, the swing-up's; 0 keeps the checkpoint's)",
+    )
+    sim.add_argument(
         "--sim-randomization-sigmas",
         type=float,
         metavar="K",
@@ -74,6 +80,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 SIM_FLAGS = {
     "sim_env_steps": "env_steps",
     "sim_initial_std": "initial_std",
+    "sim_discount_factor": "discount_factor",
     "sim_randomization_sigmas": "randomization_sigmas",
     "sim_max_wall_time_s": "max_wall_time_s",
     "sim_episodes": "episodes",

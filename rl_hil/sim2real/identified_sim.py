@@ -91,6 +91,11 @@ class SimFinetuneOptions:
     """PPO: env steps of retraining in the identified simulation (twenty of the recipe's evaluations,
     256,000 steps apart; about 6 min on one core). On the 30 ms board the best evaluation was still
     rising at 4.9 M steps (0.896 at 2.56 M, 0.911 at 4.86 M). Off-policy agents count ``episodes`` instead."""
+    discount_factor: float = 0.995
+    """PPO: the discount of retraining (0 keeps the checkpoint's). 0.995 at 100 Hz is a 2 s horizon,
+    the length of a swing-up: with the recipe's 0.99 (1 s) a swing-up 0.4 s faster is worth little
+    in the value. On the weak unit (seed 0, its bench bag) 0.91 upright in the identified simulation
+    and 0.9135 on the board (95 % of the gap) against 0.906 and 0.907 (77 %) with 0.99."""
     final_learn_rate_fraction: float = 1.0
     """PPO: the learn rates fall linearly over the ``env_steps`` budget to this fraction of their
     start (1: constant)."""
@@ -133,6 +138,8 @@ class SimFinetuneOptions:
             "plant_floor", "plant_cap", "effect_floor", "effect_cap", "delay_margin_s",
         )  # fmt: skip
         require_positive(self, "upright_within_s")
+        if not 0.0 <= self.discount_factor < 1.0:
+            raise ConfigError(f"SimFinetuneOptions.discount_factor must lie in [0, 1), got {self.discount_factor!r}")
         if not 0.0 <= self.final_learn_rate_fraction <= 1.0:
             raise ConfigError(
                 f"SimFinetuneOptions.final_learn_rate_fraction must lie in [0, 1], got {self.final_learn_rate_fraction!r}"
@@ -389,6 +396,8 @@ def _training_config(
         if str(evaluator.get("EvaluationStatisticType", "")).lower() == "swingupsuccesses":
             evaluator["upright_within_s"] = options.upright_within_s
     if payload["agent_kind"] in ON_POLICY:
+        if options.discount_factor > 0.0:
+            raw.setdefault("agent_options", {})["DiscountFactor"] = options.discount_factor
         # A step budget, not a criterion: a warm start may pass every start at once, and then goes
         # on improving how fast it swings up (the kept agent is the best evaluated).
         training["MaxEpisodes"] = 10**9
