@@ -183,6 +183,9 @@ class QuanserDevice(Device):
 
     def _prepare(self, card: Any) -> None:
         sdk = self.sdk
+        # A device opened again (a node cleaned up and configured anew) starts from scratch.
+        self._amplifier_on = self._tripped = self._watchdog_running = self._fault_seen = False
+        self._enable_armed, self._led = True, None
         # A host before this one died: the board sits at its expiration states. Cleared with 0 V and
         # the amplifier off at once (a clear may restore the outputs from before the expiry); this
         # session's enable is the explicit re-enable, so nothing is flagged against it.
