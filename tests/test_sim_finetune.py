@@ -187,7 +187,7 @@ def test_a_ppo_agent_is_retrained_warm_started_for_a_step_budget_randomized_arou
     assert config.env_config["randomization"]["transport_delay_s"] == [0.002, 0.006]
     assert config.evaluator.env_config["randomization"] == {}  # evaluations score the fit itself
     assert config.evaluator.upright_within_s == 5.0
-    assert config.agent_options.discount_factor == 0.995  # a 2 s horizon for retraining (the recipe's 0.99: 1 s)
+    assert config.agent_options.discount_factor == 0.99  # the checkpoint's (discount_factor 0 keeps it)
     assert env.config.transport_delay_s == 0.02 and env.config.randomization.active
     trained = payload["agent_state"]["networks"]["actor"]["log_std"]
     assert float(trained.exp()) == pytest.approx(0.5, rel=0.2)  # restarted at 0.5 (one update moves it little)
@@ -292,3 +292,15 @@ def test_ppo_learn_rates_can_fall_linearly_over_the_budget(tmp_path, monkeypatch
         first, last = start[name]["param_groups"][0]["lr"], kept[name]["param_groups"][0]["lr"]
         assert last < first and last >= 0.5 * first - 1e-12
         assert last == pytest.approx(first * (1 - 0.5 * done), rel=0.2)  # set per episode, so up to one episode behind
+
+
+def test_a_discount_factor_of_its_own_sets_ppos_retraining_horizon():
+    import torch
+
+    from rl_hil.sim2real.identified_sim import _training_config
+
+    payload = torch.load(PPO_AGENT, map_location="cpu", weights_only=False)
+    raw, config, _ = _training_config(PPO_AGENT, payload, dict(RIG), None, SimFinetuneOptions(discount_factor=0.995))
+    assert raw["agent_options"]["DiscountFactor"] == 0.995 and config.agent_options.discount_factor == 0.995
+    raw, config, _ = _training_config(PPO_AGENT, payload, dict(RIG), None, SimFinetuneOptions())
+    assert config.agent_options.discount_factor == payload["config"]["agent_options"]["DiscountFactor"] == 0.99

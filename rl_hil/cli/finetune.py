@@ -44,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--sim-discount-factor",
         type=float,
         metavar="G",
-        help="PPO: the discount of retraining (default 0.995: a 2 s horizon, the swing-up's; 0 keeps the checkpoint's)",
+        help="PPO: the discount of retraining (default 0: the checkpoint's; 0.995 is a 2 s horizon, docs/finetune.md)",
     )
     sim.add_argument(
         "--sim-randomization-sigmas",

@@ -91,11 +91,11 @@ class SimFinetuneOptions:
     """PPO: env steps of retraining in the identified simulation (twenty of the recipe's evaluations,
     256,000 steps apart; about 6 min on one core). On the 30 ms board the best evaluation was still
     rising at 4.9 M steps (0.896 at 2.56 M, 0.911 at 4.86 M). Off-policy agents count ``episodes`` instead."""
-    discount_factor: float = 0.995
-    """PPO: the discount of retraining (0 keeps the checkpoint's). 0.995 at 100 Hz is a 2 s horizon,
-    the length of a swing-up: with the recipe's 0.99 (1 s) a swing-up 0.4 s faster is worth little
-    in the value. On the weak unit (seed 0, its bench bag) 0.91 upright in the identified simulation
-    and 0.9135 on the board (95 % of the gap) against 0.906 and 0.907 (77 %) with 0.99."""
+    discount_factor: float = 0.0
+    """PPO: the discount of retraining (0 keeps the checkpoint's, the recipe's 0.99: a 1 s horizon at
+    100 Hz). 0.995 (2 s, the length of a swing-up) is a trade measured in docs/finetune.md: on the
+    weak unit (seed 0) 95 % of the gap instead of 77 %, on the 30 ms board (seed 2) 79 % instead
+    of 101 %; so the default stays the recipe's."""
     final_learn_rate_fraction: float = 1.0
     """PPO: the learn rates fall linearly over the ``env_steps`` budget to this fraction of their
     start (1: constant)."""
