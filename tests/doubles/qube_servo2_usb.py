@@ -129,9 +129,13 @@ class Board:
         self.led = [0.0, 0.0, 0.0]
         self.offsets = [0, 0]
         self.forced_inputs: dict[int, bool] = {}
-        self.latest: tuple[int, int, float, bool] = (0, 0, 0.0, False)
-        """(arm counts, pendulum counts, current [A], stall) of the newest sample."""
-        self._previous_arm = 0
+        per_count = 2.0 * math.pi / protocol.COUNTS_PER_REV
+        self.latest: tuple[int, int, float, bool] = (
+            math.floor(qube.state[0] / per_count), math.floor((qube.state[1] - math.pi) / per_count), 0.0, False
+        )
+        """(arm counts, pendulum counts, current [A], stall) of the newest sample (before the first:
+        the start state's, so that encoders zeroed before it are zeroed where the rig is)."""
+        self._previous_arm = self.latest[0]
         self._encoders: protocol.EncoderState | None = None
         self.tach = 0.0
         self.tasks: dict[int, ReaderTask] = {}
