@@ -31,7 +31,7 @@ FAULT_INPUT_S = 2 * PERIOD_S + 0.020
 plant node's read raises, and it writes 0 V with the amplifier off at once. Two periods, plus 20 ms."""
 
 
-@pytest.mark.parametrize("fault_input", ["amplifier_fault", "stall_error"])
+@pytest.mark.parametrize("fault_input", ["amplifier_fault"])  # each input's flag: tests/test_quanser_backend.py
 def test_a_raised_fault_input_of_the_quanser_board_is_zero_volts_and_a_fault_within_two_periods(start_run, fault_input):  # noqa: F811 - the fixture imported above
     run = start_run({"amplifier_fault": 179, "stall_error": 180}[fault_input], board="quanser",
                     **TOLERANT, policy_node=RELAXED)  # fmt: skip

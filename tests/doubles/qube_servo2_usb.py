@@ -131,7 +131,10 @@ class Board:
         self.forced_inputs: dict[int, bool] = {}
         per_count = 2.0 * math.pi / protocol.COUNTS_PER_REV
         self.latest: tuple[int, int, float, bool] = (
-            math.floor(qube.state[0] / per_count), math.floor((qube.state[1] - math.pi) / per_count), 0.0, False
+            math.floor(qube.state[0] / per_count),
+            math.floor((qube.state[1] - math.pi) / per_count),
+            0.0,
+            False,
         )
         """(arm counts, pendulum counts, current [A], stall) of the newest sample (before the first:
         the start state's, so that encoders zeroed before it are zeroed where the rig is)."""
@@ -594,10 +597,14 @@ class RigQube(VirtualQube):
         super()._log_amplifier(now_s, cause)
 
 
-def serve_connections(listener: Listener, requests: queue.Queue, stop: threading.Event) -> None:
-    """Accept hosts and tests; one reader thread per connection puts its requests in the queue."""
+def serve_connections(listener: Listener, requests: queue.Queue, stop: threading.Event, priority: int = 0) -> None:
+    """Accept hosts and tests; one reader thread per connection puts its requests in the queue.
+    These threads are the board's USB side: they run at the board's real-time ``priority`` too,
+    or a loaded machine's other real-time threads (nodes, boards of other tests) starve them."""
+    request_realtime(priority)
 
     def read(conn: Any) -> None:
+        request_realtime(priority)
         session = None
         try:
             while not stop.is_set():
@@ -747,7 +754,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.socket.unlink()
     listener = Listener(str(args.socket), family="AF_UNIX", authkey=sdk.AUTHKEY)
     stop = threading.Event()
-    threading.Thread(target=serve_connections, args=(listener, requests, stop), daemon=True).start()
+    serving = threading.Thread(
+        target=serve_connections, args=(listener, requests, stop, args.realtime_priority), daemon=True
+    )
+    serving.start()
     signal.signal(signal.SIGTERM, lambda *_: runner.stop.set())
     signal.signal(signal.SIGINT, lambda *_: runner.stop.set())
     prepare_process()
