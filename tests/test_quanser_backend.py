@@ -14,6 +14,7 @@ import pytest
 from rl_hil.hal.device import create_device
 from rl_hil.hal.errors import DeviceFaultError, HalError
 from rl_hil.hal.quanser_backend import LED_COLOURS, SDK_MISSING
+from rl_hil_sim_bridge.runner import RunStats
 
 RATE_HZ = 100.0
 PERIOD_S = 1.0 / RATE_HZ
@@ -198,13 +199,6 @@ while True:
 """
 
 
-def own_stalls_s(record: dict, start_s: float, end_s: float) -> float:
-    """Time between device times ``start_s`` and ``end_s`` in which the board's process itself was
-    not running (its ticks served more than a period late, from its record): the watchdog does not
-    count it against the host, as the virtual board's does not."""
-    return sum(max(0.0, min(due + late, end_s) - max(due, start_s)) for due, late in record["overrun_ticks"])
-
-
 def test_a_host_killed_with_sigkill_is_cut_off_by_the_board_within_its_50_ms(quanser_board, tmp_path):
     """The plant's process killed (no close, no 0 V from it): the board's own watchdog (the default
     50 ms) takes the motor to 0 V with the amplifier off by itself, 50 ms of its running time after
@@ -234,7 +228,8 @@ def test_a_host_killed_with_sigkill_is_cut_off_by_the_board_within_its_50_ms(qua
     assert not state["session_open"]  # the dead host's session ended: the board can be opened again
     record = board.stop()
     off_after = state["expired_at_s"] - state["last_reload_s"]
-    own = own_stalls_s(record, state["last_reload_s"], state["expired_at_s"])
+    # The board's own stalls in that time (its late ticks, from its record): not counted against the host.
+    own = RunStats(overrun_ticks=record["overrun_ticks"]).own_stall_s(state["last_reload_s"], state["expired_at_s"])
     print(f"\nSIGKILL: the board's watchdog expired {off_after * 1e3:.1f} ms after the last reload, "
           f"{own * 1e3:.1f} ms of it the board's own stalls (timeout 50 ms)")  # fmt: skip
     assert 0.05 <= off_after - own <= 0.05 + 0.002  # 50 ms of running time, plus a 1 ms tick's jitter

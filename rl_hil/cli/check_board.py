@@ -45,17 +45,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _plant_values(config: dict[str, Any]) -> dict[str, Any]:
-    from rl_hil.config.parameters import defaults
+    from rl_hil.config.parameters import check_values, defaults
     from rl_hil.loop.node_parameters import PLANT_NODE_PARAMETERS
 
     values = defaults(PLANT_NODE_PARAMETERS)
     plant = config.get("plant_node") or {}
     if not isinstance(plant, dict):
         raise ValueError("plant_node must be a mapping of the plant node's parameters")
-    unknown = sorted(set(plant) - set(values))
-    if unknown:
-        raise ValueError(f"plant_node: unknown parameters {unknown}")
-    values.update(plant)
+    values.update(check_values(PLANT_NODE_PARAMETERS, plant, owner="plant_node"))
     if "control_rate_hz" in config:
         values["control_rate_hz"] = float(config["control_rate_hz"])
     if values["backend"] not in REAL_BACKENDS:

@@ -148,14 +148,9 @@ class QuanserDevice(Device):
         self._offset_s = math.inf
         """Lower envelope of (host arrival − board time) of the samples [s]: when the next is due."""
         self._last_arrival_s = 0.0
-        self._amplifier_on = False
-        self._enable_armed = True
-        self._tripped = False
-        self._watchdog_running = False
         self._applied_counter = 0
-        self._led: str | None = None
         self._last_nonzero_s = -1.0
-        self._fault_seen = False
+        self._reset_session()
         self.board_inputs: dict[str, bool] = {"amplifier_fault": False, "stall_detected": False, "stall_error": False}
         """The fault inputs of the newest sample (``rl-hil check-board`` prints them)."""
         self.serial_number = ""
@@ -164,6 +159,12 @@ class QuanserDevice(Device):
         self._lock = threading.RLock()
         """One thread at a time on the SDK: the device thread's reads and writes, and a fault's
         0 V from another thread (the plant loop's make_safe) wait for each other."""
+
+    def _reset_session(self) -> None:
+        """What a session knows of the board's outputs and watchdog: nothing on, armed, no trip."""
+        self._amplifier_on = self._tripped = self._watchdog_running = self._fault_seen = False
+        self._enable_armed = True
+        self._led: str | None = None
 
     # -- open and close ---------------------------------------------------------------------
     def _open_backend(self) -> None:
@@ -183,9 +184,7 @@ class QuanserDevice(Device):
 
     def _prepare(self, card: Any) -> None:
         sdk = self.sdk
-        # A device opened again (a node cleaned up and configured anew) starts from scratch.
-        self._amplifier_on = self._tripped = self._watchdog_running = self._fault_seen = False
-        self._enable_armed, self._led = True, None
+        self._reset_session()  # a device opened again (a node cleaned up, configured anew) starts afresh
         # A host before this one died: the board sits at its expiration states. Cleared with 0 V and
         # the amplifier off at once (a clear may restore the outputs from before the expiry); this
         # session's enable is the explicit re-enable, so nothing is flagged against it.

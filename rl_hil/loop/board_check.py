@@ -100,21 +100,22 @@ def watch_encoders(
     device.disable()
     ranges = EncoderRanges()
     end = time.monotonic() + seconds
-    arm: list[int] = []
-    pendulum: list[int] = []
+    samples: list[DeviceSample] = []
     while time.monotonic() < end and not done():
         sample = device.read()
         device.disable()  # keep the board fed at 0 V, amplifier off
         show(sample)
-        arm.append(sample.arm_counts)
-        pendulum.append(sample.pendulum_counts)
-    if arm:
-        per_count = 360.0 / 2048
-        ranges.samples = len(arm)
-        ranges.arm_counts = (min(arm), max(arm))
-        ranges.pendulum_counts = (min(pendulum), max(pendulum))
-        ranges.arm_deg = (min(arm) * per_count, max(arm) * per_count)
-        ranges.pendulum_deg = (180.0 + min(pendulum) * per_count, 180.0 + max(pendulum) * per_count)
+        samples.append(sample)
+    if samples:
+
+        def span(values: list[float]) -> tuple[Any, Any]:
+            return min(values), max(values)
+
+        ranges.samples = len(samples)
+        ranges.arm_counts = span([s.arm_counts for s in samples])
+        ranges.pendulum_counts = span([s.pendulum_counts for s in samples])
+        ranges.arm_deg = span([math.degrees(s.arm_angle_rad) for s in samples])
+        ranges.pendulum_deg = span([math.degrees(s.pendulum_angle_rad) for s in samples])
     return ranges
 
 

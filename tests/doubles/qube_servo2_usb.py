@@ -333,47 +333,41 @@ class Board:
             self.record["refused_writes"] += 1
             raise BoardError(sdk.WATCHDOG_EXPIRED)
 
-    def hil_write_analog(self, conn: Any, channels: list[int], values: list[float]) -> None:
-        self._check(channels, ANALOG_OUTPUTS)
-        self._writable()
-        for volts in values:
-            if not math.isfinite(volts):
-                raise BoardError(sdk.INVALID_ARGUMENT)
-            self.record["max_abs_voltage_written_v"] = max(self.record["max_abs_voltage_written_v"], abs(volts))
-            self.analog_out = max(-AMPLIFIER_LIMIT_V, min(AMPLIFIER_LIMIT_V, volts))
-        self._apply()
-
-    def hil_write_digital(self, conn: Any, channels: list[int], values: list[int]) -> None:
-        self._check(channels, DIGITAL_OUTPUTS)
-        self._writable()
-        self.digital_out = bool(values[0]) if values else self.digital_out
-        self._apply()
-
-    def hil_write(self, conn: Any, groups: tuple) -> None:
-        """The combined write: analog, PWM (none on the QUBE), digital, other, as one call."""
-        (analog, volts), (pwm, _), (digital, states), (other, values) = groups
-        if pwm:
-            raise BoardError(sdk.INVALID_CHANNEL)
+    def _write(self, analog: list[int], volts: list[float], digital: list[int], states: list[int],
+               other: list[int], values: list[float]) -> None:  # fmt: skip
+        """Every write of the outputs: checked, then the motor's and the amplifier's as one command
+        to the virtual QUBE (when either was written), the LED recorded."""
         self._check(analog, ANALOG_OUTPUTS), self._check(digital, DIGITAL_OUTPUTS), self._check(other, LED_CHANNELS)
         self._writable()
+        if not all(math.isfinite(v) for v in volts):
+            raise BoardError(sdk.INVALID_ARGUMENT)
         for v in volts:
-            if not math.isfinite(v):
-                raise BoardError(sdk.INVALID_ARGUMENT)
             self.record["max_abs_voltage_written_v"] = max(self.record["max_abs_voltage_written_v"], abs(v))
             self.analog_out = max(-AMPLIFIER_LIMIT_V, min(AMPLIFIER_LIMIT_V, v))
         if states:
             self.digital_out = bool(states[0])
         for channel, value in zip(other, values):
             self.led[channel - LED_CHANNELS[0]] = min(1.0, max(0.0, value))
+        if other:
+            self.record["leds"].append((self.clock(), list(self.led)))
         if analog or digital:
-            self._apply()  # one command: the outputs change together
+            self._apply()
+
+    def hil_write_analog(self, conn: Any, channels: list[int], values: list[float]) -> None:
+        self._write(channels, values, [], [], [], [])
+
+    def hil_write_digital(self, conn: Any, channels: list[int], values: list[int]) -> None:
+        self._write([], [], channels, values, [], [])
 
     def hil_write_other(self, conn: Any, channels: list[int], values: list[float]) -> None:
-        self._check(channels, LED_CHANNELS)
-        self._writable()
-        for channel, value in zip(channels, values):
-            self.led[channel - LED_CHANNELS[0]] = min(1.0, max(0.0, value))
-        self.record["leds"].append((self.clock(), list(self.led)))
+        self._write([], [], [], [], channels, values)
+
+    def hil_write(self, conn: Any, groups: tuple) -> None:
+        """The combined write: analog, PWM (none on the QUBE), digital, other, as one call."""
+        (analog, volts), (pwm, _), (digital, states), (other, values) = groups
+        if pwm:
+            raise BoardError(sdk.INVALID_CHANNEL)
+        self._write(analog, volts, digital, states, other, values)
 
     def hil_read_encoder(self, conn: Any, channels: list[int]) -> list[int]:
         return self._encoder(channels)
