@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from rl_hil.config.checks import ConfigError
-from rl_hil.envs.encoders import EncoderSensor, encoder_counts
+from rl_hil.envs.encoders import EncoderSensor
 from rl_hil.envs.qube import QubeSwingUpEnv, QubeSwingUpVectorEnv
 from rl_hil.hal.velocity import WindowedVelocity
+from rl_hil.wire.protocol import encoder_counts
 
 Q = 2 * math.pi / 2048
 
@@ -24,7 +25,7 @@ def test_the_rates_are_the_hals_windowed_difference_at_the_loops_sample_rate():
     sensor = EncoderSensor(1, 0.01, 2048, 0.0)
     sensor.reset(np.array([[theta[0]], [alpha[0]], [0.0], [0.0]]), rng)
     hal = {name: WindowedVelocity(2048, 0.01) for name in ("arm", "pendulum")}
-    arm_counts, pendulum_counts = encoder_counts(theta, alpha, Q)
+    arm_counts, pendulum_counts = encoder_counts(theta, alpha, 2048)
     for k in range(200):
         measured = sensor.measure(np.array([[theta[k]], [alpha[k]], [0.0], [0.0]]), rng)[:, 0]
         arm_rate, _ = hal["arm"].update(t[k], int(arm_counts[k]))

@@ -533,3 +533,23 @@ def test_messages_are_frozen():
     with pytest.raises(AttributeError):
         SAMPLES[0].counter = 1  # type: ignore[misc]
     assert replace(SAMPLES[0], counter=1).counter == 1
+
+
+def test_counts_mean_one_thing_everywhere_arm_from_zero_pendulum_from_hanging():
+    """encoder_counts / encoder_angles: the one convention the board, the HAL and the env's encoder
+    observation share; scalars (the board's 1 kHz path) and arrays read alike."""
+    q = 2 * math.pi / protocol.COUNTS_PER_REV
+    assert protocol.encoder_counts(0.0, math.pi) == (0.0, 0.0)  # power-up: arm at zero, pendulum hanging
+    assert protocol.encoder_counts(q * 1.5, math.pi - q * 0.5) == (1.0, -1.0)  # floor, not round
+    assert protocol.encoder_counts(2 * math.pi, 3 * math.pi) == (2048.0, 2048.0)  # a turn counts on, no wrap
+    rng = np.random.default_rng(1)
+    theta, alpha = rng.uniform(-20, 20, 500), rng.uniform(-20, 20, 500)
+    arm, pendulum = protocol.encoder_counts(theta, alpha)
+    scalars = np.array([protocol.encoder_counts(float(t), float(a)) for t, a in zip(theta, alpha)])
+    np.testing.assert_array_equal(scalars, np.stack([arm, pendulum], axis=1))
+    back_theta, back_alpha = protocol.encoder_angles(arm, pendulum)
+    assert np.all((theta - back_theta >= 0) & (theta - back_theta < q * (1 + 1e-9)))  # each count's interval start
+    assert np.all((alpha - back_alpha >= 0) & (alpha - back_alpha < q * (1 + 1e-9)))
+    assert protocol.encoder_angles(7, -3, 1024) == pytest.approx(
+        (7 * 2 * math.pi / 1024, math.pi - 3 * 2 * math.pi / 1024)
+    )

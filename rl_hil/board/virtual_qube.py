@@ -97,6 +97,7 @@ class RealStyleConfig:
         "code ({motor_resistance_ohm: 26.0, pendulum_mass_kg: 0.028}; the plant of rl-hil identify's "
         "identification.json fits as it is); an unknown field is refused by name"
     )
+
     def __post_init__(self) -> None:
         check_range(self)
         if not isinstance(self.parameters, Mapping):
@@ -276,7 +277,6 @@ class VirtualQube:
         self._k = self.params.constants()
         self._dt = 1.0 / cfg.physics_rate_hz
         self._steps_per_sample = round(cfg.physics_rate_hz / cfg.state_rate_hz)
-        self._rad_per_count = 2.0 * math.pi / protocol.COUNTS_PER_REV
         if cfg.plant == "motor":
             motor = DCMotorParameters()
             model = motor_model(motor)  # the continuous model; segments between events vary in length
@@ -462,8 +462,10 @@ class VirtualQube:
             self._motor_angle += 0.5 * (speed_before + float(self._motor_state[0])) * dt
             self.state = (self._motor_angle, math.pi, float(self._motor_state[0]), 0.0)
 
-    def _arm_counts_true(self) -> int:
-        return math.floor(self.state[0] / self._rad_per_count)
+    def _counts_true(self) -> tuple[int, int]:
+        """The encoders' noiseless readings of the state (:func:`rl_hil.wire.protocol.encoder_counts`)."""
+        arm, pendulum = protocol.encoder_counts(self.state[0], self.state[1])
+        return int(arm), int(pendulum)
 
     def _check_stall(self) -> None:
         cfg = self.config
@@ -483,9 +485,9 @@ class VirtualQube:
     def _read_arm_counts(self, noise: bool) -> int:
         if self.time_s >= self.config.faults.stuck_encoder_after_s:
             if self._stuck_counts is None:
-                self._stuck_counts = self._arm_counts_true()
+                self._stuck_counts = self._counts_true()[0]
             return self._stuck_counts
-        counts = self._arm_counts_true()
+        counts = self._counts_true()[0]
         rs = self.config.real_style
         if noise and rs.enabled and rs.encoder_noise_counts > 0.0:
             counts += int(round(self._rng.normal(0.0, rs.encoder_noise_counts)))
@@ -494,7 +496,7 @@ class VirtualQube:
     def _emit_sample(self) -> None:
         rs = self.config.real_style
         arm = self._read_arm_counts(noise=True)
-        pendulum = math.floor((self.state[1] - math.pi) / self._rad_per_count)
+        pendulum = self._counts_true()[1]
         if rs.enabled and rs.encoder_noise_counts > 0.0:
             pendulum += int(round(self._rng.normal(0.0, rs.encoder_noise_counts)))
         limit = (1 << 23) - 1

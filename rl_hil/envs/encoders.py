@@ -10,21 +10,19 @@ period (5 ms) late, in steps of 0.31 rad/s. A policy trained on the exact state 
 a transport delay may lean on rates it will not get; with ``QubeEnvConfig.encoder_observation`` the
 env observes the state as the HAL does (:class:`EncoderSensor`).
 
-Conventions as the board's: the arm counts from θ = 0, the pendulum from hanging (α = π), both
-continuous over turns (no wrap); the angles are rebuilt as counts · 2π/N (the pendulum's plus π).
+Conventions as the board's, in one place (:func:`rl_hil.wire.protocol.encoder_counts` and
+:func:`~rl_hil.wire.protocol.encoder_angles`): the arm counts from θ = 0, the pendulum from hanging
+(α = π), both continuous over turns (no wrap); the angles are rebuilt as counts · 2π/N (the
+pendulum's plus π).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 
-
-def encoder_counts(theta: Any, alpha: Any, rad_per_count: float) -> tuple[np.ndarray, np.ndarray]:
-    """The board's readings of θ and α [rad] (arrays of one shape): floor(θ / q), floor((α − π) / q)."""
-    return np.floor(np.divide(theta, rad_per_count)), np.floor(np.divide(np.subtract(alpha, math.pi), rad_per_count))
+from rl_hil.wire.protocol import encoder_angles, encoder_counts
 
 
 class EncoderSensor:
@@ -38,12 +36,13 @@ class EncoderSensor:
 
     def __init__(self, size: int, sample_time_s: float, counts_per_rev: int, noise_counts: float) -> None:
         self.sample_time_s = float(sample_time_s)
+        self.counts_per_rev = int(counts_per_rev)
         self.rad_per_count = 2.0 * math.pi / counts_per_rev
         self.noise_counts = float(noise_counts)
         self._previous = np.zeros((2, size))
 
     def _read(self, theta: np.ndarray, alpha: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        counts = np.stack(encoder_counts(theta, alpha, self.rad_per_count))
+        counts = np.stack(encoder_counts(theta, alpha, self.counts_per_rev))
         if self.noise_counts > 0.0:
             counts += np.rint(rng.normal(0.0, self.noise_counts, size=counts.shape))
         return counts
@@ -64,5 +63,4 @@ class EncoderSensor:
             self._previous = counts
         else:
             self._previous[:, mask] = counts
-        q = self.rad_per_count
-        return np.stack([counts[0] * q, math.pi + counts[1] * q, rates[0], rates[1]])
+        return np.stack([*encoder_angles(counts[0], counts[1], self.counts_per_rev), rates[0], rates[1]])

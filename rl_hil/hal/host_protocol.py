@@ -86,7 +86,6 @@ class SampleAssembler:
     counters: LinkCounters = field(default_factory=LinkCounters)
 
     def __post_init__(self) -> None:
-        self._rad_per_count = 2.0 * math.pi / self.counts_per_rev
         self._arm_velocity = WindowedVelocity(self.counts_per_rev, self.velocity_window_s)
         self._pendulum_velocity = WindowedVelocity(self.counts_per_rev, self.velocity_window_s)
         self._last_stamp_us: int | None = None
@@ -179,7 +178,9 @@ class SampleAssembler:
         drift = MAX_CLOCK_SKEW * max(0.0, host_time_s - self._last_host_s) if math.isfinite(self._clock_offset) else 0.0
         self._clock_offset = min(self._clock_offset + drift, host_time_s - time_s)
         self._last_host_s = host_time_s
-        rad = self._rad_per_count
+        arm_angle, pendulum_angle = protocol.encoder_angles(
+            encoders.arm_counts, encoders.pendulum_counts, self.counts_per_rev
+        )
         arm_rate, arm_valid = self._arm_velocity.update(time_s, encoders.arm_counts)
         pendulum_rate, pendulum_valid = self._pendulum_velocity.update(time_s, encoders.pendulum_counts)
         return DeviceSample(
@@ -188,8 +189,8 @@ class SampleAssembler:
             host_time_s=host_time_s,
             arm_counts=encoders.arm_counts,
             pendulum_counts=encoders.pendulum_counts,
-            arm_angle_rad=encoders.arm_counts * rad,
-            pendulum_angle_rad=math.pi + encoders.pendulum_counts * rad,
+            arm_angle_rad=float(arm_angle),
+            pendulum_angle_rad=float(pendulum_angle),
             arm_velocity_rad_s=arm_rate,
             pendulum_velocity_rad_s=pendulum_rate,
             velocity_valid=arm_valid and pendulum_valid,
