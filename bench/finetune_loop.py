@@ -218,6 +218,7 @@ def run_board_seed(args, board: Path, seed: int, loop, out: Path) -> dict:
                 "start_evaluation": s.get("start_evaluation"),
                 "best": s.get("best"),
                 "kept_start_agent": s.get("kept_start_agent"),
+                "retrainings": s.get("retrainings"),  # PPO: one per discount, the kept one marked
                 "replay": s.get("replay"),
             }
         )
@@ -248,6 +249,10 @@ def describe_round(r: dict) -> str:
             f"; in its simulation {start['evaluation']:.0f} → {best['evaluation']:.0f} successes, upright "
             f"{start.get('mean_upright_fraction', float('nan')):.3f} → {best.get('mean_upright_fraction', float('nan')):.3f}"
         )
+    kept = next((x for x in r.get("retrainings") or () if x["kept"]), None)
+    if kept:
+        tried = ", ".join(f"{x['discount_factor']:g}" for x in r["retrainings"])
+        text += f" (discount {kept['discount_factor']:g} kept of {tried})"
     return text
 
 
@@ -312,6 +317,13 @@ def parse_args(argv=None):
         help="rl-hil finetune's method (identified-sim, its default; td3bc needs an off-policy checkpoint)",
     )
     parser.add_argument("--sim-env-steps", type=int, default=SimFinetuneOptions.env_steps)
+    parser.add_argument(
+        "--sim-discount-factors",
+        type=float,
+        nargs="+",
+        default=list(SimFinetuneOptions.discount_factors),
+        help="PPO: one retraining per discount, side by side, the best in the identified simulation kept",
+    )
     parser.add_argument("--sim-episodes", type=int, default=SimFinetuneOptions.episodes, help="off-policy agents")
     parser.add_argument("--no-randomization", action="store_true")
     parser.add_argument("--alpha", type=float, default=2.5)
@@ -328,7 +340,10 @@ def parse_args(argv=None):
     args.devices = args.devices or feasible_boards()
     args.finetune_options = FinetuneOptions(alpha=args.alpha, updates=args.updates)
     args.sim_options = SimFinetuneOptions(
-        env_steps=args.sim_env_steps, episodes=args.sim_episodes, randomize=not args.no_randomization
+        env_steps=args.sim_env_steps,
+        episodes=args.sim_episodes,
+        randomize=not args.no_randomization,
+        discount_factors=tuple(args.sim_discount_factors),
     )
     args.json = args.json or args.out / "bench_finetune_loop.json"
     return args
@@ -350,10 +365,27 @@ def main(argv=None) -> int:
     started = time.perf_counter()
     loop = make_loop(args)
     rows = []
+
+    def document(wall: float, met: bool | None) -> dict:
+        return {
+            "loop": args.loop,
+            "machine": info,
+            "options": {
+                k: v for k, v in vars(args).items() if k not in ("finetune_options", "sim_options", "out", "json")
+            },
+            "finetune_options": asdict(args.sim_options if args.method == "identified-sim" else args.finetune_options),
+            "rows": rows,
+            "wall_s": wall,
+            "target_met": met,
+        }
+
     try:
         for board in args.devices:
             for seed in args.seeds:
                 rows.append(run_board_seed(args, Path(board), seed, loop, args.out))
+                print(format_table(rows[-1:]).splitlines()[-1], flush=True)
+                # the rows so far, "target_met" null until the last: a stopped bench keeps what it measured
+                write_json(args.json, document(time.perf_counter() - started, None), default=str)
     finally:
         loop.close()
     wall = time.perf_counter() - started
@@ -364,16 +396,7 @@ def main(argv=None) -> int:
         f"every row meets its target (≥ {TARGET_RECOVERY:.0%} of the gap, or no harm; loop ≤ "
         f"{LOOP_WALL_TARGET_S / 60:.0f} min): {'met' if met else 'NOT met'}"
     )
-    payload = {
-        "loop": args.loop,
-        "machine": info,
-        "options": {k: v for k, v in vars(args).items() if k not in ("finetune_options", "sim_options", "out", "json")},
-        "finetune_options": asdict(args.sim_options if args.method == "identified-sim" else args.finetune_options),
-        "rows": rows,
-        "wall_s": wall,
-        "target_met": met,
-    }
-    write_json(args.json, payload, default=str)
+    write_json(args.json, document(wall, met), default=str)
     return 0 if met else 1
 
 

@@ -173,7 +173,8 @@ def test_a_ppo_agent_is_retrained_warm_started_for_a_step_budget_randomized_arou
         env_config=lambda: dict(RIG),
         as_dict=lambda: {"transport_delay_s": 0.02, "candidates": []},
     )
-    options = {"env_steps": 16_384, "evaluation_episodes": 2, "evaluation_steps": 100}  # one PPO update
+    # one PPO update; one discount: one retraining, in this process (the fit here does not pickle)
+    options = {"env_steps": 16_384, "evaluation_episodes": 2, "evaluation_steps": 100, "discount_factors": [0]}
     result = finetune_in_simulation(PPO_AGENT, _dataset(), tmp_path / "out", options, identification=fit)
     summary = result.summary
     assert summary["agent"] == "ppo" and summary["prefilled_transitions"] == 0  # no replay memory to fill
@@ -197,7 +198,8 @@ def test_a_ppo_agent_is_retrained_warm_started_for_a_step_budget_randomized_arou
     ("field", "value"),
     [("episodes", 0), ("episode_steps", 0), ("evaluation_every", 0), ("exploration_std", -0.1), ("prefill_logged", 1),
      ("env_steps", 0), ("initial_std", -1.0), ("upright_within_s", 0.0), ("randomize", "yes"),
-     ("plant_floor", 0.5), ("max_wall_time_s", 0.0), ("final_learn_rate_fraction", 1.5), ("discount_factor", 1.0)],
+     ("plant_floor", 0.5), ("max_wall_time_s", 0.0), ("final_learn_rate_fraction", 1.5),
+     ("discount_factors", (0.99, 1.0)), ("discount_factors", ()), ("discount_factors", "0.99"), ("discount_factors", [True])],
 )  # fmt: skip
 def test_options_are_validated(field, value):
     with pytest.raises(ConfigError, match=field):
@@ -242,6 +244,8 @@ def test_rl_hil_finetune_runs_either_method_on_a_bag(tmp_path, monkeypatch, caps
     assert json.loads((out / "finetune_report.json").read_text())["env_steps"] == 50
     assert main([*argv, "--sim-exploration-std", "-1", "--out", str(tmp_path / "bad")]) == 2
     assert "exploration_std" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    assert main([*argv, "--sim-discount-factors", "0.99", "1", "--out", str(tmp_path / "bad")]) == 2
+    assert "discount_factors" in capsys.readouterr().err and not (tmp_path / "bad").exists()
 
 
 def test_the_energy_term_aims_at_the_identified_pendulums_upright_energy():
@@ -283,6 +287,7 @@ def test_ppo_learn_rates_can_fall_linearly_over_the_budget(tmp_path, monkeypatch
         "evaluation_episodes": 2,
         "evaluation_steps": 100,
         "final_learn_rate_fraction": 0.5,
+        "discount_factors": [0],  # one retraining, in this process: the scripted evaluations reach it
     }
     result = finetune_in_simulation(PPO_AGENT, _dataset(), tmp_path / "out", options, identification=fit)
     start = torch.load(PPO_AGENT, map_location="cpu", weights_only=False)["agent_state"]["optimizers"]
@@ -300,7 +305,67 @@ def test_a_discount_factor_of_its_own_sets_ppos_retraining_horizon():
     from rl_hil.sim2real.identified_sim import _training_config
 
     payload = torch.load(PPO_AGENT, map_location="cpu", weights_only=False)
-    raw, config, _ = _training_config(PPO_AGENT, payload, dict(RIG), None, SimFinetuneOptions(discount_factor=0.995))
+    raw, config, _ = _training_config(
+        PPO_AGENT, payload, dict(RIG), None, SimFinetuneOptions(discount_factors=(0.995,))
+    )
     assert raw["agent_options"]["DiscountFactor"] == 0.995 and config.agent_options.discount_factor == 0.995
-    raw, config, _ = _training_config(PPO_AGENT, payload, dict(RIG), None, SimFinetuneOptions())
+    raw, config, _ = _training_config(PPO_AGENT, payload, dict(RIG), None, SimFinetuneOptions(discount_factors=(0,)))
     assert config.agent_options.discount_factor == payload["config"]["agent_options"]["DiscountFactor"] == 0.99
+
+
+def test_a_single_discount_is_read_as_a_tuple_and_each_discount_is_retrained_once():
+    import torch
+
+    from rl_hil.sim2real.identified_sim import _discounts
+
+    assert SimFinetuneOptions(discount_factors=0.995).discount_factors == (0.995,)
+    assert SimFinetuneOptions(discount_factors=[0, 0.995]).discount_factors == (0.0, 0.995)
+    ppo = torch.load(PPO_AGENT, map_location="cpu", weights_only=False)
+    assert _discounts(ppo, SimFinetuneOptions()) == (0.99, 0.995)  # 0: the checkpoint's own
+    assert _discounts(ppo, SimFinetuneOptions(discount_factors=(0, 0.99, 0.995))) == (0.99, 0.995)
+    ddpg = torch.load(SAVED_AGENT, map_location="cpu", weights_only=False)
+    assert _discounts(ddpg, SimFinetuneOptions()) == (0.0,)  # off-policy agents: one retraining, their own discount
+
+
+def test_the_retraining_kept_is_the_best_by_statistic_then_upright_fraction_ties_to_the_first():
+    from rl_hil.sim2real.identified_sim import kept_candidate
+
+    def run(evaluation, upright=None):
+        best = {"evaluation": evaluation}
+        if upright is not None:
+            best["mean_upright_fraction"] = upright
+        return {"best": best}
+
+    assert kept_candidate([run(40, 0.906), run(40, 0.912)]) == 1  # as many successes, upright longer
+    assert kept_candidate([run(40, 0.898), run(39, 0.95)]) == 0  # a success fewer loses
+    assert kept_candidate([run(40, 0.9), run(40, 0.9)]) == 0  # a tie keeps the checkpoint's discount
+    assert kept_candidate([run(3.0), run(5.0), run(4.0)]) == 1  # no upright fraction: the statistic alone
+
+
+def test_ppo_is_retrained_once_per_discount_side_by_side_and_the_best_is_written(tmp_path):
+    options = {"env_steps": 16_384, "evaluation_episodes": 2, "evaluation_steps": 100}  # default: 0 and 0.995
+    out = tmp_path / "out"
+    result = finetune_in_simulation(PPO_AGENT, _dataset(), out, options, env_config=RIG)
+    summary = result.summary
+    runs = summary["retrainings"]
+    assert [r["discount_factor"] for r in runs] == [0.99, 0.995] and sum(r["kept"] for r in runs) == 1
+    kept = next(r for r in runs if r["kept"])
+    assert summary["discount_factor"] == kept["discount_factor"] and summary["best"] == kept["best"]
+    assert summary["options"]["discount_factors"] == [0.0, 0.995]
+    assert all(r["env_steps"] >= 16_384 for r in runs)  # each trained its own budget
+    assert json.loads(result.report.read_text())["retrainings"] == runs
+    _, config, _, payload = agent_from_checkpoint(result.checkpoint)
+    assert config.agent_options.discount_factor == kept["discount_factor"]
+    assert load_policy(result.export).metadata["checkpoint"] == str(out / "checkpoint.pt")  # not the scratch copy
+    assert (out / "sim_training" / "episodes.csv").is_file() and (out / "finetune.png").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no scratch left
+    from rl_hil.cli.finetune import sim_summary
+
+    assert "retrained side by side: discount 0.99 " in sim_summary({**summary, "identified": None})
+
+
+def test_a_retraining_that_fails_fails_the_call_with_its_reason_and_writes_nothing(tmp_path):
+    options = {"env_steps": 16_384, "discount_factors": [0, 0.995]}
+    with pytest.raises(FinetuneError, match="transport_delay_s"):
+        finetune_in_simulation(PPO_AGENT, _dataset(), tmp_path / "out", options, env_config={"transport_delay_s": -1})
+    assert not list(tmp_path.iterdir())

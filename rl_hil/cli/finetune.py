@@ -41,10 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--sim-initial-std", type=float, metavar="S", help="PPO: the policy's sigma restarts here (0 keeps it)"
     )
     sim.add_argument(
-        "--sim-discount-factor",
+        "--sim-discount-factors",
         type=float,
+        nargs="+",
         metavar="G",
-        help="PPO: the discount of retraining (default 0: the checkpoint's; 0.995 is a 2 s horizon, docs/finetune.md)",
+        help="PPO: one retraining per discount, side by side, the best kept (default 0 0.995: the checkpoint's "
+        "and a 2 s horizon; one value retrains once; docs/finetune.md)",
     )
     sim.add_argument(
         "--sim-randomization-sigmas",
@@ -80,7 +82,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 SIM_FLAGS = {
     "sim_env_steps": "env_steps",
     "sim_initial_std": "initial_std",
-    "sim_discount_factor": "discount_factor",
+    "sim_discount_factors": "discount_factors",
     "sim_randomization_sigmas": "randomization_sigmas",
     "sim_max_wall_time_s": "max_wall_time_s",
     "sim_episodes": "episodes",
@@ -157,6 +159,15 @@ def sim_summary(summary: dict[str, Any]) -> str:
         f"in the identified simulation the start agent scored {_evaluation_text(summary['start_evaluation'])}, "
         f"the kept one {_evaluation_text(summary['best'])}{' (the start agent)' if summary['kept_start_agent'] else ''}"
     )
+    retrainings = summary.get("retrainings")
+    if retrainings:
+        lines.append(
+            "retrained side by side: "
+            + "; ".join(
+                f"discount {r['discount_factor']:g} {_evaluation_text(r['best'])}{' (kept)' if r['kept'] else ''}"
+                for r in retrainings
+            )
+        )
     check = summary.get("replay")
     if check:
         shift = check["command_v_abs_diff"]

@@ -29,6 +29,9 @@ agent meets every state of the task, not only those the logged runs visited.
    randomized; a swing-up evaluator's success time set to ``upright_within_s`` for any rig) scored
    highest — by its statistic, then its mean upright fraction — not merely the last: greedy quality
    swings between updates. The start agent is evaluated first, and kept if nothing trained beats it.
+   A PPO agent is retrained once per discount of ``discount_factors`` (the recipe's 1 s horizon and
+   a 2 s one by default), side by side in processes of their own, and the same rule picks among
+   their kept agents: which horizon suits a rig is read off its identified simulation.
 5. **Check against the logs**: the candidate's export replays the bags
    (:func:`rl_hil.sim2real.replay.replay`): how far its commands are from the logged ones, and the
    cutoffs it would have met that the logged run did not.
@@ -48,7 +51,7 @@ import copy
 import math
 import pickle
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -91,11 +94,14 @@ class SimFinetuneOptions:
     """PPO: env steps of retraining in the identified simulation (twenty of the recipe's evaluations,
     256,000 steps apart; about 6 min on one core). On the 30 ms board the best evaluation was still
     rising at 4.9 M steps (0.896 at 2.56 M, 0.911 at 4.86 M). Off-policy agents count ``episodes`` instead."""
-    discount_factor: float = 0.0
-    """PPO: the discount of retraining (0 keeps the checkpoint's, the recipe's 0.99: a 1 s horizon at
-    100 Hz). 0.995 (2 s, the length of a swing-up) is a trade measured in docs/finetune.md: on the
-    weak unit (seed 0) 95 % of the gap instead of 77 %, on the 30 ms board (seed 2) 79 % instead
-    of 101 %; so the default stays the recipe's."""
+    discount_factors: tuple[float, ...] = (0.0, 0.995)
+    """PPO: one retraining per discount, side by side (a process each, as many at once as the
+    machine has cores), and the kept agent is the best of all of them by step 4's rule: the
+    identified simulation picks the horizon, not a board's config. 0 = the checkpoint's (the
+    recipe's 0.99: a 1 s horizon at 100 Hz); 0.995 is 2 s, the length of a swing-up. Neither alone
+    recovers 80 % of the gap on every board (docs/finetune.md: 0.99 left the weak unit at 77 %,
+    0.995 the 30 ms board at 79 %), and on both rows the identified simulation ranked the two as
+    the board did. One value: one retraining (half the compute)."""
     final_learn_rate_fraction: float = 1.0
     """PPO: the learn rates fall linearly over the ``env_steps`` budget to this fraction of their
     start (1: constant)."""
@@ -138,8 +144,18 @@ class SimFinetuneOptions:
             "plant_floor", "plant_cap", "effect_floor", "effect_cap", "delay_margin_s",
         )  # fmt: skip
         require_positive(self, "upright_within_s")
-        if not 0.0 <= self.discount_factor < 1.0:
-            raise ConfigError(f"SimFinetuneOptions.discount_factor must lie in [0, 1), got {self.discount_factor!r}")
+        factors = self.discount_factors
+        if isinstance(factors, (int, float)) and not isinstance(factors, bool):
+            factors = (factors,)
+        if (
+            not isinstance(factors, (list, tuple))
+            or not factors
+            or not all(isinstance(g, (int, float)) and not isinstance(g, bool) and 0.0 <= g < 1.0 for g in factors)
+        ):
+            raise ConfigError(
+                f"SimFinetuneOptions.discount_factors must be one or more numbers in [0, 1), got {self.discount_factors!r}"
+            )
+        object.__setattr__(self, "discount_factors", tuple(float(g) for g in factors))
         if not 0.0 <= self.final_learn_rate_fraction <= 1.0:
             raise ConfigError(
                 f"SimFinetuneOptions.final_learn_rate_fraction must lie in [0, 1], got {self.final_learn_rate_fraction!r}"
@@ -258,6 +274,12 @@ def finetune_in_simulation(
     options = from_mapping(SimFinetuneOptions, options or {})
     checkpoint, out_dir = Path(checkpoint), Path(out_dir)
     payload = _load_qube_checkpoint(checkpoint, dataset)
+    discounts = _discounts(payload, options)
+    if len(discounts) > 1:
+        if progress:
+            print(f"retraining with discounts {', '.join(f'{g:g}' for g in discounts)} side by side", flush=True)
+        return _retrain_side_by_side(checkpoint, dataset, out_dir, options, discounts, env_config, identification)
+    options = replace(options, discount_factors=discounts)
     started = time.perf_counter()
     env_config, identified, randomization = _simulated_rig(dataset, env_config, identification, options)
     raw, train_config, resolved = _training_config(checkpoint, payload, env_config, randomization, options)
@@ -337,20 +359,167 @@ def _load_qube_checkpoint(checkpoint: Path, dataset: Any) -> dict[str, Any]:
     return payload
 
 
+def _discounts(payload: dict[str, Any], options: SimFinetuneOptions) -> tuple[float, ...]:
+    """The discounts to retrain with, each once, in the order given (0 read as the checkpoint's own);
+    an off-policy agent keeps its checkpoint's (a single retraining)."""
+    if payload["agent_kind"] not in ON_POLICY:
+        return (0.0,)
+    own = float((payload["config"].get("agent_options") or {}).get("DiscountFactor", 0.99))
+    return tuple(dict.fromkeys(g if g > 0.0 else own for g in options.discount_factors))
+
+
+def _identified(dataset: Any, identification: Any) -> Any:
+    """``identification``, or the rig identified from ``dataset`` (a failure as a FinetuneError)."""
+    from rl_hil.sim2real.identification import IdentificationError, identify_dataset
+
+    try:
+        return identification or identify_dataset(dataset)
+    except IdentificationError as error:
+        raise FinetuneError(f"cannot identify the rig from the logs: {error}") from None
+
+
+def _retrain_one(job_file: str) -> None:
+    """One retraining of :func:`_retrain_side_by_side`, in a process of its own: the pickled job
+    (the arguments of :func:`finetune_in_simulation`) in, its summary pickled next to it out; a
+    FinetuneError's message goes to ``error.txt`` (exit status 2)."""
+    import sys
+
+    job_path = Path(job_file)
+    checkpoint, dataset, out_dir, options, env_config, identification = pickle.loads(job_path.read_bytes())
+    try:
+        result = finetune_in_simulation(
+            checkpoint, dataset, out_dir, options, env_config=env_config, identification=identification
+        )
+    except FinetuneError as error:
+        (job_path.parent / "error.txt").write_text(str(error))
+        sys.exit(2)
+    (job_path.parent / "summary.pkl").write_bytes(pickle.dumps(result.summary))
+
+
+def _run_side_by_side(jobs: list[tuple], dirs: list[Path], names: list[str]) -> list[dict[str, Any]]:
+    """Each job in a fresh interpreter (``python -c``, not multiprocessing: a caller's script needs
+    no ``if __name__ == "__main__"`` guard, and nothing of the caller's threads is forked), as many
+    at once as the machine has cores; their summaries, in order. A failed one fails the call."""
+    import os
+    import subprocess
+    import sys
+
+    import rl_hil
+
+    env = dict(os.environ)
+    root = str(Path(rl_hil.__file__).resolve().parents[1])  # this rl_hil, installed or not
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+    at_once = max(1, min(len(jobs), os.cpu_count() or 1))
+    for d, job in zip(dirs, jobs):
+        d.mkdir(parents=True)
+        (d / "job.pkl").write_bytes(pickle.dumps(job))
+    code = "import sys; from rl_hil.sim2real.identified_sim import _retrain_one; _retrain_one(sys.argv[1])"
+    for first in range(0, len(jobs), at_once):
+        running = []
+        for d in dirs[first : first + at_once]:
+            with open(d / "stderr.txt", "wb") as stderr:
+                command = [sys.executable, "-c", code, str(d / "job.pkl")]
+                running.append(subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=stderr))
+        try:
+            for process in running:
+                process.wait()
+        finally:
+            for process in running:  # an interrupted call leaves no retraining running
+                if process.poll() is None:
+                    process.kill()
+                    process.wait()
+    summaries = []
+    for d, name in zip(dirs, names):
+        if (d / "error.txt").exists():
+            raise FinetuneError((d / "error.txt").read_text())
+        if not (d / "summary.pkl").exists():
+            tail = (d / "stderr.txt").read_text(errors="replace").strip().splitlines()[-5:]
+            raise FinetuneError(f"the retraining with {name} failed: " + (" / ".join(tail) or "no output"))
+        summaries.append(pickle.loads((d / "summary.pkl").read_bytes()))
+    return summaries
+
+
+def _evaluation_key(entry: dict[str, Any]) -> tuple[float, float]:
+    """Step 4's rank of an evaluation: its statistic, then its mean upright fraction."""
+    upright = entry.get("mean_upright_fraction")
+    return float(entry["evaluation"]), -math.inf if upright is None else float(upright)
+
+
+def kept_candidate(summaries: list[dict[str, Any]]) -> int:
+    """Index of the retraining whose kept agent ranks highest in the identified simulation (step 4's
+    rule, :func:`_evaluation_key`); a tie goes to the earlier one (the checkpoint's discount first)."""
+    return max(range(len(summaries)), key=lambda i: (_evaluation_key(summaries[i]["best"]), -i))
+
+
+def _retrain_side_by_side(
+    checkpoint: Path,
+    dataset: Any,
+    out_dir: Path,
+    options: SimFinetuneOptions,
+    discounts: tuple[float, ...],
+    env_config: dict[str, Any] | None,
+    identification: Any,
+) -> FinetuneResult:
+    """Steps 2–6 once per discount, in parallel processes, on one identification (step 1, done
+    here once); the outputs of the retraining :func:`kept_candidate` picks go to ``out_dir`` (all or
+    nothing, as :func:`rl_hil.sim2real.td3bc.write_outputs`), its report listing every retraining."""
+    import json
+    import shutil
+    import tempfile
+
+    from rl_hil.sim2real.td3bc import OUTPUT_FILES
+    from rl_hil.training.deploy import export_checkpoint
+
+    started = time.perf_counter()
+    if env_config is None:
+        identification = _identified(dataset, identification)  # every candidate trains around the same fit
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.candidates.", dir=out_dir.parent))
+    try:
+        dirs = [scratch / f"discount_{g:g}" for g in discounts]
+        jobs = [
+            (checkpoint, dataset, d / "out", replace(options, discount_factors=(g,)), env_config, identification)
+            for g, d in zip(discounts, dirs)
+        ]
+        summaries = _run_side_by_side(jobs, dirs, [f"discount {g:g}" for g in discounts])
+        kept = kept_candidate(summaries)
+        summary = summaries[kept]
+        summary["options"] = {**summary["options"], "discount_factors": list(options.discount_factors)}
+        summary["discount_factor"] = discounts[kept]
+        summary["retrainings"] = [
+            {
+                "discount_factor": g,
+                "kept": i == kept,
+                "best": s["best"],
+                "kept_start_agent": s["kept_start_agent"],
+                "env_steps": s["env_steps"],
+                "training_wall_s": s["training_wall_s"],
+            }
+            for i, (g, s) in enumerate(zip(discounts, summaries))
+        ]
+        summary["wall_time_s"] = time.perf_counter() - started
+        chosen = dirs[kept] / "out"
+        # its export names the checkpoint where it ends up, not the scratch copy
+        export_checkpoint(chosen / "checkpoint.pt", chosen / "policy.npz", checkpoint_name=out_dir / "checkpoint.pt")
+        (chosen / "finetune_report.json").write_text(json.dumps(summary, indent=2, default=str))
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for name in OUTPUT_FILES:
+            (chosen / name).replace(out_dir / name)
+        _keep_training_log(chosen / "sim_training", out_dir / "sim_training")
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return FinetuneResult(out_dir / "checkpoint.pt", out_dir / "policy.npz", out_dir / "finetune_report.json", summary)
+
+
 def _simulated_rig(
     dataset: Any, env_config: dict[str, Any] | None, identification: Any, options: SimFinetuneOptions
 ) -> tuple[dict[str, Any], dict[str, Any] | None, dict[str, Any] | None]:
     """Step 1: (the env config of the identified rig, the identification without its candidates,
     the randomization around it or None); a given ``env_config`` is taken as it is (nothing
     identified, nothing randomized: None, None)."""
-    from rl_hil.sim2real.identification import IdentificationError, identify_dataset
-
     if env_config is not None:
         return env_config, None, None
-    try:
-        identification = identification or identify_dataset(dataset)
-    except IdentificationError as error:
-        raise FinetuneError(f"cannot identify the rig from the logs: {error}") from None
+    identification = _identified(dataset, identification)
     identified = {k: v for k, v in identification.as_dict().items() if k != "candidates"}
     randomization = randomization_around(identification, options) if options.randomize else None
     return identification.env_config(), identified, randomization
@@ -396,8 +565,9 @@ def _training_config(
         if str(evaluator.get("EvaluationStatisticType", "")).lower() == "swingupsuccesses":
             evaluator["upright_within_s"] = options.upright_within_s
     if payload["agent_kind"] in ON_POLICY:
-        if options.discount_factor > 0.0:
-            raw.setdefault("agent_options", {})["DiscountFactor"] = options.discount_factor
+        discount = options.discount_factors[0]  # one retraining's (finetune_in_simulation splits the candidates)
+        if discount > 0.0:
+            raw.setdefault("agent_options", {})["DiscountFactor"] = discount
         # A step budget, not a criterion: a warm start may pass every start at once, and then goes
         # on improving how fast it swings up (the kept agent is the best evaluated).
         training["MaxEpisodes"] = 10**9
@@ -600,4 +770,4 @@ def plot_sim_report(summary: dict, out: Path) -> Path:
     return out
 
 
-__all__ = ["SimFinetuneOptions", "finetune_in_simulation", "plot_sim_report"]
+__all__ = ["SimFinetuneOptions", "finetune_in_simulation", "kept_candidate", "plot_sim_report"]
