@@ -3,7 +3,7 @@
     python bench/finetune_loop.py [--loop lockstep|ros] [--devices YAML ...] [--seeds 0 1 2]
                                   [--checkpoint PT] [--collect-s 120] [--collect-episode-s 20]
                                   [--exploration-std-v 1.0] [--eval-starts 10] [--eval-episode-s 20]
-                                  [--method identified-sim|td3bc] [--sim-env-steps N] [--rounds 1]
+                                  [--method identified-sim|td3bc] [--sim-env-steps N] [--sim-discount-factors G ...] [--rounds 1]
                                   [--out DIR] [--json PATH]
 
 Per board (default: every real-style board under ``config/devices/`` except the infeasible example)
@@ -18,8 +18,8 @@ as the start:
    (inside the safety layer: the band cutoff and the clamp see it), ``--collect-s`` seconds in
    episodes of ``--collect-episode-s`` from hanging at rest, recorded to a rosbag2 bag.
 4. **fine-tune**: ``rl-hil finetune``'s default (:func:`rl_hil.sim2real.identified_sim.finetune_in_simulation`:
-   identify the rig from the logs, retrain warm-started and randomized around the fit, keep the best,
-   replay the logs through it), or ``--method td3bc``. It reads the bags, never the board's config.
+   identify the rig from the logs, retrain warm-started and randomized around the fit once per
+   discount, side by side, keep the best, replay the logs through it), or ``--method td3bc``. It reads the bags, never the board's config.
 5. **after**: the new policy redeployed (through the policy node's lifecycle with ``--loop ros``,
    the plant node left running) and measured as in 2.
 
