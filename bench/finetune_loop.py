@@ -3,8 +3,8 @@
     python bench/finetune_loop.py [--loop lockstep|ros] [--devices YAML ...] [--seeds 0 1 2]
                                   [--checkpoint PT] [--collect-s 120] [--collect-episode-s 20]
                                   [--exploration-std-v 1.0] [--eval-starts 10] [--eval-episode-s 20]
-                                  [--method identified-sim|td3bc] [--sim-env-steps N] [--sim-discount-factors G ...] [--rounds 1]
-                                  [--out DIR] [--json PATH]
+                                  [--method identified-sim|td3bc] [--sim-env-steps N] [--rounds 1]
+                                  [--sim-discount-factors G ...] [--out DIR] [--json PATH]
 
 Per board (default: every real-style board under ``config/devices/`` except the infeasible example)
 and seed, with the shipped swing-up policy (``models/ppo_qube``, trained on the tutorial's plant)
