@@ -147,10 +147,12 @@ def all_passed(checks: Iterable[Check]) -> bool:
 
 # -- the report ------------------------------------------------------------------------------------
 def write_json(path: Path, payload: Any, *, default: Callable[[Any], Any] | None = None, **dump: Any) -> None:
-    """Write ``payload`` (indented, one trailing newline) to ``path``, its folder made, and say so."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(payload, indent=2, default=default, **dump) + "\n", encoding="utf-8")
+    """Write ``payload`` (indented, one trailing newline) to ``path``, its folder made, and say so; all
+    or nothing (a bench stopped while writing keeps the last whole file)."""
+    from rl_hil.atomic_file import write_atomically
+
+    text = json.dumps(payload, indent=2, default=default, **dump) + "\n"
+    path = write_atomically(path, lambda stream: stream.write(text), text=True)
     print(f"wrote {path}")
 
 

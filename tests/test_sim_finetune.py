@@ -351,7 +351,7 @@ def test_ppo_is_retrained_once_per_discount_side_by_side_and_the_best_is_written
     assert [r["discount_factor"] for r in runs] == [0.99, 0.995] and sum(r["kept"] for r in runs) == 1
     kept = next(r for r in runs if r["kept"])
     assert summary["discount_factor"] == kept["discount_factor"] and summary["best"] == kept["best"]
-    assert summary["options"]["discount_factors"] == [0.0, 0.995]
+    assert list(summary["options"]["discount_factors"]) == [0.0, 0.995]
     assert all(r["env_steps"] >= 16_384 for r in runs)  # each trained its own budget
     assert json.loads(result.report.read_text())["retrainings"] == runs
     _, config, _, payload = agent_from_checkpoint(result.checkpoint)
@@ -362,10 +362,47 @@ def test_ppo_is_retrained_once_per_discount_side_by_side_and_the_best_is_written
     from rl_hil.cli.finetune import sim_summary
 
     assert "retrained side by side: discount 0.99 " in sim_summary({**summary, "identified": None})
+    single = finetune_in_simulation(PPO_AGENT, _dataset(), tmp_path / "one", {**options, "discount_factors": [0.995]},
+                                    env_config=RIG).summary  # fmt: skip
+    # one discount: the report has the same shape, its one retraining kept
+    assert single["discount_factor"] == 0.995 and [r["kept"] for r in single["retrainings"]] == [True]
+    assert list(single["options"]["discount_factors"]) == [0.995]
+    assert "side by side" not in sim_summary({**single, "identified": None})
 
 
-def test_a_retraining_that_fails_fails_the_call_with_its_reason_and_writes_nothing(tmp_path):
+def test_a_config_the_retrainings_would_refuse_fails_before_any_process_starts(tmp_path, monkeypatch):
+    import subprocess
+
+    def no_process(*args, **kwargs):
+        raise AssertionError("a retraining process was started")
+
+    monkeypatch.setattr(subprocess, "Popen", no_process)
     options = {"env_steps": 16_384, "discount_factors": [0, 0.995]}
     with pytest.raises(FinetuneError, match="transport_delay_s"):
         finetune_in_simulation(PPO_AGENT, _dataset(), tmp_path / "out", options, env_config={"transport_delay_s": -1})
+    fit = SimpleNamespace(  # a fit that cannot be handed to another process (its methods are lambdas)
+        **vars(_fit(dict.fromkeys((*FITTED_PARAMETERS, "coulomb_friction_nm", "dead_zone_v"), 0.01))),
+        env_config=lambda: dict(RIG),
+        as_dict=lambda: {"transport_delay_s": 0.02, "candidates": []},
+    )
+    with pytest.raises(FinetuneError, match="processes of their own.*one discount"):
+        finetune_in_simulation(PPO_AGENT, _dataset(), tmp_path / "out", options, identification=fit)
     assert not list(tmp_path.iterdir())
+
+
+def test_the_first_retraining_to_fail_stops_the_others_and_fails_the_call(tmp_path):
+    import pickle
+    import time
+
+    from rl_hil.sim2real.identified_sim import _run_side_by_side
+
+    class Sleeper:  # unpickled, it sleeps 30 s: a retraining still running when the other fails
+        def __reduce__(self):
+            return (time.sleep, (30,))
+
+    dirs = [tmp_path / "a", tmp_path / "b"]
+    started = time.perf_counter()
+    with pytest.raises(FinetuneError, match="the retraining with first failed: .*UnpicklingError"):
+        _run_side_by_side([b"not a pickle", pickle.dumps(Sleeper())], dirs, ["first", "second"])
+    assert time.perf_counter() - started < 25  # the second was stopped, not waited for
+    assert not any((d / "summary.pkl").exists() for d in dirs)

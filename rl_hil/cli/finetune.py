@@ -159,8 +159,8 @@ def sim_summary(summary: dict[str, Any]) -> str:
         f"in the identified simulation the start agent scored {_evaluation_text(summary['start_evaluation'])}, "
         f"the kept one {_evaluation_text(summary['best'])}{' (the start agent)' if summary['kept_start_agent'] else ''}"
     )
-    retrainings = summary.get("retrainings")
-    if retrainings:
+    retrainings = summary.get("retrainings") or []
+    if len(retrainings) > 1:
         lines.append(
             "retrained side by side: "
             + "; ".join(

@@ -278,8 +278,10 @@ def finetune_in_simulation(
     if len(discounts) > 1:
         if progress:
             print(f"retraining with discounts {', '.join(f'{g:g}' for g in discounts)} side by side", flush=True)
-        return _retrain_side_by_side(checkpoint, dataset, out_dir, options, discounts, env_config, identification)
-    options = replace(options, discount_factors=discounts)
+        return _retrain_side_by_side(
+            checkpoint, payload, dataset, out_dir, options, discounts, env_config, identification
+        )
+    requested, options = options, replace(options, discount_factors=discounts)
     started = time.perf_counter()
     env_config, identified, randomization = _simulated_rig(dataset, env_config, identification, options)
     raw, train_config, resolved = _training_config(checkpoint, payload, env_config, randomization, options)
@@ -303,7 +305,8 @@ def finetune_in_simulation(
             "method": "identified_simulation",
             "agent": payload["agent_kind"],
             "checkpoint_in": str(checkpoint),
-            "options": asdict(options),
+            "options": asdict(requested),
+            "discount_factor": discounts[0] if discounts[0] > 0.0 else _own_discount(payload),
             "env_config": env_config,
             "randomization": randomization,
             "identified": identified,
@@ -322,6 +325,7 @@ def finetune_in_simulation(
             "training_wall_s": result.wall_time_s,
             "bags": [str(p) for p in getattr(dataset, "bag_paths", ()) or ()],
         }
+        summary["retrainings"] = [_retraining_entry(summary, kept=True)]
         kept_steps = int(payload["total_steps"]) + sum(r.EpisodeSteps for r in records[: best.episode - first_episode])
         new_payload = _finetuned_payload(payload, raw, resolved, trainer.agent, best, kept_steps, summary)
 
@@ -359,13 +363,17 @@ def _load_qube_checkpoint(checkpoint: Path, dataset: Any) -> dict[str, Any]:
     return payload
 
 
+def _own_discount(payload: dict[str, Any]) -> float:
+    """The checkpoint's own discount (its config's DiscountFactor; the toolbox default 0.99 if unset)."""
+    return float((payload["config"].get("agent_options") or {}).get("DiscountFactor", 0.99))
+
+
 def _discounts(payload: dict[str, Any], options: SimFinetuneOptions) -> tuple[float, ...]:
     """The discounts to retrain with, each once, in the order given (0 read as the checkpoint's own);
     an off-policy agent keeps its checkpoint's (a single retraining)."""
     if payload["agent_kind"] not in ON_POLICY:
         return (0.0,)
-    own = float((payload["config"].get("agent_options") or {}).get("DiscountFactor", 0.99))
-    return tuple(dict.fromkeys(g if g > 0.0 else own for g in options.discount_factors))
+    return tuple(dict.fromkeys(g if g > 0.0 else _own_discount(payload) for g in options.discount_factors))
 
 
 def _identified(dataset: Any, identification: Any) -> Any:
@@ -381,9 +389,20 @@ def _identified(dataset: Any, identification: Any) -> Any:
 def _retrain_one(job_file: str) -> None:
     """One retraining of :func:`_retrain_side_by_side`, in a process of its own: the pickled job
     (the arguments of :func:`finetune_in_simulation`) in, its summary pickled next to it out; a
-    FinetuneError's message goes to ``error.txt`` (exit status 2)."""
+    FinetuneError's message goes to ``error.txt`` (exit status 2). It stops when its parent does."""
+    import os
     import sys
+    import threading
 
+    def exit_with_parent() -> None:
+        # The parent holds this process's stdin open and never writes to it: end of file means the
+        # parent is gone (killed, crashed), and nobody waits for minutes more of training. The raw
+        # descriptor, not sys.stdin: a daemon thread holding its buffer's lock stops the interpreter's exit.
+        while os.read(0, 4096):
+            pass
+        os._exit(3)
+
+    threading.Thread(target=exit_with_parent, daemon=True).start()
     job_path = Path(job_file)
     checkpoint, dataset, out_dir, options, env_config, identification = pickle.loads(job_path.read_bytes())
     try:
@@ -396,47 +415,75 @@ def _retrain_one(job_file: str) -> None:
     (job_path.parent / "summary.pkl").write_bytes(pickle.dumps(result.summary))
 
 
-def _run_side_by_side(jobs: list[tuple], dirs: list[Path], names: list[str]) -> list[dict[str, Any]]:
-    """Each job in a fresh interpreter (``python -c``, not multiprocessing: a caller's script needs
-    no ``if __name__ == "__main__"`` guard, and nothing of the caller's threads is forked), as many
-    at once as the machine has cores; their summaries, in order. A failed one fails the call."""
+def _cores() -> int:
+    """Cores this process may run on (its affinity where the OS tells it, else the machine's)."""
     import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def _failure(directory: Path, name: str) -> FinetuneError:
+    """The error of a retraining that ended without a summary: its own message, or its stderr's last lines."""
+    if (directory / "error.txt").exists():
+        return FinetuneError((directory / "error.txt").read_text())
+    tail = (directory / "stderr.txt").read_text(errors="replace").strip().splitlines()[-5:]
+    return FinetuneError(f"the retraining with {name} failed: " + (" / ".join(tail) or "no output"))
+
+
+def _run_side_by_side(jobs: list[bytes], dirs: list[Path], names: list[str]) -> list[dict[str, Any]]:
+    """Each pickled job in a fresh interpreter (``python -c``, not multiprocessing: a caller's script
+    needs no ``if __name__ == "__main__"`` guard, and nothing of the caller's threads is forked), as
+    many at once as this process has cores; their summaries, in order. The first that fails stops
+    the others and fails the call; so does an interrupt, and a parent that dies takes them along
+    (:func:`_retrain_one` watches its stdin)."""
     import subprocess
     import sys
 
     import rl_hil
 
-    env = dict(os.environ)
-    root = str(Path(rl_hil.__file__).resolve().parents[1])  # this rl_hil, installed or not
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
-    at_once = max(1, min(len(jobs), os.cpu_count() or 1))
-    for d, job in zip(dirs, jobs):
-        d.mkdir(parents=True)
-        (d / "job.pkl").write_bytes(pickle.dumps(job))
-    code = "import sys; from rl_hil.sim2real.identified_sim import _retrain_one; _retrain_one(sys.argv[1])"
-    for first in range(0, len(jobs), at_once):
-        running = []
-        for d in dirs[first : first + at_once]:
-            with open(d / "stderr.txt", "wb") as stderr:
-                command = [sys.executable, "-c", code, str(d / "job.pkl")]
-                running.append(subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=stderr))
-        try:
-            for process in running:
+    root = str(Path(rl_hil.__file__).resolve().parents[1])  # this rl_hil, ahead of the working directory's
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1]); "
+        "from rl_hil.sim2real.identified_sim import _retrain_one; _retrain_one(sys.argv[2])"
+    )
+    for directory, job in zip(dirs, jobs):
+        directory.mkdir(parents=True)
+        (directory / "job.pkl").write_bytes(job)
+    at_once = max(1, min(len(jobs), _cores()))
+    pending, running, started = list(range(len(jobs))), {}, []
+    try:
+        while pending or running:
+            while pending and len(running) < at_once:
+                i = pending.pop(0)
+                with open(dirs[i] / "stderr.txt", "wb") as stderr:
+                    process = subprocess.Popen(
+                        [sys.executable, "-c", code, root, str(dirs[i] / "job.pkl")],
+                        stdin=subprocess.PIPE,
+                        stdout=subprocess.DEVNULL,
+                        stderr=stderr,
+                    )
+                running[i] = process
+                started.append(process)
+            time.sleep(0.2)
+            for i, process in list(running.items()):
+                status = process.poll()
+                if status is not None:
+                    del running[i]
+                    if status != 0:
+                        raise _failure(dirs[i], names[i])
+    finally:
+        for process in started:
+            if process.poll() is None:  # a failure or an interrupt: no retraining is left running
+                process.kill()
                 process.wait()
-        finally:
-            for process in running:  # an interrupted call leaves no retraining running
-                if process.poll() is None:
-                    process.kill()
-                    process.wait()
-    summaries = []
-    for d, name in zip(dirs, names):
-        if (d / "error.txt").exists():
-            raise FinetuneError((d / "error.txt").read_text())
-        if not (d / "summary.pkl").exists():
-            tail = (d / "stderr.txt").read_text(errors="replace").strip().splitlines()[-5:]
-            raise FinetuneError(f"the retraining with {name} failed: " + (" / ".join(tail) or "no output"))
-        summaries.append(pickle.loads((d / "summary.pkl").read_bytes()))
-    return summaries
+            process.stdin.close()
+    return [pickle.loads((directory / "summary.pkl").read_bytes()) for directory in dirs]
+
+
+def _retraining_entry(summary: dict[str, Any], kept: bool) -> dict[str, Any]:
+    """A retraining's line in the report's ``retrainings``."""
+    keys = ("discount_factor", "best", "kept_start_agent", "env_steps", "training_wall_s")
+    return {"discount_factor": summary["discount_factor"], "kept": kept, **{k: summary[k] for k in keys[1:]}}
 
 
 def _evaluation_key(entry: dict[str, Any]) -> tuple[float, float]:
@@ -453,6 +500,7 @@ def kept_candidate(summaries: list[dict[str, Any]]) -> int:
 
 def _retrain_side_by_side(
     checkpoint: Path,
+    payload: dict[str, Any],
     dataset: Any,
     out_dir: Path,
     options: SimFinetuneOptions,
@@ -472,31 +520,32 @@ def _retrain_side_by_side(
 
     started = time.perf_counter()
     if env_config is None:
-        identification = _identified(dataset, identification)  # every candidate trains around the same fit
+        identification = _identified(dataset, identification)  # every retraining trains around the same fit
+    # Each retraining's config is checked here, before any process starts: a bad env config or a
+    # checkpoint without an evaluator is one clear error at once, not two interpreters later.
+    rig, _, randomization = _simulated_rig(dataset, env_config, identification, options)
+    singles = [replace(options, discount_factors=(g,)) for g in discounts]
+    for single in singles:
+        _training_config(checkpoint, payload, rig, randomization, single)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
-    scratch = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.candidates.", dir=out_dir.parent))
+    scratch = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.retrainings.", dir=out_dir.parent))
     try:
-        dirs = [scratch / f"discount_{g:g}" for g in discounts]
-        jobs = [
-            (checkpoint, dataset, d / "out", replace(options, discount_factors=(g,)), env_config, identification)
-            for g, d in zip(discounts, dirs)
-        ]
+        dirs = [scratch / f"retraining_{i}" for i in range(len(discounts))]
+        try:
+            jobs = [
+                pickle.dumps((checkpoint, dataset, d / "out", single, env_config, identification))
+                for single, d in zip(singles, dirs)
+            ]
+        except (pickle.PicklingError, AttributeError, TypeError) as error:
+            raise FinetuneError(
+                f"cannot hand the retrainings to processes of their own ({error}); "
+                "one discount (discount_factors with one value) retrains in this process"
+            ) from None
         summaries = _run_side_by_side(jobs, dirs, [f"discount {g:g}" for g in discounts])
         kept = kept_candidate(summaries)
         summary = summaries[kept]
-        summary["options"] = {**summary["options"], "discount_factors": list(options.discount_factors)}
-        summary["discount_factor"] = discounts[kept]
-        summary["retrainings"] = [
-            {
-                "discount_factor": g,
-                "kept": i == kept,
-                "best": s["best"],
-                "kept_start_agent": s["kept_start_agent"],
-                "env_steps": s["env_steps"],
-                "training_wall_s": s["training_wall_s"],
-            }
-            for i, (g, s) in enumerate(zip(discounts, summaries))
-        ]
+        summary["options"] = asdict(options)
+        summary["retrainings"] = [_retraining_entry(s, kept=i == kept) for i, s in enumerate(summaries)]
         summary["wall_time_s"] = time.perf_counter() - started
         chosen = dirs[kept] / "out"
         # its export names the checkpoint where it ends up, not the scratch copy
@@ -646,7 +695,7 @@ class _Best:
         if upright is not None:
             entry["mean_upright_fraction"] = float(upright)
         self.evaluations.append(entry)
-        key = (float(evaluation), -math.inf if upright is None else float(upright))
+        key = _evaluation_key(entry)
         if key > self.key:
             self.key, self.value, self.episode, self.best_entry = key, float(evaluation), episode, entry
             self.state = agent.state_dict(include_buffer=False)
