@@ -19,7 +19,8 @@ as the start:
    episodes of ``--collect-episode-s`` from hanging at rest, recorded to a rosbag2 bag.
 4. **fine-tune**: ``rl-hil finetune``'s default (:func:`rl_hil.sim2real.identified_sim.finetune_in_simulation`:
    identify the rig from the logs, retrain warm-started and randomized around the fit once per
-   discount, side by side, keep the best, replay the logs through it), or ``--method td3bc``. It reads the bags, never the board's config.
+   discount, side by side, keep the best, replay the logs through it), or ``--method td3bc``. It
+   reads the bags, never the board's config.
 5. **after**: the new policy redeployed (through the policy node's lifecycle with ``--loop ros``,
    the plant node left running) and measured as in 2.
 
