@@ -100,8 +100,8 @@ class SimFinetuneOptions:
     identified simulation picks the horizon, not a board's config. 0 = the checkpoint's (the
     recipe's 0.99: a 1 s horizon at 100 Hz); 0.995 is 2 s, the length of a swing-up. Neither alone
     recovers 80 % of the gap on every board (docs/finetune.md: 0.99 left the weak unit at 77 %,
-    0.995 the 30 ms board at 79 %), and on both rows the identified simulation ranked the two as
-    the board did. One value: one retraining (half the compute)."""
+    0.995 the 30 ms board at 79 %); with both, 12 of 12 rows. One value: one retraining (half the
+    compute)."""
     final_learn_rate_fraction: float = 1.0
     """PPO: the learn rates fall linearly over the ``env_steps`` budget to this fraction of their
     start (1: constant)."""
