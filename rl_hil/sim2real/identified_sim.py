@@ -386,6 +386,10 @@ def _identified(dataset: Any, identification: Any) -> Any:
         raise FinetuneError(f"cannot identify the rig from the logs: {error}") from None
 
 
+RETRAINING_NICENESS = 10
+"""Added to a side-by-side retraining's niceness (:func:`_retrain_one`)."""
+
+
 def _retrain_one(job_file: str) -> None:
     """One retraining of :func:`_retrain_side_by_side`, in a process of its own: the pickled job
     (the arguments of :func:`finetune_in_simulation`) in, its summary pickled next to it out; a
@@ -403,6 +407,12 @@ def _retrain_one(job_file: str) -> None:
         os._exit(3)
 
     threading.Thread(target=exit_with_parent, daemon=True).start()
+    try:
+        # Below the caller's priority: a control loop on the same machine keeps its deadlines
+        # while two retrainings fill the cores (nothing else running, they lose nothing).
+        os.nice(RETRAINING_NICENESS)
+    except OSError:
+        pass
     job_path = Path(job_file)
     checkpoint, dataset, out_dir, options, env_config, identification = pickle.loads(job_path.read_bytes())
     try:
