@@ -342,7 +342,12 @@ def test_the_retraining_kept_is_the_best_by_statistic_then_upright_fraction_ties
     assert kept_candidate([run(3.0), run(5.0), run(4.0)]) == 1  # no upright fraction: the statistic alone
 
 
-def test_ppo_is_retrained_once_per_discount_side_by_side_and_the_best_is_written(tmp_path):
+def test_ppo_is_retrained_once_per_discount_side_by_side_and_the_best_is_written(tmp_path, monkeypatch):
+    import rl_hil.sim2real.identified_sim as identified_sim
+
+    # One retraining at a time here: make test runs two workers, and two more CPU-bound processes
+    # beside them starve the real-time tests of the other worker (a missed deadline, a watchdog).
+    monkeypatch.setattr(identified_sim, "_cores", lambda: 1)
     options = {"env_steps": 16_384, "evaluation_episodes": 2, "evaluation_steps": 100}  # default: 0 and 0.995
     out = tmp_path / "out"
     result = finetune_in_simulation(PPO_AGENT, _dataset(), out, options, env_config=RIG)
