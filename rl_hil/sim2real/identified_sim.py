@@ -492,8 +492,8 @@ def _run_side_by_side(jobs: list[bytes], dirs: list[Path], names: list[str]) -> 
 
 def _retraining_entry(summary: dict[str, Any], kept: bool) -> dict[str, Any]:
     """A retraining's line in the report's ``retrainings``."""
-    keys = ("discount_factor", "best", "kept_start_agent", "env_steps", "training_wall_s")
-    return {"discount_factor": summary["discount_factor"], "kept": kept, **{k: summary[k] for k in keys[1:]}}
+    shown = ("best", "kept_start_agent", "env_steps", "training_wall_s")
+    return {"discount_factor": summary["discount_factor"], "kept": kept, **{k: summary[k] for k in shown}}
 
 
 def _evaluation_key(entry: dict[str, Any]) -> tuple[float, float]:

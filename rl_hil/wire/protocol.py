@@ -437,20 +437,22 @@ def encoder_counts(theta_rad: Any, alpha_rad: Any, counts_per_rev: int = COUNTS_
     angle α [rad] (numbers or arrays of one shape): floor(θ / q) and floor((α − π) / q), q = 2π / N.
 
     The arm counts from θ = 0, the pendulum from hanging (α = π, its position at power-up), both
-    continuous over turns (no wrap); α > π (counterclockwise seen from the front) counts up. The
-    board, the HAL (:func:`encoder_angles`) and the env's encoder observation read counts this one way."""
+    continuous over turns (no wrap); a growing angle counts up. The board, the HAL
+    (:func:`encoder_angles`) and the env's encoder observation read counts this one way."""
     q = 2.0 * math.pi / counts_per_rev
-    if isinstance(theta_rad, float) and isinstance(alpha_rad, float):
-        # the board's path, at 1 kHz: math is 40x faster than numpy on scalars, with the same result
-        return float(math.floor(theta_rad / q)), float(math.floor((alpha_rad - math.pi) / q))
-    return np.floor(np.divide(theta_rad, q)), np.floor(np.divide(np.subtract(alpha_rad, math.pi), q))
+    arm, pendulum = theta_rad / q, (alpha_rad - math.pi) / q
+    if isinstance(arm, float):
+        # the board's path, at 1 kHz: math.floor is 40x faster than numpy's on scalars, and the same
+        return float(math.floor(arm)), float(math.floor(pendulum))
+    return np.floor(arm), np.floor(pendulum)
 
 
 def encoder_angles(arm_counts: Any, pendulum_counts: Any, counts_per_rev: int = COUNTS_PER_REV) -> tuple[Any, Any]:
     """(θ, α) [rad] of encoder readings (numbers or arrays): c·q and π + c·q, q = 2π / N — the angles
-    :func:`encoder_counts` reads, to the counts' resolution (the start of each count's interval)."""
+    :func:`encoder_counts` reads, to the counts' resolution (the start of each count's interval).
+    Plain arithmetic: no numpy temporaries on the HAL's per-sample path."""
     q = 2.0 * math.pi / counts_per_rev
-    return np.multiply(arm_counts, q), np.add(math.pi, np.multiply(pendulum_counts, q))
+    return arm_counts * q, math.pi + pendulum_counts * q
 
 
 # --- rolling counters ----------------------------------------------------------------------------
